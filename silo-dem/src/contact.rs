@@ -101,6 +101,40 @@ fn tangential_force(
     }
 }
 
+/// What one contact gives the engine: the force on the grain, and the parts of it the energy
+/// budget needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactForce {
+    /// normal force f_n [N] (positive: repulsive), acting along `n`
+    pub normal: f64,
+    /// tangential force f_t [N], in the tangent plane
+    pub tangential: Vector3<f64>,
+    /// the damping part of `normal`, gamma_n v_n [N]; `damping * v_n` is the power it dissipates
+    pub damping: f64,
+    /// elastic energy of the normal spring after this update [J]
+    pub elastic_normal: f64,
+    /// elastic energy of the tangential spring on the stored displacement after this update [J]
+    pub elastic_tangential: f64,
+}
+
+/// A pairwise contact law with tangential history. Same conventions as [`HertzMindlin::force`]
+/// (`r_eff` is not used by laws that do not need it).
+pub trait ContactLaw: Sync {
+    /// The force on the grain for one time step; updates the stored tangential displacement.
+    #[allow(clippy::too_many_arguments)]
+    fn contact(
+        &self,
+        r_eff: f64,
+        m_eff: f64,
+        overlap: f64,
+        n: &Vector3<f64>,
+        v_n: f64,
+        v_t: &Vector3<f64>,
+        shear: &mut Vector3<f64>,
+        dt: f64,
+    ) -> ContactForce;
+}
+
 /// Hertz-Mindlin with tangential history (LIGGGHTS `hertz tangential history`).
 ///
 /// * normal: `F_n = 4/3 Y* sqrt(R*) delta^(3/2) + gamma_n v_n`, `S_n = 2 Y* sqrt(R* delta)`,
@@ -155,16 +189,8 @@ impl HertzMindlin {
         shear: &mut Vector3<f64>,
         dt: f64,
     ) -> (f64, Vector3<f64>) {
-        let sqrt_rd = (r_eff * overlap).sqrt();
-        let s_n = 2.0 * self.y_star * sqrt_rd;
-        let k_n = 2.0 / 3.0 * s_n; // 4/3 Y* sqrt(R* delta): F_el = k_n delta
-        let gamma_n = self.damping * (s_n * m_eff).sqrt();
-        let f_n = k_n * overlap + gamma_n * v_n;
-
-        let k_t = 8.0 * self.g_star * sqrt_rd;
-        let gamma_t = self.damping * (k_t * m_eff).sqrt();
-        let f_t = tangential_force(shear, n, v_t, dt, k_t, gamma_t, self.friction * f_n.abs());
-        (f_n, f_t)
+        let c = self.contact(r_eff, m_eff, overlap, n, v_n, v_t, shear, dt);
+        (c.normal, c.tangential)
     }
 
     /// Elastic energy stored in a contact [J]: normal `8/15 Y* sqrt(R*) delta^(5/2)` plus the
@@ -176,6 +202,39 @@ impl HertzMindlin {
         let sqrt_rd = (r_eff * overlap).sqrt();
         8.0 / 15.0 * self.y_star * sqrt_rd * overlap * overlap
             + 4.0 * self.g_star * sqrt_rd * shear.norm_squared()
+    }
+}
+
+impl ContactLaw for HertzMindlin {
+    #[inline(always)]
+    fn contact(
+        &self,
+        r_eff: f64,
+        m_eff: f64,
+        overlap: f64,
+        n: &Vector3<f64>,
+        v_n: f64,
+        v_t: &Vector3<f64>,
+        shear: &mut Vector3<f64>,
+        dt: f64,
+    ) -> ContactForce {
+        let sqrt_rd = (r_eff * overlap).sqrt();
+        let s_n = 2.0 * self.y_star * sqrt_rd;
+        let k_n = 2.0 / 3.0 * s_n; // 4/3 Y* sqrt(R* delta): F_el = k_n delta
+        let damping = self.damping * (s_n * m_eff).sqrt() * v_n;
+        let f_n = k_n * overlap + damping;
+
+        let k_t = 8.0 * self.g_star * sqrt_rd;
+        let gamma_t = self.damping * (k_t * m_eff).sqrt();
+        let f_t = tangential_force(shear, n, v_t, dt, k_t, gamma_t, self.friction * f_n.abs());
+        ContactForce {
+            normal: f_n,
+            tangential: f_t,
+            damping,
+            // 8/15 Y* sqrt(R*) delta^(5/2) = 2/5 k_n delta^2, and k_t |xi|^2 / 2
+            elastic_normal: 0.4 * k_n * overlap * overlap,
+            elastic_tangential: 0.5 * k_t * shear.norm_squared(),
+        }
     }
 }
 
@@ -228,7 +287,26 @@ impl LinearSpringDashpot {
         shear: &mut Vector3<f64>,
         dt: f64,
     ) -> (f64, Vector3<f64>) {
-        let f_n = self.k_n * overlap + 2.0 * self.beta * (self.k_n * m_eff).sqrt() * v_n;
+        let c = self.contact(0.0, m_eff, overlap, n, v_n, v_t, shear, dt);
+        (c.normal, c.tangential)
+    }
+}
+
+impl ContactLaw for LinearSpringDashpot {
+    #[inline(always)]
+    fn contact(
+        &self,
+        _r_eff: f64,
+        m_eff: f64,
+        overlap: f64,
+        n: &Vector3<f64>,
+        v_n: f64,
+        v_t: &Vector3<f64>,
+        shear: &mut Vector3<f64>,
+        dt: f64,
+    ) -> ContactForce {
+        let damping = 2.0 * self.beta * (self.k_n * m_eff).sqrt() * v_n;
+        let f_n = self.k_n * overlap + damping;
         let gamma_t = 2.0 * self.beta * (self.k_t * m_eff).sqrt();
         let f_t = tangential_force(
             shear,
@@ -239,7 +317,13 @@ impl LinearSpringDashpot {
             gamma_t,
             self.friction * f_n.abs(),
         );
-        (f_n, f_t)
+        ContactForce {
+            normal: f_n,
+            tangential: f_t,
+            damping,
+            elastic_normal: 0.5 * self.k_n * overlap * overlap,
+            elastic_tangential: 0.5 * self.k_t * shear.norm_squared(),
+        }
     }
 }
 

@@ -1,11 +1,28 @@
 //! # silo-dem
 //!
 //! The soft-sphere DEM of the discharging silo, the ground truth every model term is checked
-//! against. This crate is being built: so far it holds the contact-law time scales that the
-//! engine's time-step check rests on.
+//! against: Hertz-Mindlin contacts with tangential history exactly as LIGGGHTS runs them, exact
+//! analytic walls, a Verlet list over a cell grid, deterministic parallel forces (rayon), and
+//! measurements of every term of the paper's energy balance.
+//!
+//! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`timescale`] — Rayleigh time.
+//! * [`neighbours`] — cell list and Verlet list with pair history.
+//! * [`engine`] — the integrator and the force passes.
+//! * [`sim`] — a discharge run: fill, settle, discharge, measure.
+//! * [`checkpoint`], [`vtk`] — output.
 #![warn(missing_docs)]
 
+pub mod checkpoint;
 pub mod contact;
+pub mod engine;
+pub mod error;
+pub mod fill;
+pub mod neighbours;
 pub mod particles;
+pub mod sim;
 pub mod timescale;
+pub mod vtk;
 pub mod walls;
+
+pub use error::DemError;
+pub use sim::{DemSample, Observer, Phase, Simulation};

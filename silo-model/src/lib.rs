@@ -16,6 +16,7 @@
 #![warn(missing_docs)]
 
 pub mod beverloo;
+pub mod dem_settings;
 pub mod energy;
 pub mod error;
 pub mod fit;
@@ -24,6 +25,7 @@ pub mod pressure;
 pub mod rheology;
 pub mod scenario;
 
+pub use dem_settings::{ContactModel, DemSettings};
 pub use error::{ModelError, Result};
 pub use ode::{FlowModel, Sample, Solution, StopReason};
 pub use pressure::PressureLaw;

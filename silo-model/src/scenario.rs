@@ -6,6 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::dem_settings::DemSettings;
 use crate::error::{Result, invalid, require_non_negative, require_positive};
 use crate::pressure::PressureLaw;
 use crate::rheology::Rheology;
@@ -291,6 +292,9 @@ pub struct Scenario {
     /// the integrator
     #[serde(default)]
     pub solver: SolverSettings,
+    /// the DEM run (silo-dem)
+    #[serde(default)]
+    pub dem: DemSettings,
 }
 
 impl Scenario {
@@ -327,6 +331,46 @@ impl Scenario {
             },
             model: ModelParams::default(),
             solver: SolverSettings::default(),
+            dem: DemSettings::default(),
+        }
+    }
+
+    /// The silo-mini reference case (`../shared/bench/silo-mini/SPEC.md`): R_s = 15 mm,
+    /// D_o = 15 mm, 6000 grains of 2 mm, E = 5e6 Pa, nu = 0.3, e = 0.5, mu = 0.55, dt = 1e-5 s,
+    /// 0.5 s of settling and 0.6 s of discharge. The fill is LIGGGHTS' settled packing
+    /// (rho_b = 1124 kg/m^3, 6000 grains); without a particle file the DEM inserts the grains
+    /// on a seeded jittered lattice.
+    pub fn silo_mini() -> Self {
+        let grains = Grains {
+            diameter: 0.002,
+            density: 2000.0,
+            friction: 0.55,
+            restitution: 0.5,
+            youngs_modulus: 5e6,
+            poisson_ratio: 0.3,
+        };
+        let n = 6000;
+        let bulk_density = 1124.0;
+        let silo = Silo {
+            radius: 0.015,
+            orifice_diameter: 0.015,
+        };
+        let height = n as f64 * grains.grain_mass() / (bulk_density * silo.section_area());
+        Self {
+            name: "silo-mini".to_string(),
+            gravity: STANDARD_GRAVITY,
+            silo,
+            grains,
+            fill: Fill {
+                height,
+                bulk_density,
+            },
+            model: ModelParams::default(),
+            solver: SolverSettings::default(),
+            dem: DemSettings {
+                grains: Some(n),
+                ..DemSettings::default()
+            },
         }
     }
 
@@ -410,7 +454,30 @@ impl Scenario {
         }
         m.rheology.validate()?;
         m.pressure.validate()?;
-        self.solver.validate()
+        self.solver.validate()?;
+        self.dem.validate()?;
+        if self.dem.skin >= self.grains.diameter {
+            return Err(invalid(
+                "dem.skin",
+                self.dem.skin,
+                format!(
+                    "must be smaller than a grain (grains.diameter = {} m)",
+                    self.grains.diameter
+                ),
+            ));
+        }
+        let d_max = self.grains.diameter * (1.0 + self.dem.size_spread);
+        if d_max >= self.silo.orifice_diameter {
+            return Err(invalid(
+                "dem.size_spread",
+                self.dem.size_spread,
+                format!(
+                    "the largest grain d (1 + w) = {d_max} m must pass the orifice ({} m)",
+                    self.silo.orifice_diameter
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 

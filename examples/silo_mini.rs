@@ -1,0 +1,112 @@
+//! The silo-mini benchmark (`../shared/bench/silo-mini/SPEC.md`): starts from the shared particle
+//! file, settles 0.5 s with the orifice closed, discharges 0.6 s, and prints one `name = value`
+//! per line: Q, Q over Beverloo, rho_b, particle-steps per second of the discharge phase and its
+//! wall time, in the form `run_liggghts.sh` prints LIGGGHTS's figures.
+//!
+//! `cargo run --release --example silo_mini -- --threads N [--trace FILE.csv]`
+
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+use silo::silo_dem::{self, Observer, Phase, Simulation};
+use silo::silo_model::{Scenario, beverloo};
+
+#[derive(Parser)]
+struct Args {
+    /// worker threads (results do not depend on it)
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// the particle file (default: the shared silo-mini start)
+    #[arg(long)]
+    particles: Option<std::path::PathBuf>,
+    /// settling time [s]
+    #[arg(long, default_value_t = 0.5)]
+    settle_time: f64,
+    /// discharge time [s]
+    #[arg(long, default_value_t = 0.6)]
+    discharge_time: f64,
+    /// write the measured time series here (CSV)
+    #[arg(long)]
+    trace: Option<std::path::PathBuf>,
+}
+
+/// Counts the grains in the simulation at each discharge sample, and keeps the samples.
+#[derive(Default)]
+struct Counter {
+    alive: Vec<usize>,
+    samples: Vec<silo_dem::DemSample>,
+}
+
+impl Observer for Counter {
+    fn sample(&mut self, sim: &Simulation, s: &silo_dem::DemSample) -> Result<(), silo_dem::DemError> {
+        if s.phase == Phase::Discharging {
+            self.alive.push(sim.engine.alive_count());
+        }
+        self.samples.push(*s);
+        Ok(())
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let mut scenario = Scenario::silo_mini();
+    let particles = args.particles.unwrap_or_else(|| {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/bench/silo-mini/init_particles.csv")
+    });
+    scenario.dem.particle_file = Some(particles);
+    scenario.dem.settle_time = args.settle_time;
+    scenario.dem.discharge_time = args.discharge_time;
+    let mut sim = Simulation::new(scenario, args.threads).context("setting up silo-mini")?;
+    let mut obs = Counter::default();
+    let t_settle = Instant::now();
+    while sim.driver.phase == Phase::Settling {
+        sim.step_once(&mut obs)?;
+    }
+    let settle_wall = t_settle.elapsed().as_secs_f64();
+    let steps0 = sim.engine.state.step;
+    let t_dis = Instant::now();
+    while sim.driver.phase != Phase::Done {
+        sim.step_once(&mut obs)?;
+    }
+    let wall = t_dis.elapsed().as_secs_f64();
+    let steps = sim.engine.state.step - steps0;
+    let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
+    let q = sim
+        .flow_rate_between(0.1, 0.5)
+        .context("the discharge is shorter than SPEC's fit window [0.1, 0.5] s")?;
+    let rho_b = sim.settled_bulk_density().context("the shutter never opened")?;
+    let s = &sim.scenario;
+    let q_b = beverloo::flow_rate(
+        0.58,
+        rho_b,
+        s.gravity,
+        s.silo.orifice_diameter,
+        1.4,
+        s.grains.diameter,
+    );
+    if let Some(path) = &args.trace {
+        let mut w = csv::Writer::from_path(path)?;
+        w.write_record(silo_dem::DemSample::CSV_HEADER)?;
+        for smp in &obs.samples {
+            w.write_record(smp.csv_record())?;
+        }
+        w.flush()?;
+    }
+    let last = obs.samples.last().context("no samples")?;
+    println!("Q_kg_s = {q:.6}");
+    println!("Q_over_beverloo = {:.4}", q / q_b);
+    println!("rho_b_kg_m3 = {rho_b:.2}");
+    println!("particle_steps_per_s = {:.4e}", mean_alive * steps as f64 / wall);
+    println!("wall_s = {wall:.2}");
+    println!("settle_wall_s = {settle_wall:.2}");
+    println!("threads = {}", args.threads);
+    println!("grains_removed = {}", last.removed);
+    println!(
+        "energy_residual_over_gravity_work = {:.3e}",
+        last.budget.residual() / last.budget.gravity
+    );
+    println!("list_rebuilds = {}", sim.engine.state.rebuilds);
+    Ok(())
+}

@@ -1,0 +1,107 @@
+//! Checkpoints: the whole state of a run (scenario, engine state with the Verlet list and every
+//! contact history, the driver) in one binary file, so that a resumed run continues bitwise
+//! identically to an uninterrupted one. The file starts with a magic line and a format version;
+//! the body is bincode (serde), chosen over a hand-written format because it round-trips every
+//! f64 exactly and follows the state's types as they change.
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use silo_model::Scenario;
+
+use crate::engine::State;
+use crate::error::DemError;
+use crate::sim::{Driver, Simulation};
+
+const MAGIC: &[u8; 16] = b"silo-dem ckpt v1";
+
+#[derive(Serialize, Deserialize)]
+struct Body {
+    scenario: String,
+    state: State,
+    driver: Driver,
+}
+
+fn config() -> bincode::config::Configuration {
+    bincode::config::standard()
+}
+
+impl Simulation {
+    /// Writes a checkpoint to `path` (through a temporary file renamed into place, so that an
+    /// interrupted write never destroys the previous checkpoint).
+    pub fn save_checkpoint(&self, path: impl AsRef<Path>) -> Result<(), DemError> {
+        let path = path.as_ref();
+        let io = |e: std::io::Error| DemError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let body = Body {
+            scenario: self.scenario.to_toml_string(),
+            state: self.engine.state.clone(),
+            driver: self.driver.clone(),
+        };
+        let bytes =
+            bincode::serde::encode_to_vec(&body, config()).map_err(|e| DemError::Checkpoint {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+        let tmp = path.with_extension("tmp");
+        {
+            let mut f = std::fs::File::create(&tmp).map_err(io)?;
+            f.write_all(MAGIC).map_err(io)?;
+            f.write_all(&bytes).map_err(io)?;
+            f.sync_all().map_err(io)?;
+        }
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Resumes a run from a checkpoint, with `threads` workers (0: every core; results do not
+    /// depend on it).
+    pub fn resume(path: impl AsRef<Path>, threads: usize) -> Result<Simulation, DemError> {
+        let path = path.as_ref();
+        let name = path.display().to_string();
+        let bad = |message: String| DemError::Checkpoint {
+            path: name.clone(),
+            message,
+        };
+        let mut f = std::fs::File::open(path).map_err(|e| DemError::Io {
+            path: name.clone(),
+            message: e.to_string(),
+        })?;
+        let mut bytes = Vec::new();
+        f.read_to_end(&mut bytes).map_err(|e| DemError::Io {
+            path: name.clone(),
+            message: e.to_string(),
+        })?;
+        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+            return Err(bad("not a silo-dem checkpoint (wrong magic line)".into()));
+        }
+        let (body, used): (Body, usize) =
+            bincode::serde::decode_from_slice(&bytes[MAGIC.len()..], config())
+                .map_err(|e| bad(format!("corrupt or truncated: {e}")))?;
+        if used != bytes.len() - MAGIC.len() {
+            return Err(bad("trailing bytes after the state".into()));
+        }
+        let scenario = Scenario::from_toml_str(&body.scenario)?;
+        let n = body.state.pos.len();
+        let consistent = [
+            body.state.vel.len(),
+            body.state.omega.len(),
+            body.state.force.len(),
+            body.state.torque.len(),
+            body.state.radius.len(),
+            body.state.mass.len(),
+            body.state.id.len(),
+            body.state.alive.len(),
+        ]
+        .iter()
+        .all(|&l| l == n)
+            && body.state.wall_shear.len() == 3 * n
+            && body.state.list.start.len() == n + 1;
+        if !consistent {
+            return Err(bad("array lengths disagree".into()));
+        }
+        Simulation::assemble(scenario, body.state, Some(body.driver), threads)
+    }
+}

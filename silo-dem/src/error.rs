@@ -1,0 +1,74 @@
+//! Errors of the DEM crate.
+
+use thiserror::Error;
+
+use crate::contact::ContactError;
+use crate::particles::ParticleFileError;
+
+/// Everything that can stop a DEM run from starting or going on.
+#[derive(Debug, Error)]
+pub enum DemError {
+    /// The scenario is invalid (names the field and the value).
+    #[error(transparent)]
+    Scenario(#[from] silo_model::ModelError),
+    /// A material parameter is out of range.
+    #[error("invalid grains: {0}")]
+    Contact(#[from] ContactError),
+    /// The time step cannot give a stable, accurate integration.
+    #[error(
+        "invalid `dem.time_step` = {step} s: must not exceed {limit:.4e} s ({reason}); choose a smaller step"
+    )]
+    TimeStep {
+        /// the step asked for [s]
+        step: f64,
+        /// the largest step allowed [s]
+        limit: f64,
+        /// where the limit comes from
+        reason: String,
+    },
+    /// The particle file cannot be read.
+    #[error(transparent)]
+    ParticleFile(#[from] ParticleFileError),
+    /// A grain of the initial state does not fit the silo.
+    #[error("grain {id} of the initial state: {message}")]
+    Grain {
+        /// its identifier
+        id: u64,
+        /// what is wrong
+        message: String,
+    },
+    /// The integration blew up (a non-finite position or velocity).
+    #[error("the simulation became unstable at t = {time} s (step {step}): {message}")]
+    Unstable {
+        /// simulated time [s]
+        time: f64,
+        /// step index
+        step: u64,
+        /// what was found
+        message: String,
+    },
+    /// A worker pool could not be made.
+    #[error("cannot start {threads} worker threads: {message}")]
+    Threads {
+        /// threads asked for
+        threads: usize,
+        /// why not
+        message: String,
+    },
+    /// A file could not be written or read.
+    #[error("{path}: {message}")]
+    Io {
+        /// the file
+        path: String,
+        /// what failed
+        message: String,
+    },
+    /// A checkpoint file is not one this version can resume.
+    #[error("checkpoint `{path}`: {message}")]
+    Checkpoint {
+        /// the file
+        path: String,
+        /// what is wrong
+        message: String,
+    },
+}

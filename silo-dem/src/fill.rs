@@ -1,0 +1,74 @@
+//! Seeded insertion: grains placed on a jittered hexagonal lattice inside the cylinder, above
+//! the closed bottom, at rest, to settle under gravity (the way silo-mini's
+//! `make_geometry.py` builds its start). Sizes come from the same seeded generator.
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// `n` grains of mean diameter `diameter` [m], uniform in `diameter (1 +- spread)`, on a
+/// lattice of spacing 1.1 times the largest diameter, jittered by up to 2% of the spacing, in a
+/// cylinder of radius `silo_radius` [m] above z = 0. Returns (centres, radii).
+pub fn lattice(
+    n: usize,
+    silo_radius: f64,
+    diameter: f64,
+    spread: f64,
+    seed: u64,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let d_max = diameter * (1.0 + spread);
+    let a = 1.1 * d_max;
+    let jitter = 0.02 * a;
+    let reach = silo_radius - 0.5 * d_max - jitter - 0.01 * d_max;
+    let row = a * 3f64.sqrt() / 2.0;
+    let half = (reach / a).ceil() as i64 + 1;
+    let mut pos = Vec::with_capacity(n);
+    let mut layer = 0usize;
+    while pos.len() < n {
+        let z = 0.5 * d_max + 0.01 * d_max + jitter + layer as f64 * a;
+        // alternate layers are shifted, as in a close packing
+        let shift = if layer % 2 == 1 { 0.5 * a } else { 0.0 };
+        'rows: for jy in -half..=half {
+            for jx in -half..=half {
+                let x = jx as f64 * a + if jy % 2 != 0 { 0.5 * a } else { 0.0 } + shift;
+                let y = jy as f64 * row + shift * 0.5;
+                if (x * x + y * y).sqrt() > reach {
+                    continue;
+                }
+                let mut j = || jitter * (2.0 * rng.random::<f64>() - 1.0);
+                let p = Vector3::new(x + j(), y + j(), z + j());
+                pos.push(p);
+                if pos.len() == n {
+                    break 'rows;
+                }
+            }
+        }
+        layer += 1;
+    }
+    let radius = (0..n)
+        .map(|_| 0.5 * diameter * (1.0 + spread * (2.0 * rng.random::<f64>() - 1.0)))
+        .collect();
+    (pos, radius)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lattice_fits_the_silo_without_overlaps_and_is_seeded() {
+        let (pos, radius) = lattice(900, 0.01, 0.002, 0.2, 7);
+        assert_eq!(pos.len(), 900);
+        for i in 0..pos.len() {
+            let rho = (pos[i].x.powi(2) + pos[i].y.powi(2)).sqrt();
+            assert!(rho + radius[i] < 0.01 && pos[i].z - radius[i] > 0.0);
+            assert!((radius[i] / 0.001 - 1.0).abs() <= 0.2 + 1e-12);
+            for j in 0..i {
+                assert!((pos[i] - pos[j]).norm() > radius[i] + radius[j]);
+            }
+        }
+        assert_eq!(lattice(900, 0.01, 0.002, 0.2, 7), (pos.clone(), radius));
+        assert_ne!(lattice(900, 0.01, 0.002, 0.2, 8).0, pos);
+    }
+}

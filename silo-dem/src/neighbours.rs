@@ -1,0 +1,390 @@
+//! Neighbour search: a cell list builds a half Verlet list (pairs i < j closer than
+//! r_i + r_j + skin) in compressed rows, with the contact history (the tangential displacement)
+//! stored beside each pair. The list is rebuilt when a grain has moved more than half the skin;
+//! the history of the pairs that persist is carried over by key.
+//!
+//! Everything here is deterministic: rows are built independently and concatenated in order, so
+//! the list does not depend on the number of threads.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Rows per work unit in every parallel loop. Fixed, so that sums reduced chunk by chunk do not
+/// depend on the number of threads.
+pub const CHUNK: usize = 128;
+
+/// The half Verlet list with its pair history.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct NeighbourList {
+    /// row starts: the partners of grain i are `partner[start[i]..start[i + 1]]`
+    pub start: Vec<u32>,
+    /// partner j > i of each pair, ascending within a row
+    pub partner: Vec<u32>,
+    /// tangential displacement of i relative to j stored for each pair [m]
+    pub shear: Vec<Vector3<f64>>,
+    /// transposed rows: the pairs in which grain j is the partner are
+    /// `in_pair[in_start[j]..in_start[j + 1]]`, ascending
+    pub in_start: Vec<u32>,
+    /// pair indices of the transposed rows
+    pub in_pair: Vec<u32>,
+    /// grain positions when the list was built [m]
+    pub ref_pos: Vec<Vector3<f64>>,
+    /// the skin the list was built with [m]
+    pub skin: f64,
+}
+
+impl NeighbourList {
+    /// Number of pairs in the list.
+    pub fn len(&self) -> usize {
+        self.partner.len()
+    }
+
+    /// Whether the list holds no pair.
+    pub fn is_empty(&self) -> bool {
+        self.partner.is_empty()
+    }
+
+    /// Builds the list for `pos`/`radius`, skipping grains with `active[i] == false`, and carries
+    /// over the history of `previous` (whose grain indices map to the new ones by `map`:
+    /// `map[old] = Some(new)`, or `None` for a grain that is gone).
+    pub fn build(
+        pos: &[Vector3<f64>],
+        radius: &[f64],
+        active: &[bool],
+        skin: f64,
+        previous: Option<(&NeighbourList, &[Option<u32>])>,
+        parallel: bool,
+    ) -> NeighbourList {
+        let n = pos.len();
+        let grid = Grid::new(pos, radius, active, skin);
+        let rows = |range: std::ops::Range<usize>| {
+            let mut counts = Vec::with_capacity(range.len());
+            let mut partners = Vec::with_capacity(range.len() * 8);
+            let mut row = Vec::with_capacity(32);
+            for i in range {
+                row.clear();
+                if active[i] {
+                    grid.candidates(i, pos, radius, active, skin, &mut row);
+                    row.sort_unstable();
+                }
+                counts.push(row.len() as u32);
+                partners.extend_from_slice(&row);
+            }
+            (counts, partners)
+        };
+        let chunks: Vec<(Vec<u32>, Vec<u32>)> = if parallel {
+            (0..n.div_ceil(CHUNK))
+                .into_par_iter()
+                .map(|c| rows(c * CHUNK..((c + 1) * CHUNK).min(n)))
+                .collect()
+        } else {
+            (0..n.div_ceil(CHUNK))
+                .map(|c| rows(c * CHUNK..((c + 1) * CHUNK).min(n)))
+                .collect()
+        };
+        let total: usize = chunks.iter().map(|c| c.1.len()).sum();
+        let mut start = Vec::with_capacity(n + 1);
+        let mut partner = Vec::with_capacity(total);
+        start.push(0u32);
+        for (counts, partners) in &chunks {
+            let mut s = *start.last().unwrap();
+            for &c in counts {
+                s += c;
+                start.push(s);
+            }
+            partner.extend_from_slice(partners);
+        }
+        let (in_start, in_pair) = transpose(n, &start, &partner);
+        let mut list = NeighbourList {
+            start,
+            partner,
+            shear: vec![Vector3::zeros(); total],
+            in_start,
+            in_pair,
+            ref_pos: pos.to_vec(),
+            skin,
+        };
+        if let Some((old, map)) = previous {
+            list.carry_history(old, map);
+        }
+        list
+    }
+
+    /// Copies the history of the pairs of `old` that are still in `self`.
+    fn carry_history(&mut self, old: &NeighbourList, map: &[Option<u32>]) {
+        // (key, shear of the lower index relative to the higher one), from the old list
+        let mut kept: Vec<(u64, Vector3<f64>)> = Vec::new();
+        let mut sorted = true;
+        let mut last = 0u64;
+        for i in 0..old.start.len().saturating_sub(1) {
+            let Some(a) = map[i] else { continue };
+            for k in old.start[i] as usize..old.start[i + 1] as usize {
+                let s = old.shear[k];
+                if s == Vector3::zeros() {
+                    continue;
+                }
+                let Some(b) = map[old.partner[k] as usize] else {
+                    continue;
+                };
+                let (key, s) = if a < b {
+                    (((a as u64) << 32) | b as u64, s)
+                } else {
+                    (((b as u64) << 32) | a as u64, -s)
+                };
+                sorted &= key > last || kept.is_empty();
+                last = key;
+                kept.push((key, s));
+            }
+        }
+        if !sorted {
+            kept.sort_unstable_by_key(|e| e.0);
+        }
+        let mut it = kept.into_iter().peekable();
+        for i in 0..self.start.len() - 1 {
+            for k in self.start[i] as usize..self.start[i + 1] as usize {
+                let key = ((i as u64) << 32) | self.partner[k] as u64;
+                while it.peek().is_some_and(|e| e.0 < key) {
+                    it.next();
+                }
+                if let Some(e) = it.peek()
+                    && e.0 == key
+                {
+                    self.shear[k] = e.1;
+                    it.next();
+                }
+            }
+        }
+    }
+
+    /// Largest squared displacement of an active grain since the list was built [m^2].
+    pub fn needs_rebuild(&self, max_disp2: f64) -> bool {
+        4.0 * max_disp2 > self.skin * self.skin
+    }
+}
+
+/// Transposes the rows: for each grain, the ascending list of pairs where it is the partner.
+fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    let mut in_start = vec![0u32; n + 1];
+    for &j in partner {
+        in_start[j as usize + 1] += 1;
+    }
+    for j in 0..n {
+        in_start[j + 1] += in_start[j];
+    }
+    let mut fill = in_start.clone();
+    let mut in_pair = vec![0u32; partner.len()];
+    for i in 0..n {
+        for k in start[i]..start[i + 1] {
+            let j = partner[k as usize] as usize;
+            in_pair[fill[j] as usize] = k;
+            fill[j] += 1;
+        }
+    }
+    (in_start, in_pair)
+}
+
+/// A uniform grid of cells no smaller than the largest interaction range.
+struct Grid {
+    origin: Vector3<f64>,
+    inv_cell: f64,
+    dims: [usize; 3],
+    /// grains of cell c: `order[cell_start[c]..cell_start[c + 1]]`
+    cell_start: Vec<u32>,
+    order: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl Grid {
+    fn new(pos: &[Vector3<f64>], radius: &[f64], active: &[bool], skin: f64) -> Grid {
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+        let mut r_max: f64 = 0.0;
+        let mut count = 0usize;
+        for i in 0..pos.len() {
+            if active[i] {
+                lo = lo.inf(&pos[i]);
+                hi = hi.sup(&pos[i]);
+                r_max = r_max.max(radius[i]);
+                count += 1;
+            }
+        }
+        if count == 0 {
+            lo = Vector3::zeros();
+            hi = Vector3::zeros();
+        }
+        let mut cell = 2.0 * r_max + skin;
+        // keep the grid at most a few cells per grain (a stray grain far away must not make it
+        // huge): grow the cells until it fits
+        let limit = (4 * count).max(64) as f64;
+        let extent = hi - lo;
+        loop {
+            let cells = (extent / cell).map(|e| e.floor() + 1.0);
+            if cells.x * cells.y * cells.z <= limit {
+                break;
+            }
+            cell *= 1.25;
+        }
+        let dims = [0, 1, 2].map(|a| (extent[a] / cell).floor() as usize + 1);
+        let inv_cell = 1.0 / cell;
+        let n_cells = dims[0] * dims[1] * dims[2];
+        let mut cell_of = vec![u32::MAX; pos.len()];
+        let mut cell_start = vec![0u32; n_cells + 1];
+        for i in 0..pos.len() {
+            if active[i] {
+                let c = Self::index(&dims, &Self::coords(&lo, inv_cell, &dims, &pos[i]));
+                cell_of[i] = c as u32;
+                cell_start[c + 1] += 1;
+            }
+        }
+        for c in 0..n_cells {
+            cell_start[c + 1] += cell_start[c];
+        }
+        let mut fill = cell_start.clone();
+        let mut order = vec![0u32; count];
+        for i in 0..pos.len() {
+            if active[i] {
+                let c = cell_of[i] as usize;
+                order[fill[c] as usize] = i as u32;
+                fill[c] += 1;
+            }
+        }
+        Grid {
+            origin: lo,
+            inv_cell,
+            dims,
+            cell_start,
+            order,
+            cell_of,
+        }
+    }
+
+    fn coords(
+        origin: &Vector3<f64>,
+        inv_cell: f64,
+        dims: &[usize; 3],
+        x: &Vector3<f64>,
+    ) -> [usize; 3] {
+        [0, 1, 2].map(|a| (((x[a] - origin[a]) * inv_cell) as usize).min(dims[a] - 1))
+    }
+
+    fn index(dims: &[usize; 3], c: &[usize; 3]) -> usize {
+        (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+    }
+
+    /// Appends the active grains j > i within r_i + r_j + skin of grain i.
+    fn candidates(
+        &self,
+        i: usize,
+        pos: &[Vector3<f64>],
+        radius: &[f64],
+        active: &[bool],
+        skin: f64,
+        out: &mut Vec<u32>,
+    ) {
+        debug_assert!(self.cell_of[i] != u32::MAX);
+        let c = Self::coords(&self.origin, self.inv_cell, &self.dims, &pos[i]);
+        let range = |a: usize| c[a].saturating_sub(1)..=(c[a] + 1).min(self.dims[a] - 1);
+        let (xi, ri) = (pos[i], radius[i]);
+        for cz in range(2) {
+            for cy in range(1) {
+                for cx in range(0) {
+                    let cell = Self::index(&self.dims, &[cx, cy, cz]);
+                    let members =
+                        &self.order[self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
+                    for &j in members {
+                        let ju = j as usize;
+                        if ju <= i || !active[ju] {
+                            continue;
+                        }
+                        let reach = ri + radius[ju] + skin;
+                        if (pos[ju] - xi).norm_squared() < reach * reach {
+                            out.push(j);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn cloud(n: usize, seed: u64) -> (Vec<Vector3<f64>>, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let pos = (0..n)
+            .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()) * 0.02)
+            .collect();
+        let radius = (0..n).map(|_| 0.0008 + 0.0004 * rng.random::<f64>()).collect();
+        (pos, radius)
+    }
+
+    #[test]
+    fn list_holds_exactly_the_pairs_within_reach() {
+        let (pos, radius) = cloud(700, 1);
+        let active = vec![true; pos.len()];
+        let skin = 3e-4;
+        let list = NeighbourList::build(&pos, &radius, &active, skin, None, false);
+        let mut brute = 0;
+        for i in 0..pos.len() {
+            for j in i + 1..pos.len() {
+                let reach = radius[i] + radius[j] + skin;
+                let near = (pos[i] - pos[j]).norm_squared() < reach * reach;
+                brute += near as usize;
+                let row = &list.partner[list.start[i] as usize..list.start[i + 1] as usize];
+                assert_eq!(near, row.binary_search(&(j as u32)).is_ok(), "{i} {j}");
+            }
+        }
+        assert_eq!(brute, list.len());
+        // the transpose lists each pair once, under its partner
+        for j in 0..pos.len() {
+            for &k in &list.in_pair[list.in_start[j] as usize..list.in_start[j + 1] as usize] {
+                assert_eq!(list.partner[k as usize] as usize, j);
+            }
+        }
+        let parallel = NeighbourList::build(&pos, &radius, &active, skin, None, true);
+        assert_eq!(parallel.partner, list.partner);
+    }
+
+    #[test]
+    fn history_follows_the_pairs_through_a_renumbering() {
+        let (pos, radius) = cloud(300, 2);
+        let active = vec![true; pos.len()];
+        let mut list = NeighbourList::build(&pos, &radius, &active, 5e-4, None, false);
+        for k in 0..list.len() {
+            list.shear[k] = Vector3::new(k as f64, 1.0, 0.0);
+        }
+        // reverse the numbering and drop grain 0
+        let n = pos.len();
+        let map: Vec<Option<u32>> = (0..n)
+            .map(|i| (i != 0).then(|| (n - 1 - i) as u32))
+            .collect();
+        let mut new_pos = vec![Vector3::zeros(); n - 1];
+        let mut new_r = vec![0.0; n - 1];
+        for i in 1..n {
+            new_pos[n - 1 - i] = pos[i];
+            new_r[n - 1 - i] = radius[i];
+        }
+        let new = NeighbourList::build(
+            &new_pos,
+            &new_r,
+            &vec![true; n - 1],
+            5e-4,
+            Some((&list, &map)),
+            false,
+        );
+        for i in 1..n {
+            for k in list.start[i] as usize..list.start[i + 1] as usize {
+                let j = list.partner[k] as usize;
+                let (a, b) = (n - 1 - i, n - 1 - j); // a > b: the pair is stored as (b, a)
+                let row = &new.partner[new.start[b] as usize..new.start[b + 1] as usize];
+                let kk = new.start[b] as usize + row.binary_search(&(a as u32)).unwrap();
+                assert_eq!(new.shear[kk], -list.shear[k]);
+            }
+        }
+    }
+}

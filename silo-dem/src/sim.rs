@@ -1,0 +1,781 @@
+//! A discharge run: the silo of a [`Scenario`] filled (from a particle file or by seeded
+//! insertion), settled with the shutter closed, then discharged through the orifice, measured
+//! every sample interval. A run can be stopped and resumed from a checkpoint (see
+//! [`crate::checkpoint`]).
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use silo_model::{ContactModel, Scenario};
+
+use crate::contact::{HertzMindlin, LinearSpringDashpot, Material};
+use crate::engine::{Accounts, Engine, Law, Setup, State};
+use crate::error::DemError;
+use crate::particles::read_particle_file;
+use crate::timescale::rayleigh_time;
+use crate::walls::Wall;
+
+/// Index of the cylinder in the wall list.
+pub const WALL_CYLINDER: usize = 0;
+/// Index of the bottom plate (with the orifice).
+pub const WALL_BOTTOM: usize = 1;
+/// Index of the shutter that closes the orifice while filling.
+pub const WALL_SHUTTER: usize = 2;
+
+/// Largest time step as a fraction of the Rayleigh time (the usual bound for Hertz contacts:
+/// LIGGGHTS warns above 20%).
+pub const RAYLEIGH_FRACTION: f64 = 0.2;
+
+/// Which part of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Phase {
+    /// shutter closed, grains settling
+    Settling,
+    /// shutter open
+    Discharging,
+    /// discharge time reached, or the silo is empty
+    Done,
+}
+
+impl Phase {
+    /// A short name for traces.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Phase::Settling => "settle",
+            Phase::Discharging => "discharge",
+            Phase::Done => "done",
+        }
+    }
+}
+
+/// What the driver keeps besides the engine state (part of a checkpoint).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Driver {
+    /// current phase
+    pub phase: Phase,
+    /// step at which the current phase began [-]
+    pub phase_start: u64,
+    /// grains at the start [-]
+    pub total: usize,
+    /// kinetic + elastic energy and running totals at the start of the phase
+    pub reference: Reference,
+    /// (time since discharge began [s], removed mass [kg]) at each sample of the discharge
+    pub history: Vec<(f64, f64)>,
+    /// the previous sample's cumulative budget, for the powers
+    pub previous: Option<Budget>,
+    /// mass-weighted mean height of the settled packing, 2 <z> (SPEC's H_fill) [m]
+    pub settled_height: Option<f64>,
+}
+
+/// Energies at the start of a phase.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Reference {
+    /// kinetic energy (translation + rotation) [J]
+    pub kinetic: f64,
+    /// elastic energy, normal [J]
+    pub elastic_normal: f64,
+    /// elastic energy, tangential [J]
+    pub elastic_tangential: f64,
+    /// running totals
+    pub accounts: Accounts,
+}
+
+/// The cumulative energy budget of the grains in the simulation since the phase began [J]:
+/// `gravity = kinetic + elastic + out + dissipated_normal + dissipated_tangential + residual`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    /// time since the discharge began [s]
+    pub t: f64,
+    /// work of gravity W_g [J]
+    pub gravity: f64,
+    /// change of kinetic energy (translation + rotation) Delta K [J]
+    pub kinetic: f64,
+    /// change of the elastic energy held in contacts Delta E [J]
+    pub elastic: f64,
+    /// kinetic energy carried out by the removed grains [J]
+    pub out: f64,
+    /// dissipated by normal damping [J]
+    pub dissipated_normal: f64,
+    /// dissipated by friction (tangential work less the change of the tangential springs) [J]
+    pub dissipated_tangential: f64,
+}
+
+impl Budget {
+    /// gravity work less everything it went into [J]
+    pub fn residual(&self) -> f64 {
+        self.gravity
+            - self.kinetic
+            - self.elastic
+            - self.out
+            - self.dissipated_normal
+            - self.dissipated_tangential
+    }
+}
+
+/// One measurement of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DemSample {
+    /// time since the discharge began (negative while settling) [s]
+    pub t: f64,
+    /// phase
+    pub phase: Phase,
+    /// grains in the silo (centre at or above the bottom) [-]
+    pub in_silo: usize,
+    /// grains below the bottom, still falling [-]
+    pub falling: usize,
+    /// grains removed below the outlet [-]
+    pub removed: u64,
+    /// grains re-inserted at the top [-]
+    pub reinserted: u64,
+    /// mass in the silo M [kg]
+    pub mass_silo: f64,
+    /// mass removed since the discharge began [kg]
+    pub mass_out: f64,
+    /// flow rate: removed mass over the last flow window [kg/s]
+    pub flow_rate: f64,
+    /// column height 2 <z> of the grains in the silo (exact for a uniform column) [m]
+    pub height: f64,
+    /// vertical velocity of the centre of mass of the grains in the silo [m/s]
+    pub v_cm: f64,
+    /// kinetic energy of the centre-of-mass motion of the grains in the silo [J]
+    pub kinetic_cm: f64,
+    /// translational kinetic energy of the fluctuations about v_cm [J]
+    pub kinetic_fluct: f64,
+    /// rotational kinetic energy of the grains in the silo [J]
+    pub kinetic_rot: f64,
+    /// mean pressure Tr(sigma)/3 over the column volume pi R_s^2 h, contact and kinetic parts
+    /// [Pa]
+    pub pressure: f64,
+    /// inertial number I = (|v_cm| / R_s) d / sqrt(P / rho), the paper's definition [-]
+    pub inertial_number: f64,
+    /// cumulative energy budget of the phase
+    pub budget: Budget,
+    /// gravity power on the column, g sum m (-v_z) over the grains in the silo [W]
+    pub power_gravity_column: f64,
+    /// powers over the last sample interval [W]: gravity, dK/dt, out, dE/dt, dissipation
+    pub powers: [f64; 5],
+    /// kinetic energy carried down through the orifice plane since the discharge began [J]
+    pub orifice_kinetic: f64,
+    /// contacts (pairs and walls) [-]
+    pub contacts: u64,
+}
+
+impl DemSample {
+    /// The CSV header, units in brackets.
+    pub const CSV_HEADER: [&'static str; 30] = [
+        "t [s]",
+        "phase",
+        "in_silo [-]",
+        "falling [-]",
+        "removed [-]",
+        "reinserted [-]",
+        "mass_silo [kg]",
+        "mass_out [kg]",
+        "Q [kg/s]",
+        "height [m]",
+        "v_cm [m/s]",
+        "K_cm [J]",
+        "K_fluct [J]",
+        "K_rot [J]",
+        "P [Pa]",
+        "I [-]",
+        "W_g [J]",
+        "dK [J]",
+        "dE [J]",
+        "E_out [J]",
+        "W_D_normal [J]",
+        "W_D_friction [J]",
+        "residual [J]",
+        "P_g_column [W]",
+        "P_g [W]",
+        "dK_dt [W]",
+        "P_out [W]",
+        "dE_dt [W]",
+        "P_D [W]",
+        "contacts [-]",
+    ];
+
+    /// The values in the order of [`Self::CSV_HEADER`].
+    pub fn csv_record(&self) -> Vec<String> {
+        let b = &self.budget;
+        let mut v = vec![
+            format!("{}", self.t),
+            self.phase.name().to_string(),
+            self.in_silo.to_string(),
+            self.falling.to_string(),
+            self.removed.to_string(),
+            self.reinserted.to_string(),
+        ];
+        for x in [
+            self.mass_silo,
+            self.mass_out,
+            self.flow_rate,
+            self.height,
+            self.v_cm,
+            self.kinetic_cm,
+            self.kinetic_fluct,
+            self.kinetic_rot,
+            self.pressure,
+            self.inertial_number,
+            b.gravity,
+            b.kinetic,
+            b.elastic,
+            b.out,
+            b.dissipated_normal,
+            b.dissipated_tangential,
+            b.residual(),
+            self.power_gravity_column,
+        ]
+        .into_iter()
+        .chain(self.powers)
+        {
+            v.push(format!("{x:.9e}"));
+        }
+        v.push(self.contacts.to_string());
+        v
+    }
+}
+
+/// Callbacks of a run; every method has a do-nothing default.
+pub trait Observer {
+    /// Called at each sample, after the sample is recorded.
+    fn sample(&mut self, _sim: &Simulation, _s: &DemSample) -> Result<(), DemError> {
+        Ok(())
+    }
+    /// Called every few hundred steps, for progress reports.
+    fn progress(&mut self, _sim: &Simulation) {}
+}
+
+/// Observers that do nothing.
+impl Observer for () {}
+
+/// A discharge run.
+pub struct Simulation {
+    /// the scenario
+    pub scenario: Scenario,
+    /// the engine
+    pub engine: Engine,
+    /// the driver's state
+    pub driver: Driver,
+    steps: Steps,
+}
+
+/// Phase lengths and intervals in steps.
+#[derive(Debug, Clone, Copy)]
+struct Steps {
+    settle: u64,
+    settle_max: u64,
+    discharge: u64,
+    sample: u64,
+}
+
+fn steps_of(time: f64, dt: f64) -> u64 {
+    (time / dt).round() as u64
+}
+
+impl Simulation {
+    /// Builds the run: checks the scenario and the time step, places the grains, closes the
+    /// shutter and computes the first forces. `threads` = 0 uses every core.
+    pub fn new(scenario: Scenario, threads: usize) -> Result<Simulation, DemError> {
+        scenario.validate()?;
+        let (pos, radius, id) = initial_grains(&scenario)?;
+        let state = Engine::initial_state(pos, radius, id, scenario.grains.density, 3);
+        let total = state.pos.len();
+        let mut sim = Self::assemble(scenario, state, None, threads)?;
+        sim.engine.prime();
+        let (k, _) = sim.engine.kinetic_energy();
+        sim.driver.reference = sim.reference_now(k);
+        sim.driver.total = total;
+        Ok(sim)
+    }
+
+    /// Puts a scenario and a state together (used by [`Self::new`] and by resume).
+    pub(crate) fn assemble(
+        scenario: Scenario,
+        state: State,
+        driver: Option<Driver>,
+        threads: usize,
+    ) -> Result<Simulation, DemError> {
+        let setup = setup_of(&scenario, &state, threads)?;
+        let dt = setup.dt;
+        let engine = Engine::new(setup, state).map_err(|e| DemError::Threads {
+            threads,
+            message: e.to_string(),
+        })?;
+        let d = &scenario.dem;
+        let steps = Steps {
+            settle: steps_of(d.settle_time, dt),
+            settle_max: steps_of(d.settle_max_time, dt),
+            discharge: steps_of(d.discharge_time, dt),
+            sample: steps_of(d.sample_interval, dt).max(1),
+        };
+        let driver = driver.unwrap_or(Driver {
+            phase: Phase::Settling,
+            phase_start: 0,
+            total: engine.state.pos.len(),
+            reference: Reference::default(),
+            history: Vec::new(),
+            previous: None,
+            settled_height: None,
+        });
+        Ok(Simulation {
+            scenario,
+            engine,
+            driver,
+            steps,
+        })
+    }
+
+    fn reference_now(&self, kinetic_trans: f64) -> Reference {
+        let (_, rot) = self.engine.kinetic_energy();
+        let c = &self.engine.state.contact;
+        Reference {
+            kinetic: kinetic_trans + rot,
+            elastic_normal: c.elastic_normal,
+            elastic_tangential: c.elastic_tangential,
+            accounts: self.engine.state.accounts,
+        }
+    }
+
+    /// Simulated time since the discharge began (negative while settling) [s].
+    pub fn time(&self) -> f64 {
+        let st = &self.engine.state;
+        match self.driver.phase {
+            Phase::Settling => {
+                (st.step as f64 - (self.driver.phase_start + self.steps.settle) as f64)
+                    * self.engine.setup.dt
+            }
+            _ => (st.step - self.driver.phase_start) as f64 * self.engine.setup.dt,
+        }
+    }
+
+    /// Runs from where the run stands (a fresh one, or one resumed from a checkpoint) to the end
+    /// of the discharge; `stop_after` ends early after that many steps (for checkpoint tests).
+    pub fn run(
+        &mut self,
+        observer: &mut dyn Observer,
+        stop_after: Option<u64>,
+    ) -> Result<(), DemError> {
+        let mut taken = 0u64;
+        while self.driver.phase != Phase::Done {
+            if stop_after.is_some_and(|s| taken >= s) {
+                return Ok(());
+            }
+            self.step_once(observer)?;
+            taken += 1;
+        }
+        Ok(())
+    }
+
+    /// One step with the phase logic and the measurements.
+    pub fn step_once(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        let removed = self.engine.step();
+        if self.scenario.dem.reinsert && !removed.is_empty() {
+            self.reinsert(&removed);
+        }
+        let st = &self.engine.state;
+        let since = st.step - self.driver.phase_start;
+        if st.step % 256 == 0 {
+            observer.progress(self);
+        }
+        if since % self.steps.sample == 0 {
+            if !self.engine.is_finite() {
+                return Err(DemError::Unstable {
+                    time: self.engine.state.time,
+                    step: self.engine.state.step,
+                    message: "a grain's position or velocity is not finite".into(),
+                });
+            }
+            let s = self.sample();
+            if self.driver.phase == Phase::Discharging {
+                self.driver.history.push((s.t, s.mass_out));
+            }
+            self.driver.previous = Some(s.budget);
+            observer.sample(self, &s)?;
+            match self.driver.phase {
+                Phase::Settling => {
+                    let threshold = self.scenario.dem.settle_kinetic_energy;
+                    let n = self.engine.alive_count().max(1) as f64;
+                    let (kt, kr) = self.engine.kinetic_energy();
+                    let calm = threshold == 0.0 || (kt + kr) / n < threshold;
+                    if (since >= self.steps.settle && calm) || since >= self.steps.settle_max {
+                        self.open_shutter();
+                    }
+                }
+                Phase::Discharging => {
+                    if since >= self.steps.discharge || self.engine.alive_count() == 0 {
+                        self.driver.phase = Phase::Done;
+                    }
+                }
+                Phase::Done => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Opens the shutter: the discharge begins now.
+    pub fn open_shutter(&mut self) {
+        self.driver.settled_height = Some(self.column_height());
+        self.engine.set_wall(WALL_SHUTTER, false);
+        self.driver.phase = Phase::Discharging;
+        self.driver.phase_start = self.engine.state.step;
+        let (k, _) = self.engine.kinetic_energy();
+        self.driver.reference = self.reference_now(k);
+        self.driver.history.clear();
+        self.driver.history.push((0.0, 0.0));
+        self.driver.previous = None;
+    }
+
+    /// 2 <z> over the grains in the silo [m].
+    pub fn column_height(&self) -> f64 {
+        let st = &self.engine.state;
+        let bottom = self.engine.setup.bottom_z;
+        let (mut mz, mut m) = (0.0, 0.0);
+        for i in 0..st.pos.len() {
+            if st.alive[i] && st.pos[i].z >= bottom {
+                mz += st.mass[i] * (st.pos[i].z - bottom);
+                m += st.mass[i];
+            }
+        }
+        if m > 0.0 { 2.0 * mz / m } else { 0.0 }
+    }
+
+    /// Re-inserts removed grains at rest above the column, at seeded random places that do not
+    /// overlap any grain.
+    fn reinsert(&mut self, removed: &[usize]) {
+        let r_s = self.scenario.silo.radius;
+        let st = &self.engine.state;
+        let top = (0..st.pos.len())
+            .filter(|&i| st.alive[i])
+            .map(|i| st.pos[i].z + st.radius[i])
+            .fold(0.0f64, f64::max);
+        for &i in removed {
+            let count = self.engine.state.accounts.reinserted;
+            let mut rng = ChaCha8Rng::seed_from_u64(self.scenario.dem.seed);
+            rng.set_stream(count + 1);
+            let r = self.engine.state.radius[i];
+            let reach = r_s - r * 1.01;
+            let mut placed = None;
+            for attempt in 0..200 {
+                let z = top + r * (1.5 + 2.0 * (attempt / 50) as f64);
+                let (x, y) = loop {
+                    let x = reach * (2.0 * rng.random::<f64>() - 1.0);
+                    let y = reach * (2.0 * rng.random::<f64>() - 1.0);
+                    if x * x + y * y <= reach * reach {
+                        break (x, y);
+                    }
+                };
+                let p = Vector3::new(x, y, z);
+                let st = &self.engine.state;
+                let free = (0..st.pos.len()).all(|j| {
+                    !st.alive[j]
+                        || st.pos[j].z < z - 3.0 * r
+                        || (st.pos[j] - p).norm() > st.radius[j] + r
+                });
+                if free {
+                    placed = Some(p);
+                    break;
+                }
+            }
+            if let Some(p) = placed {
+                self.engine.revive(i, p);
+            }
+        }
+    }
+
+    /// The measurement now.
+    pub fn sample(&self) -> DemSample {
+        let st = &self.engine.state;
+        let bottom = self.engine.setup.bottom_z;
+        let g = self.scenario.gravity;
+        let (mut n_silo, mut n_fall) = (0usize, 0usize);
+        let (mut m, mut mz, mut p) = (0.0, 0.0, Vector3::zeros());
+        let (mut k_trans, mut k_rot) = (0.0, 0.0);
+        for i in 0..st.pos.len() {
+            if !st.alive[i] {
+                continue;
+            }
+            if st.pos[i].z < bottom {
+                n_fall += 1;
+                continue;
+            }
+            n_silo += 1;
+            let mi = st.mass[i];
+            m += mi;
+            mz += mi * (st.pos[i].z - bottom);
+            p += st.vel[i] * mi;
+            k_trans += 0.5 * mi * st.vel[i].norm_squared();
+            k_rot += 0.2 * mi * st.radius[i] * st.radius[i] * st.omega[i].norm_squared();
+        }
+        let v_cm = if m > 0.0 { p / m } else { Vector3::zeros() };
+        let k_cm = 0.5 * m * v_cm.norm_squared();
+        let height = if m > 0.0 { 2.0 * mz / m } else { 0.0 };
+        let volume = self.scenario.silo.section_area() * height;
+        // Tr(sigma) V = sum f_n l + sum m |v - v_cm|^2
+        let kinetic_trace = 2.0 * (k_trans - k_cm);
+        let pressure = if volume > 0.0 {
+            (st.contact.virial_silo + kinetic_trace) / (3.0 * volume)
+        } else {
+            0.0
+        };
+        let inertial_number = if pressure > 0.0 {
+            silo_model::rheology::inertial_number(
+                v_cm.z.abs(),
+                self.scenario.silo.radius,
+                self.scenario.grains.diameter,
+                pressure,
+                self.scenario.grains.density,
+            )
+        } else {
+            0.0
+        };
+
+        let (kt_all, kr_all) = self.engine.kinetic_energy();
+        let r = &self.driver.reference;
+        let a = &st.accounts;
+        let c = &st.contact;
+        let t = self.time();
+        let budget = Budget {
+            t,
+            gravity: a.gravity_work - r.accounts.gravity_work,
+            kinetic: kt_all + kr_all - r.kinetic,
+            elastic: c.elastic_normal + c.elastic_tangential
+                - r.elastic_normal
+                - r.elastic_tangential,
+            out: a.removed_kinetic - r.accounts.removed_kinetic,
+            dissipated_normal: a.normal_damping - r.accounts.normal_damping,
+            dissipated_tangential: a.tangential_work
+                - r.accounts.tangential_work
+                - (c.elastic_tangential - r.elastic_tangential),
+        };
+        let powers = match &self.driver.previous {
+            Some(prev) if t > prev.t => {
+                let dt = t - prev.t;
+                [
+                    (budget.gravity - prev.gravity) / dt,
+                    (budget.kinetic - prev.kinetic) / dt,
+                    (budget.out - prev.out) / dt,
+                    (budget.elastic - prev.elastic) / dt,
+                    (budget.dissipated_normal + budget.dissipated_tangential
+                        - prev.dissipated_normal
+                        - prev.dissipated_tangential)
+                        / dt,
+                ]
+            }
+            _ => [0.0; 5],
+        };
+        let mass_out = a.removed_mass - r.accounts.removed_mass;
+        let flow_rate = self.flow_rate(t, mass_out);
+        DemSample {
+            t,
+            phase: self.driver.phase,
+            in_silo: n_silo,
+            falling: n_fall,
+            removed: a.removed,
+            reinserted: a.reinserted,
+            mass_silo: m,
+            mass_out: if self.driver.phase == Phase::Settling {
+                0.0
+            } else {
+                mass_out
+            },
+            flow_rate,
+            height,
+            v_cm: v_cm.z,
+            kinetic_cm: k_cm,
+            kinetic_fluct: k_trans - k_cm,
+            kinetic_rot: k_rot,
+            pressure,
+            inertial_number,
+            budget,
+            power_gravity_column: -g * p.z,
+            powers,
+            orifice_kinetic: a.orifice_kinetic - r.accounts.orifice_kinetic,
+            contacts: c.contacts,
+        }
+    }
+
+    /// Removed mass over the last flow window, from the sample history [kg/s].
+    fn flow_rate(&self, t: f64, mass_out: f64) -> f64 {
+        if self.driver.phase == Phase::Settling {
+            return 0.0;
+        }
+        let window = self.scenario.dem.flow_window;
+        let h = &self.driver.history;
+        // the latest recorded sample at or before t - window, else the start
+        let from = h
+            .iter()
+            .rev()
+            .find(|(ts, _)| *ts <= t - window + 1e-12)
+            .or(h.first());
+        match from {
+            Some(&(t0, m0)) if t > t0 => (mass_out - m0) / (t - t0),
+            _ => 0.0,
+        }
+    }
+
+    /// Least-squares slope of the removed mass over the samples with `t0 <= t <= t1` [kg/s]
+    /// (SPEC's Q over [0.1, 0.5] s).
+    pub fn flow_rate_between(&self, t0: f64, t1: f64) -> Option<f64> {
+        let pts: Vec<(f64, f64)> = self
+            .driver
+            .history
+            .iter()
+            .copied()
+            .filter(|(t, _)| *t >= t0 - 1e-9 && *t <= t1 + 1e-9)
+            .collect();
+        if pts.len() < 3 {
+            return None;
+        }
+        let n = pts.len() as f64;
+        let mt = pts.iter().map(|p| p.0).sum::<f64>() / n;
+        let mm = pts.iter().map(|p| p.1).sum::<f64>() / n;
+        let sxy: f64 = pts.iter().map(|p| (p.0 - mt) * (p.1 - mm)).sum();
+        let sxx: f64 = pts.iter().map(|p| (p.0 - mt).powi(2)).sum();
+        Some(sxy / sxx)
+    }
+
+    /// Bulk density of the settled packing N m / (pi R_s^2 2 <z>) [kg/m^3], once the shutter
+    /// has opened.
+    pub fn settled_bulk_density(&self) -> Option<f64> {
+        let h = self.driver.settled_height?;
+        let total_mass = self.driver.total as f64 * self.scenario.grains.grain_mass();
+        Some(total_mass / (self.scenario.silo.section_area() * h))
+    }
+
+    /// Number of grains at the start.
+    pub fn total_grains(&self) -> usize {
+        self.driver.total
+    }
+}
+
+/// The engine parameters of a scenario; checks the time step.
+fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup, DemError> {
+    let g = &scenario.grains;
+    let d = &scenario.dem;
+    let material = Material {
+        youngs_modulus: g.youngs_modulus,
+        poisson_ratio: g.poisson_ratio,
+        restitution: g.restitution,
+        friction: g.friction,
+    };
+    let r_min = state
+        .radius
+        .iter()
+        .copied()
+        .fold(0.5 * g.diameter, f64::min);
+    let (law, limit, reason) = match d.contact {
+        ContactModel::HertzMindlin => {
+            let t_r = rayleigh_time(r_min, g.density, g.youngs_modulus, g.poisson_ratio);
+            (
+                Law::Hertz(HertzMindlin::new(&material)?),
+                RAYLEIGH_FRACTION * t_r,
+                format!("0.2 of the Rayleigh time {t_r:.4e} s of the smallest grain"),
+            )
+        }
+        ContactModel::Linear {
+            normal_stiffness,
+            tangential_stiffness,
+        } => {
+            let m_min = g.density * 4.0 / 3.0 * std::f64::consts::PI * r_min.powi(3);
+            let t_c = std::f64::consts::PI * (0.5 * m_min / normal_stiffness).sqrt();
+            (
+                Law::Linear(LinearSpringDashpot::new(
+                    normal_stiffness,
+                    tangential_stiffness,
+                    &material,
+                )?),
+                0.1 * t_c,
+                format!(
+                    "0.1 of the contact duration pi sqrt(m*/k_n) = {t_c:.4e} s of the smallest pair"
+                ),
+            )
+        }
+    };
+    if d.time_step > limit {
+        return Err(DemError::TimeStep {
+            step: d.time_step,
+            limit,
+            reason,
+        });
+    }
+    let threads = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        threads
+    };
+    let r_s = scenario.silo.radius;
+    let r_max = state.radius.iter().copied().fold(0.0, f64::max);
+    Ok(Setup {
+        dt: d.time_step,
+        gravity: Vector3::new(0.0, 0.0, -scenario.gravity),
+        law,
+        walls: vec![
+            Wall::Cylinder { radius: r_s },
+            Wall::OrificePlate {
+                z: 0.0,
+                orifice_radius: 0.5 * scenario.silo.orifice_diameter,
+                outer_radius: r_s + 2.0 * r_max,
+            },
+            // the shutter, as LIGGGHTS' fill plug: a plane over the whole bottom
+            Wall::Plane {
+                point: Vector3::zeros(),
+                normal: Vector3::z(),
+            },
+        ],
+        skin: d.skin,
+        bottom_z: 0.0,
+        removal_z: -d.removal_depth,
+        threads,
+    })
+}
+
+/// Grains of the start: from the particle file, or inserted on a seeded lattice.
+fn initial_grains(scenario: &Scenario) -> Result<(Vec<Vector3<f64>>, Vec<f64>, Vec<u32>), DemError> {
+    let r_s = scenario.silo.radius;
+    let d = &scenario.dem;
+    if let Some(path) = &d.particle_file {
+        let grains = read_particle_file(path)?;
+        let mut pos = Vec::with_capacity(grains.len());
+        let mut radius = Vec::with_capacity(grains.len());
+        let mut id = Vec::with_capacity(grains.len());
+        let d_orifice = scenario.silo.orifice_diameter;
+        for g in &grains {
+            let r = 0.5 * g.diameter;
+            let p = g.position;
+            let rho = (p.x * p.x + p.y * p.y).sqrt();
+            let bad = |message: String| DemError::Grain { id: g.id, message };
+            if rho + r > r_s {
+                return Err(bad(format!(
+                    "reaches r = {} m, outside the silo (silo.radius = {r_s} m)",
+                    rho + r
+                )));
+            }
+            if p.z - r < 0.0 {
+                return Err(bad(format!("its bottom z = {} m is below the floor", p.z - r)));
+            }
+            if g.diameter >= d_orifice {
+                return Err(bad(format!(
+                    "d = {} m does not pass the orifice (silo.orifice_diameter = {d_orifice} m)",
+                    g.diameter
+                )));
+            }
+            if g.id > u32::MAX as u64 {
+                return Err(bad("ids must fit in 32 bits".into()));
+            }
+            pos.push(p);
+            radius.push(r);
+            id.push(g.id as u32);
+        }
+        return Ok((pos, radius, id));
+    }
+    let n = d.grains.unwrap_or_else(|| {
+        let m = scenario.fill.bulk_density * scenario.silo.section_area() * scenario.fill.height;
+        (m / scenario.grains.grain_mass()).round().max(1.0) as usize
+    });
+    let (pos, radius) =
+        crate::fill::lattice(n, r_s, scenario.grains.diameter, d.size_spread, d.seed);
+    let id = (0..n as u32).collect();
+    Ok((pos, radius, id))
+}

@@ -1,0 +1,193 @@
+//! The `[dem]` section of a scenario: how silo-dem fills, settles and discharges the silo the
+//! rest of the scenario describes. The defaults are the silo-mini reference case
+//! (`../shared/bench/silo-mini/SPEC.md`).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, invalid, require_non_negative, require_positive};
+
+/// The contact law between grains, and between grains and walls.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "law", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ContactModel {
+    /// Hertz-Mindlin with tangential history, exactly LIGGGHTS' `hertz tangential history`
+    /// (from E, nu, e and mu of `[grains]`).
+    #[default]
+    HertzMindlin,
+    /// Linear spring-dashpot with the same tangential rule (e and mu from `[grains]`).
+    Linear {
+        /// normal stiffness k_n [N/m]
+        normal_stiffness: f64,
+        /// tangential stiffness k_t [N/m]
+        tangential_stiffness: f64,
+    },
+}
+
+/// Settings of a DEM run. Times in seconds from the start of each phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemSettings {
+    /// integration time step dt [s]; refused above 0.2 of the Rayleigh time
+    #[serde(default = "DemSettings::default_time_step")]
+    pub time_step: f64,
+    /// seed of every random choice of the run (insertion positions, size distribution) [-]
+    #[serde(default = "DemSettings::default_seed")]
+    pub seed: u64,
+    /// number of grains to insert; without it, the number that fills `fill.height` at
+    /// `fill.bulk_density` [-]. Ignored when `particle_file` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grains: Option<usize>,
+    /// start from this particle file (CSV `id,x,y,z,d` in metres) instead of inserting
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub particle_file: Option<PathBuf>,
+    /// relative half-width w of the size distribution: diameters uniform in d (1 +- w) [-]
+    #[serde(default)]
+    pub size_spread: f64,
+    /// the contact law
+    #[serde(default)]
+    pub contact: ContactModel,
+    /// Verlet-list skin [m]; lists are rebuilt when a grain has moved half of it
+    #[serde(default = "DemSettings::default_skin")]
+    pub skin: f64,
+    /// settling with the shutter closed lasts at least this long [s]
+    #[serde(default = "DemSettings::default_settle_time")]
+    pub settle_time: f64,
+    /// after `settle_time`, settling goes on until the mean kinetic energy per grain falls below
+    /// this [J]; 0 settles for exactly `settle_time`
+    #[serde(default)]
+    pub settle_kinetic_energy: f64,
+    /// settling stops here even if the kinetic energy is still above the threshold [s]
+    #[serde(default = "DemSettings::default_settle_max_time")]
+    pub settle_max_time: f64,
+    /// length of the discharge after the shutter opens [s]
+    #[serde(default = "DemSettings::default_discharge_time")]
+    pub discharge_time: f64,
+    /// grains are removed when their centre falls this far below the bottom [m]
+    #[serde(default = "DemSettings::default_removal_depth")]
+    pub removal_depth: f64,
+    /// re-insert removed grains at the top of the column (steady flow)
+    #[serde(default)]
+    pub reinsert: bool,
+    /// spacing of the measurement samples [s]
+    #[serde(default = "DemSettings::default_sample_interval")]
+    pub sample_interval: f64,
+    /// window over which the flow rate Q(t) is measured [s]
+    #[serde(default = "DemSettings::default_flow_window")]
+    pub flow_window: f64,
+    /// spacing of VTK particle snapshots [s]; 0 writes none
+    #[serde(default)]
+    pub snapshot_interval: f64,
+    /// spacing of checkpoints [s]; 0 writes none
+    #[serde(default)]
+    pub checkpoint_interval: f64,
+}
+
+impl DemSettings {
+    fn default_time_step() -> f64 {
+        1e-5
+    }
+    fn default_seed() -> u64 {
+        12345
+    }
+    fn default_skin() -> f64 {
+        5e-4
+    }
+    fn default_settle_time() -> f64 {
+        0.5
+    }
+    fn default_settle_max_time() -> f64 {
+        5.0
+    }
+    fn default_discharge_time() -> f64 {
+        0.6
+    }
+    fn default_removal_depth() -> f64 {
+        0.01
+    }
+    fn default_sample_interval() -> f64 {
+        0.01
+    }
+    fn default_flow_window() -> f64 {
+        0.05
+    }
+
+    /// Checks the ranges that do not depend on the grains (the time step against the Rayleigh
+    /// time is checked by silo-dem, which knows the contact law).
+    pub fn validate(&self) -> Result<()> {
+        require_positive("dem.time_step", self.time_step)?;
+        if let Some(n) = self.grains
+            && n == 0
+        {
+            return Err(invalid("dem.grains", 0.0, "must be at least 1"));
+        }
+        let w = self.size_spread;
+        if !(w.is_finite() && (0.0..0.5).contains(&w)) {
+            return Err(invalid("dem.size_spread", w, "must lie in [0, 0.5)"));
+        }
+        if let ContactModel::Linear {
+            normal_stiffness,
+            tangential_stiffness,
+        } = self.contact
+        {
+            require_positive("dem.contact.normal_stiffness", normal_stiffness)?;
+            require_positive("dem.contact.tangential_stiffness", tangential_stiffness)?;
+        }
+        require_positive("dem.skin", self.skin)?;
+        require_non_negative("dem.settle_time", self.settle_time)?;
+        require_non_negative("dem.settle_kinetic_energy", self.settle_kinetic_energy)?;
+        require_non_negative("dem.settle_max_time", self.settle_max_time)?;
+        if self.settle_max_time < self.settle_time {
+            return Err(invalid(
+                "dem.settle_max_time",
+                self.settle_max_time,
+                format!(
+                    "must not be shorter than dem.settle_time = {} s",
+                    self.settle_time
+                ),
+            ));
+        }
+        require_non_negative("dem.discharge_time", self.discharge_time)?;
+        require_positive("dem.removal_depth", self.removal_depth)?;
+        require_positive("dem.sample_interval", self.sample_interval)?;
+        if self.sample_interval < self.time_step {
+            return Err(invalid(
+                "dem.sample_interval",
+                self.sample_interval,
+                format!(
+                    "must be at least one time step (dem.time_step = {} s)",
+                    self.time_step
+                ),
+            ));
+        }
+        require_positive("dem.flow_window", self.flow_window)?;
+        require_non_negative("dem.snapshot_interval", self.snapshot_interval)?;
+        require_non_negative("dem.checkpoint_interval", self.checkpoint_interval)?;
+        Ok(())
+    }
+}
+
+impl Default for DemSettings {
+    fn default() -> Self {
+        Self {
+            time_step: Self::default_time_step(),
+            seed: Self::default_seed(),
+            grains: None,
+            particle_file: None,
+            size_spread: 0.0,
+            contact: ContactModel::default(),
+            skin: Self::default_skin(),
+            settle_time: Self::default_settle_time(),
+            settle_kinetic_energy: 0.0,
+            settle_max_time: Self::default_settle_max_time(),
+            discharge_time: Self::default_discharge_time(),
+            removal_depth: Self::default_removal_depth(),
+            reinsert: false,
+            sample_interval: Self::default_sample_interval(),
+            flow_window: Self::default_flow_window(),
+            snapshot_interval: 0.0,
+            checkpoint_interval: 0.0,
+        }
+    }
+}
