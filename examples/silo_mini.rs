@@ -29,6 +29,15 @@ struct Args {
     /// write the measured time series here (CSV)
     #[arg(long)]
     trace: Option<std::path::PathBuf>,
+    /// write a checkpoint of the settled packing here (to repeat discharges without settling)
+    #[arg(long)]
+    save_settled: Option<std::path::PathBuf>,
+    /// Verlet-list skin [m] (default: the scenario's, 0.5 mm as in LIGGGHTS)
+    #[arg(long)]
+    skin: Option<f64>,
+    /// start from a settled checkpoint written by --save-settled
+    #[arg(long, conflicts_with = "save_settled")]
+    from_settled: Option<std::path::PathBuf>,
 }
 
 /// Counts the grains in the simulation at each discharge sample, and keeps the samples.
@@ -58,13 +67,29 @@ fn main() -> anyhow::Result<()> {
     scenario.dem.particle_file = Some(particles);
     scenario.dem.settle_time = args.settle_time;
     scenario.dem.discharge_time = args.discharge_time;
-    let mut sim = Simulation::new(scenario, args.threads).context("setting up silo-mini")?;
+    if let Some(skin) = args.skin {
+        scenario.dem.skin = skin;
+    }
+    let mut sim = match &args.from_settled {
+        Some(path) => {
+            let mut sim = Simulation::resume(path, args.threads)?;
+            sim.set_discharge_time(args.discharge_time)?;
+            if let Some(skin) = args.skin {
+                sim.set_skin(skin)?;
+            }
+            sim
+        }
+        None => Simulation::new(scenario, args.threads).context("setting up silo-mini")?,
+    };
     let mut obs = Counter::default();
     let t_settle = Instant::now();
     while sim.driver.phase == Phase::Settling {
         sim.step_once(&mut obs)?;
     }
     let settle_wall = t_settle.elapsed().as_secs_f64();
+    if let Some(path) = &args.save_settled {
+        sim.save_checkpoint(path)?;
+    }
     let steps0 = sim.engine.state.step;
     let t_dis = Instant::now();
     while sim.driver.phase != Phase::Done {
@@ -73,9 +98,14 @@ fn main() -> anyhow::Result<()> {
     let wall = t_dis.elapsed().as_secs_f64();
     let steps = sim.engine.state.step - steps0;
     let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
-    let q = sim
-        .flow_rate_between(0.1, 0.5)
-        .context("the discharge is shorter than SPEC's fit window [0.1, 0.5] s")?;
+    let q = match sim.flow_rate_between(0.1, 0.5) {
+        Some(q) => q,
+        None => {
+            eprintln!("note: the discharge is shorter than SPEC's window [0.1, 0.5] s; Q is fitted over all of it");
+            sim.flow_rate_between(0.0, f64::INFINITY)
+                .context("too few discharge samples to fit Q")?
+        }
+    };
     let rho_b = sim.settled_bulk_density().context("the shutter never opened")?;
     let s = &sim.scenario;
     let q_b = beverloo::flow_rate(
@@ -108,5 +138,13 @@ fn main() -> anyhow::Result<()> {
         last.budget.residual() / last.budget.gravity
     );
     println!("list_rebuilds = {}", sim.engine.state.rebuilds);
+    println!(
+        "pairs_per_grain = {:.2}",
+        sim.engine.state.list.len() as f64 / sim.engine.state.pos.len() as f64
+    );
+    println!(
+        "contacts_per_grain = {:.2}",
+        last.contacts as f64 / sim.engine.alive_count().max(1) as f64
+    );
     Ok(())
 }

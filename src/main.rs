@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use silo::output::{Summary, job_dir};
-use silo::{model_job, silo_model};
+use silo::{dem_job, model_job, silo_dem, silo_model};
 use silo_model::{OdeForm, Scenario, beverloo};
 
 #[derive(Parser, Debug)]
@@ -85,6 +85,27 @@ enum Command {
         #[arg(long, default_value_t = 1.4)]
         k: f64,
     },
+    /// A DEM discharge: fill (or read the particle file), settle with the shutter closed, open
+    /// it and discharge; writes trace.csv, summary.txt, discharge.png, VTK snapshots and
+    /// checkpoints into the output folder.
+    Dem {
+        /// scenario TOML (default: the built-in silo-mini case, grains inserted on a seeded
+        /// lattice)
+        #[arg(long, conflicts_with = "resume")]
+        scenario: Option<PathBuf>,
+        /// resume from a checkpoint written by an earlier `silo dem` (bitwise the same run)
+        #[arg(long)]
+        resume: Option<PathBuf>,
+        /// output folder (default: a fresh silo-out/<name>-NNN)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// worker threads, 0 for every core (results do not depend on it)
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// no progress bar (batch jobs)
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Print the built-in default scenario as TOML (a template to edit).
     Scenario,
 }
@@ -160,6 +181,29 @@ fn main() -> Result<()> {
                 bail!("give --orifice-diameter D (a prediction) or --fit FILE.csv (a fit)");
             }
             print!("{}", out.render());
+            Ok(())
+        }
+        Command::Dem {
+            scenario,
+            resume,
+            out,
+            threads,
+            quiet,
+        } => {
+            let sim = match &resume {
+                Some(path) => silo_dem::Simulation::resume(path, threads)?,
+                None => {
+                    let s = match &scenario {
+                        Some(p) => Scenario::from_file(p)?,
+                        None => Scenario::silo_mini(),
+                    };
+                    silo_dem::Simulation::new(s, threads)?
+                }
+            };
+            let dir = job_dir(out.as_deref(), &sim.scenario.name)?;
+            let report = dem_job::run(sim, &dir, &dem_job::DemOptions { threads, quiet })?;
+            print!("{}", report.summary.render());
+            println!("output = {}", report.dir.display());
             Ok(())
         }
         Command::Scenario => {

@@ -76,8 +76,8 @@ fn damping_factor(restitution: f64) -> f64 {
 
 /// The tangential force of a spring `k_t` on the stored displacement `shear` with damping
 /// `gamma_t`, and the Coulomb rule: past `limit` the displacement is rescaled so that the spring
-/// sits at the limit, and damping is dropped. Updates `shear` (rotated into the tangent plane,
-/// then advanced by `v_t dt`).
+/// sits at the limit, and damping is dropped. Updates `shear` as LIGGGHTS does: advanced by
+/// `v_t dt`, then projected onto the tangent plane of the current normal.
 #[inline]
 fn tangential_force(
     shear: &mut Vector3<f64>,
@@ -88,12 +88,12 @@ fn tangential_force(
     gamma_t: f64,
     limit: f64,
 ) -> Vector3<f64> {
-    rotate_into_tangent_plane(shear, n);
     *shear += v_t * dt;
+    rotate_into_tangent_plane(shear, n);
     let spring = -k_t * *shear;
-    let spring_mag = spring.norm();
-    if spring_mag > limit {
-        let ratio = limit / spring_mag;
+    let spring2 = spring.norm_squared();
+    if spring2 > limit * limit {
+        let ratio = limit / spring2.sqrt();
         *shear *= ratio;
         spring * ratio
     } else {
@@ -154,6 +154,8 @@ pub struct HertzMindlin {
     pub damping: f64,
     /// Coulomb friction mu [-]
     pub friction: f64,
+    /// gamma_t / gamma_n = sqrt(S_t / S_n) = sqrt(4 G* / Y*), the same for every contact [-]
+    pub tangential_damping_ratio: f64,
 }
 
 impl HertzMindlin {
@@ -162,11 +164,14 @@ impl HertzMindlin {
         m.validate()?;
         let nu = m.poisson_ratio;
         let g = m.youngs_modulus / (2.0 * (1.0 + nu));
+        let y_star = m.youngs_modulus / (2.0 * (1.0 - nu * nu));
+        let g_star = g / (2.0 * (2.0 - nu));
         Ok(Self {
-            y_star: m.youngs_modulus / (2.0 * (1.0 - nu * nu)),
-            g_star: g / (2.0 * (2.0 - nu)),
+            y_star,
+            g_star,
             damping: damping_factor(m.restitution),
             friction: m.friction,
+            tangential_damping_ratio: (4.0 * g_star / y_star).sqrt(),
         })
     }
 
@@ -221,11 +226,13 @@ impl ContactLaw for HertzMindlin {
         let sqrt_rd = (r_eff * overlap).sqrt();
         let s_n = 2.0 * self.y_star * sqrt_rd;
         let k_n = 2.0 / 3.0 * s_n; // 4/3 Y* sqrt(R* delta): F_el = k_n delta
-        let damping = self.damping * (s_n * m_eff).sqrt() * v_n;
+        let gamma_n = self.damping * (s_n * m_eff).sqrt();
+        let damping = gamma_n * v_n;
         let f_n = k_n * overlap + damping;
 
         let k_t = 8.0 * self.g_star * sqrt_rd;
-        let gamma_t = self.damping * (k_t * m_eff).sqrt();
+        // 2 sqrt(5/6) |beta| sqrt(S_t m*), with S_t / S_n the same for every contact
+        let gamma_t = gamma_n * self.tangential_damping_ratio;
         let f_t = tangential_force(shear, n, v_t, dt, k_t, gamma_t, self.friction * f_n.abs());
         ContactForce {
             normal: f_n,
@@ -327,19 +334,12 @@ impl ContactLaw for LinearSpringDashpot {
     }
 }
 
-/// Projects a stored tangential displacement onto the plane normal to `n`, keeping its length
-/// (the contact frame has rotated since the displacement was stored).
+/// Projects a stored tangential displacement onto the plane normal to `n` (the contact frame
+/// has turned since the displacement was stored). Like LIGGGHTS, the length is not restored:
+/// the part along the new normal is dropped.
 #[inline]
 pub fn rotate_into_tangent_plane(shear: &mut Vector3<f64>, n: &Vector3<f64>) {
-    let before = shear.norm_squared();
-    if before == 0.0 {
-        return;
-    }
     *shear -= n * shear.dot(n);
-    let after = shear.norm_squared();
-    if after > 0.0 {
-        *shear *= (before / after).sqrt();
-    }
 }
 
 #[cfg(test)]
@@ -453,11 +453,11 @@ mod tests {
             assert!((f_t.norm() / (0.4 * f_n) - 1.0).abs() < 1e-12);
             assert!(f_t.x < 0.0);
         }
-        // the stored displacement stays in the tangent plane when the normal turns
+        // the stored displacement is projected into the tangent plane when the normal turns
         let mut s = Vector3::new(1e-6, 0.0, 0.0);
         let n2 = Vector3::new(0.6, 0.0, 0.8);
         rotate_into_tangent_plane(&mut s, &n2);
-        assert!(s.dot(&n2).abs() < 1e-20 && (s.norm() - 1e-6).abs() < 1e-18);
+        assert!(s.dot(&n2).abs() < 1e-20 && (s.norm() - 0.8e-6).abs() < 1e-18);
     }
 
     #[test]

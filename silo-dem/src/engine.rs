@@ -110,6 +110,8 @@ pub struct State {
     pub wall_shear: Vec<Vector3<f64>>,
     /// which walls are present (the shutter is removed to start the discharge)
     pub wall_on: Vec<bool>,
+    /// per grain, bit w set if wall w is within reach until the next list rebuild
+    pub wall_near: Vec<u8>,
     /// the Verlet list and the pair history
     pub list: NeighbourList,
     /// the list must be rebuilt before the next force pass
@@ -155,34 +157,312 @@ pub struct Engine {
     pub state: State,
     /// what each pair leaves for its partner in the force pass
     pair_out: Vec<PairOut>,
-    /// per grain, the damping part and the tangential part of the contact force [N] (summed
-    /// over the row in the force pass, completed by the gather)
-    damp: Vec<Vector3<f64>>,
-    tang: Vec<Vector3<f64>>,
+    /// per grain (1 / m, 1 / I) [1/kg], [1/(kg m^2)], derived from the state
+    inverse: Vec<(f64, f64)>,
+    /// packed copies of the grains for the force pass (see [`Grains`])
+    xr: Vec<[f64; 4]>,
+    vw: Vec<[f64; 8]>,
+    /// per grain, the sums over its own row (parallel passes)
+    own: Vec<Own>,
+    /// per grain, the reactions received from pairs in its own chunk (zero between steps)
+    local: Vec<Reaction>,
+    /// per grain, the reactions received from pairs in other chunks (single-thread pass; zero
+    /// between steps)
+    remote: Vec<Reaction>,
     pool: Option<rayon::ThreadPool>,
 }
 
 /// What the force pass leaves with each pair for its partner: the contact normal, the normal
-/// force and its damping part, and the tangential force (64 bytes, one cache line).
+/// force and its damping part, the tangential force and the partner's lever arm.
 #[derive(Debug, Clone, Copy, Default)]
 struct PairOut {
     n: Vector3<f64>,
     f_n: f64,
     f_d: f64,
     f_t: Vector3<f64>,
+    /// the partner's lever arm to the contact point, r_j - delta / 2 [m]
+    lever: f64,
 }
 
-/// The slices of one chunk of rows in the force pass.
+/// The slices of one chunk of rows in the parallel force pass.
 struct RowUnit<'a> {
     rows: std::ops::Range<usize>,
     k0: usize,
     shear: &'a mut [Vector3<f64>],
     out: &'a mut [PairOut],
-    force: &'a mut [Vector3<f64>],
-    torque: &'a mut [Vector3<f64>],
-    damp: &'a mut [Vector3<f64>],
-    tang: &'a mut [Vector3<f64>],
+    own: &'a mut [Own],
+    local: &'a mut [Reaction],
     wall_shear: &'a mut [Vector3<f64>],
+}
+
+/// Fixed parameters every pass needs.
+struct Env<'a> {
+    dt: f64,
+    gravity: Vector3<f64>,
+    bottom: f64,
+    removal_z: f64,
+    walls: &'a [Wall],
+}
+
+impl Setup {
+    fn env(&self) -> Env<'_> {
+        Env {
+            dt: self.dt,
+            gravity: self.gravity,
+            bottom: self.bottom_z,
+            removal_z: self.removal_z,
+            walls: &self.walls,
+        }
+    }
+}
+
+/// The grains, read-only, as the force pass sees them: packed per grain so that a partner costs
+/// two cache lines, written by the kick-drift pass.
+struct Grains<'a> {
+    /// (x, y, z, r)
+    xr: &'a [[f64; 4]],
+    /// (v_x, v_y, v_z, m, w_x, w_y, w_z, 0) at the half step
+    vw: &'a [[f64; 8]],
+}
+
+#[inline(always)]
+fn v3(a: &[f64]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// A grain's sums over its own row and its walls.
+#[derive(Debug, Clone, Copy, Default)]
+struct Own {
+    f: Vector3<f64>,
+    fd: Vector3<f64>,
+    ft: Vector3<f64>,
+    torque: Vector3<f64>,
+}
+
+/// The sums a grain receives as the partner of pairs: force, damping force, tangential force
+/// and the sum of lever x (n x f_t), whose negative is the torque.
+#[derive(Debug, Clone, Copy, Default)]
+struct Reaction {
+    f: Vector3<f64>,
+    fd: Vector3<f64>,
+    ft: Vector3<f64>,
+    cr: Vector3<f64>,
+}
+
+/// (n f_n + f_t, n f_d, n x f_t) of a pair.
+type Terms = (Vector3<f64>, Vector3<f64>, Vector3<f64>);
+
+impl Reaction {
+    /// Adds the reaction of one pair on its partner, given the pair's terms.
+    #[inline(always)]
+    fn add_terms(&mut self, t: &PairOut, &(fc, fd, cr): &Terms) {
+        self.f -= fc;
+        self.fd -= fd;
+        self.ft -= t.f_t;
+        self.cr += cr * t.lever;
+    }
+
+    /// Adds the reaction of one pair on its partner.
+    #[inline(always)]
+    fn add(&mut self, t: &PairOut) {
+        self.add_terms(t, &t.terms());
+    }
+}
+
+impl PairOut {
+    /// (n f_n + f_t, n f_d, n x f_t): computed the same way for the grain and its partner.
+    #[inline(always)]
+    fn terms(&self) -> Terms {
+        (
+            self.n * self.f_n + self.f_t,
+            self.n * self.f_d,
+            self.n.cross(&self.f_t),
+        )
+    }
+}
+
+impl ContactState {
+    fn add(&mut self, s: &ContactSums) {
+        self.elastic_normal += s.elastic_normal;
+        self.elastic_tangential += s.elastic_tangential;
+        self.virial_silo += s.virial_silo;
+        self.contacts += s.contacts;
+    }
+}
+
+/// One row of the half list (grain i with its partners j > i) and grain i's walls. Calls
+/// `partner(k, j, terms)` for each touching pair (k relative to the row) and, if `STORE_APART`,
+/// `apart(k, j)` for each pair that does not touch; returns grain i's own sums.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row<L: ContactLaw, const STORE_APART: bool>(
+    law: &L,
+    env: &Env,
+    g: &Grains,
+    i: usize,
+    partners: &[u32],
+    shear: &mut [Vector3<f64>],
+    buf: &mut [u32],
+    alive: bool,
+    near: u8,
+    wall_on: &[bool],
+    wall_shear: &mut [Vector3<f64>],
+    sums: &mut ContactSums,
+    mut partner: impl FnMut(usize, usize, &PairOut, &Terms),
+    mut apart: impl FnMut(usize, usize),
+) -> Own {
+    let dt = env.dt;
+    let (xri, vwi) = (&g.xr[i], &g.vw[i]);
+    let (xi, ri) = (v3(xri), xri[3]);
+    let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
+    let mut own = Own::default();
+    let in_silo = xi.z > env.bottom;
+    // which pairs touch, without branches; a pair that has just parted loses its history
+    // (the rare case: a pair apart for longer already holds zero)
+    let mut touching = 0usize;
+    for (kl, &j) in partners.iter().enumerate() {
+        let j = j as usize;
+        let xrj = &g.xr[j];
+        let rsum = ri + xrj[3];
+        let t = (xi - v3(xrj)).norm_squared() < rsum * rsum;
+        buf[touching] = kl as u32;
+        touching += t as usize;
+        let s = &mut shear[kl];
+        if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
+            *s = Vector3::zeros();
+        }
+    }
+    if STORE_APART && touching < partners.len() {
+        let mut next = 0;
+        for kl in 0..partners.len() {
+            if next < touching && buf[next] as usize == kl {
+                next += 1;
+            } else {
+                apart(kl, partners[kl] as usize);
+            }
+        }
+    }
+    for &kl in &buf[..touching] {
+        let kl = kl as usize;
+        let j = partners[kl] as usize;
+        let (xrj, vwj) = (&g.xr[j], &g.vw[j]);
+        let d = xi - v3(xrj);
+        let (rj, mj) = (xrj[3], vwj[3]);
+        let rsum = ri + rj;
+        let dist = d.norm();
+        let nrm = d * (1.0 / dist);
+        let overlap = rsum - dist;
+        // lever arms to the contact point, as LIGGGHTS: r - delta / 2
+        let (ci, cj) = (ri - 0.5 * overlap, rj - 0.5 * overlap);
+        let vrel = vi - v3(vwj);
+        let vn_sep = vrel.dot(&nrm);
+        let vt = vrel - nrm * vn_sep - (wi * ci + v3(&vwj[4..]) * cj).cross(&nrm);
+        // R* = r_i r_j / (r_i + r_j) and m* = m_i m_j / (m_i + m_j) with one division
+        let msum = mi + mj;
+        let inv = 1.0 / (rsum * msum);
+        let c = law.contact(
+            ri * rj * msum * inv,
+            mi * mj * rsum * inv,
+            overlap,
+            &nrm,
+            -vn_sep,
+            &vt,
+            &mut shear[kl],
+            dt,
+        );
+        let out = PairOut {
+            n: nrm,
+            f_n: c.normal,
+            f_d: c.damping,
+            f_t: c.tangential,
+            lever: cj,
+        };
+        let terms = out.terms();
+        let (fc, fd, cr) = terms;
+        own.f += fc;
+        own.fd += fd;
+        own.ft += c.tangential;
+        own.torque -= cr * ci;
+        partner(kl, j, &out, &terms);
+        sums.elastic_normal += c.elastic_normal;
+        sums.elastic_tangential += c.elastic_tangential;
+        if in_silo {
+            sums.virial_silo += c.normal * dist;
+        }
+        sums.contacts += 1;
+    }
+    if alive && near != 0 {
+        for (w, wall) in env.walls.iter().enumerate() {
+            let hist = &mut wall_shear[w];
+            let contact = if wall_on[w] && near & (1 << w) != 0 {
+                wall.contact(&xi, ri)
+            } else {
+                None
+            };
+            let Some(wc) = contact else {
+                *hist = Vector3::zeros();
+                continue;
+            };
+            let nrm = wc.normal;
+            let ci = ri - 0.5 * wc.overlap;
+            let vn_sep = vi.dot(&nrm);
+            let vt = vi - nrm * vn_sep - (wi * ci).cross(&nrm);
+            let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, hist, dt);
+            own.f += nrm * c.normal + c.tangential;
+            own.fd += nrm * c.damping;
+            own.ft += c.tangential;
+            own.torque -= nrm.cross(&c.tangential) * ci;
+            sums.elastic_normal += c.elastic_normal;
+            sums.elastic_tangential += c.elastic_tangential;
+            if in_silo {
+                sums.virial_silo += c.normal * (ri - wc.overlap);
+            }
+            sums.contacts += 1;
+        }
+    } else {
+        for h in wall_shear.iter_mut() {
+            *h = Vector3::zeros();
+        }
+    }
+    own
+}
+
+/// Completes a grain: own sums plus the reactions from other chunks (`remote`) and from its own
+/// chunk (`local`), always added in that order; then (if `kick`) the second half kick, the
+/// powers of its damping and tangential forces at the full-step velocity, and whether it has
+/// fallen below the outlet.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    env: &Env,
+    kick: bool,
+    own: Own,
+    remote: &Reaction,
+    local: &Reaction,
+    alive: bool,
+    (inv_m, inv_i): (f64, f64),
+    pos: &Vector3<f64>,
+    vel: &mut Vector3<f64>,
+    omega: &mut Vector3<f64>,
+    force: &mut Vector3<f64>,
+    torque: &mut Vector3<f64>,
+    powers: &mut (f64, f64),
+) -> bool {
+    let f = own.f + remote.f + local.f;
+    let fd = own.fd + remote.fd + local.fd;
+    let ft = own.ft + remote.ft + local.ft;
+    let tq = own.torque - remote.cr - local.cr;
+    *force = f;
+    *torque = tq;
+    if !kick || !alive {
+        return false;
+    }
+    let dt = env.dt;
+    *vel += (f * inv_m + env.gravity) * (0.5 * dt);
+    *omega += tq * (0.5 * dt * inv_i);
+    powers.0 += fd.dot(vel);
+    powers.1 += ft.dot(vel) + tq.dot(omega);
+    pos.z < env.removal_z
 }
 
 /// Grains removed in the last step, in index order.
@@ -204,13 +484,18 @@ impl Engine {
             setup,
             state,
             pair_out: Vec::new(),
-            damp: Vec::new(),
-            tang: Vec::new(),
+            inverse: Vec::new(),
+            xr: Vec::new(),
+            vw: Vec::new(),
+            own: Vec::new(),
+            local: Vec::new(),
+            remote: Vec::new(),
             pool,
         };
         if engine.state.list.start.len() != engine.state.pos.len() + 1 {
             engine.state.dirty = true;
         }
+        engine.refresh_inverse();
         Ok(engine)
     }
 
@@ -239,6 +524,7 @@ impl Engine {
             alive: vec![true; n],
             wall_shear: vec![Vector3::zeros(); n * walls],
             wall_on: vec![true; walls],
+            wall_near: Vec::new(),
             list: NeighbourList::default(),
             dirty: true,
             step: 0,
@@ -333,8 +619,46 @@ impl Engine {
             None => build(),
         };
         st.list = list;
+        let reach = self.setup.skin;
+        st.wall_near = (0..st.pos.len())
+            .map(|i| {
+                let mut bits = 0u8;
+                if st.alive[i] {
+                    for (w, wall) in self.setup.walls.iter().enumerate() {
+                        if wall.near(&st.pos[i], st.radius[i] + reach) {
+                            bits |= 1 << w;
+                        }
+                    }
+                }
+                bits
+            })
+            .collect();
         st.dirty = false;
         st.rebuilds += 1;
+        self.refresh_inverse();
+    }
+
+    /// Recomputes 1/m and 1/I = 5 / (2 m r^2) of every grain, and the packed copies.
+    fn refresh_inverse(&mut self) {
+        let st = &self.state;
+        self.xr = (0..st.pos.len())
+            .map(|i| {
+                let p = st.pos[i];
+                [p.x, p.y, p.z, st.radius[i]]
+            })
+            .collect();
+        self.vw = (0..st.pos.len())
+            .map(|i| {
+                let (v, w) = (st.vel[i], st.omega[i]);
+                [v.x, v.y, v.z, st.mass[i], w.x, w.y, w.z, 0.0]
+            })
+            .collect();
+        self.inverse = (0..st.pos.len())
+            .map(|i| {
+                let inv_m = 1.0 / st.mass[i];
+                (inv_m, 2.5 * inv_m / (st.radius[i] * st.radius[i]))
+            })
+            .collect();
     }
 
     /// Removes grain `i` from the simulation now (parks it far away until the next rebuild).
@@ -352,6 +676,11 @@ impl Engine {
         st.accounts.removed += 1;
         st.alive[i] = false;
         st.pos[i] = Vector3::new(PARKING + 10.0 * st.id[i] as f64, PARKING, PARKING);
+        if let Some(xr) = self.xr.get_mut(i) {
+            xr[0] = st.pos[i].x;
+            xr[1] = PARKING;
+            xr[2] = PARKING;
+        }
         st.vel[i] = Vector3::zeros();
         st.omega[i] = Vector3::zeros();
         st.force[i] = Vector3::zeros();
@@ -378,8 +707,7 @@ impl Engine {
         if self.state.dirty {
             self.rebuild(false);
         }
-        self.forces();
-        self.gather_kick(false);
+        self.force_kick(false);
     }
 
     /// One velocity-Verlet step. Returns the grains removed in it (already removed).
@@ -391,8 +719,7 @@ impl Engine {
         if self.state.list.needs_rebuild(max_disp2) {
             self.rebuild(false);
         }
-        self.forces();
-        let removed = self.gather_kick(true);
+        let removed = self.force_kick(true);
         for &i in &removed {
             self.remove(i);
         }
@@ -409,11 +736,16 @@ impl Engine {
         let bottom = self.setup.bottom_z;
         let st = &mut self.state;
         let ref_pos = &st.list.ref_pos;
-        let (radius, mass, alive) = (&st.radius, &st.mass, &st.alive);
+        let (mass, alive) = (&st.mass, &st.alive);
         let (force, torque) = (&st.force, &st.torque);
-        let work = |(c, ((pos, vel), omega)): (
+        let (inverse, radius) = (&self.inverse, &st.radius);
+        type Packed<'a> = (&'a mut [[f64; 4]], &'a mut [[f64; 8]]);
+        let work = |(c, (((pos, vel), omega), (xr, vw))): (
             usize,
-            ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
+            (
+                ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
+                Packed,
+            ),
         )| {
             let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
             for l in 0..pos.len() {
@@ -422,8 +754,7 @@ impl Engine {
                     continue;
                 }
                 let m = mass[i];
-                let inv_m = 1.0 / m;
-                let inv_i = 2.5 * inv_m / (radius[i] * radius[i]);
+                let (inv_m, inv_i) = inverse[i];
                 vel[l] += (force[i] * inv_m + g) * (0.5 * dt);
                 omega[l] += torque[i] * (0.5 * dt * inv_i);
                 let step = vel[l] * dt;
@@ -439,6 +770,9 @@ impl Engine {
                     sums.2 += sign * m;
                 }
                 sums.3 = sums.3.max((pos[l] - ref_pos[i]).norm_squared());
+                let (p, v, w) = (pos[l], vel[l], omega[l]);
+                xr[l] = [p.x, p.y, p.z, radius[i]];
+                vw[l] = [v.x, v.y, v.z, m, w.x, w.y, w.z, 0.0];
             }
             sums
         };
@@ -448,6 +782,11 @@ impl Engine {
             .chunks_mut(CHUNK)
             .zip(st.vel.chunks_mut(CHUNK))
             .zip(st.omega.chunks_mut(CHUNK))
+            .zip(
+                self.xr
+                    .chunks_mut(CHUNK)
+                    .zip(self.vw.chunks_mut(CHUNK)),
+            )
             .enumerate();
         let sums: Vec<(f64, f64, f64, f64)> = if parallel {
             let v: Vec<_> = chunks.collect();
@@ -468,35 +807,124 @@ impl Engine {
         max_d2
     }
 
-    /// Pass 2: contact forces.
-    fn forces(&mut self) {
+    /// Passes 2 and 3. On one thread they are one pass: a grain's row of the half list only
+    /// reads partners j > i, and every contribution to grain i comes from rows <= i, so grain i
+    /// is complete (and can be kicked) when its row is done. On several threads the rows run in
+    /// parallel chunks and each pair leaves its reaction for a gather pass. Both add the same
+    /// terms in the same order (own row first, then the reactions in ascending pair order), so
+    /// the results are bitwise identical.
+    fn force_kick(&mut self, kick: bool) -> Removed {
         let law = self.setup.law;
         match law {
-            Law::Hertz(l) => self.forces_with(&l),
-            Law::Linear(l) => self.forces_with(&l),
+            Law::Hertz(l) => self.force_kick_with(&l, kick),
+            Law::Linear(l) => self.force_kick_with(&l, kick),
         }
     }
 
-    fn forces_with<L: ContactLaw>(&mut self, law: &L) {
-        let dt = self.setup.dt;
-        let bottom = self.setup.bottom_z;
-        let walls = &self.setup.walls;
-        let nw = walls.len();
+    fn force_kick_with<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+        if self.pool.is_none() {
+            self.serial_pass(law, kick)
+        } else {
+            self.parallel_forces(law);
+            self.gather_kick(kick)
+        }
+    }
+
+    fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+        let env = self.setup.env();
+        let st = &mut self.state;
+        let n = st.pos.len();
+        let nw = env.walls.len();
+        self.local.resize(n, Reaction::default());
+        self.remote.resize(n, Reaction::default());
+        let (local, remote) = (&mut self.local, &mut self.remote);
+        let inverse = &self.inverse;
+        let (xr, vw) = (&self.xr, &self.vw);
+        let mut buf = vec![0u32; st.list.max_row];
+        let mut removed = Vec::new();
+        let mut cs = ContactState::default();
+        for c in 0..n.div_ceil(CHUNK) {
+            let chunk_end = ((c + 1) * CHUNK).min(n);
+            let mut sums = ContactSums::default();
+            let mut powers = (0.0f64, 0.0f64);
+            for i in c * CHUNK..chunk_end {
+                let grains = Grains {
+                    xr: xr,
+                    vw: vw,
+                };
+                let list = &mut st.list;
+                let (k0, k1) = (list.start[i] as usize, list.start[i + 1] as usize);
+                let own = row::<L, false>(
+                    law,
+                    &env,
+                    &grains,
+                    i,
+                    &list.partner[k0..k1],
+                    &mut list.shear[k0..k1],
+                    &mut buf,
+                    st.alive[i],
+                    st.wall_near[i],
+                    &st.wall_on,
+                    &mut st.wall_shear[i * nw..(i + 1) * nw],
+                    &mut sums,
+                    |_, j, t, terms| {
+                        let r = if j < chunk_end {
+                            &mut local[j]
+                        } else {
+                            &mut remote[j]
+                        };
+                        r.add_terms(t, terms);
+                    },
+                    |_, _| {},
+                );
+                let (rem, loc) = (std::mem::take(&mut remote[i]), std::mem::take(&mut local[i]));
+                let done = finish(
+                    &env,
+                    kick,
+                    own,
+                    &rem,
+                    &loc,
+                    st.alive[i],
+                    inverse[i],
+                    &st.pos[i],
+                    &mut st.vel[i],
+                    &mut st.omega[i],
+                    &mut st.force[i],
+                    &mut st.torque[i],
+                    &mut powers,
+                );
+                if done {
+                    removed.push(i);
+                }
+            }
+            cs.add(&sums);
+            st.accounts.normal_damping -= powers.0 * env.dt;
+            st.accounts.tangential_work -= powers.1 * env.dt;
+        }
+        st.contact = cs;
+        removed
+    }
+
+    /// Pass 2 on several threads: rows in parallel chunks; reactions on partners in the same
+    /// chunk are summed in place, those across chunks are left with the pairs; each grain's
+    /// own-row sums are left in `own`.
+    fn parallel_forces<L: ContactLaw>(&mut self, law: &L) {
+        let env = self.setup.env();
+        let nw = env.walls.len();
         let st = &mut self.state;
         let n = st.pos.len();
         let list = &mut st.list;
         self.pair_out.resize(list.partner.len(), PairOut::default());
-        self.damp.resize(n, Vector3::zeros());
-        self.tang.resize(n, Vector3::zeros());
+        self.own.resize(n, Own::default());
+        self.local.resize(n, Reaction::default());
+        let max_row = list.max_row;
         // split the per-pair and per-grain arrays at the chunk boundaries of the rows
         let mut units = Vec::with_capacity(n.div_ceil(CHUNK));
         {
             let mut shear_rest: &mut [Vector3<f64>] = &mut list.shear;
             let mut out_rest: &mut [PairOut] = &mut self.pair_out;
-            let mut force_rest: &mut [Vector3<f64>] = &mut st.force;
-            let mut torque_rest: &mut [Vector3<f64>] = &mut st.torque;
-            let mut damp_rest: &mut [Vector3<f64>] = &mut self.damp;
-            let mut tang_rest: &mut [Vector3<f64>] = &mut self.tang;
+            let mut own_rest: &mut [Own] = &mut self.own;
+            let mut local_rest: &mut [Reaction] = &mut self.local;
             let mut wall_rest: &mut [Vector3<f64>] = &mut st.wall_shear;
             let mut taken = 0usize;
             for c in 0..n.div_ceil(CHUNK) {
@@ -504,124 +932,68 @@ impl Engine {
                 let end = list.start[rows.end] as usize;
                 let (s, sr) = std::mem::take(&mut shear_rest).split_at_mut(end - taken);
                 let (o, or) = std::mem::take(&mut out_rest).split_at_mut(end - taken);
-                let (f, fr) = std::mem::take(&mut force_rest).split_at_mut(rows.len());
-                let (t, tr) = std::mem::take(&mut torque_rest).split_at_mut(rows.len());
-                let (d, dr) = std::mem::take(&mut damp_rest).split_at_mut(rows.len());
-                let (g, gr) = std::mem::take(&mut tang_rest).split_at_mut(rows.len());
+                let (f, fr) = std::mem::take(&mut own_rest).split_at_mut(rows.len());
+                let (lo, lr) = std::mem::take(&mut local_rest).split_at_mut(rows.len());
                 let (w, wr) = std::mem::take(&mut wall_rest).split_at_mut(rows.len() * nw);
                 shear_rest = sr;
                 out_rest = or;
-                force_rest = fr;
-                torque_rest = tr;
-                damp_rest = dr;
-                tang_rest = gr;
+                own_rest = fr;
+                local_rest = lr;
                 wall_rest = wr;
                 units.push(RowUnit {
                     rows,
                     k0: taken,
                     shear: s,
                     out: o,
-                    force: f,
-                    torque: t,
-                    damp: d,
-                    tang: g,
+                    own: f,
+                    local: lo,
                     wall_shear: w,
                 });
                 taken = end;
             }
         }
-        let (pos, vel, omega, radius, mass) = (&st.pos, &st.vel, &st.omega, &st.radius, &st.mass);
-        let (alive, wall_on) = (&st.alive, &st.wall_on);
+        let grains = Grains {
+            xr: &self.xr,
+            vw: &self.vw,
+        };
+        let (alive, wall_on, wall_near) = (&st.alive, &st.wall_on, &st.wall_near);
         let (start, partner) = (&list.start, &list.partner);
         let work = |u: RowUnit| {
             let mut sums = ContactSums::default();
+            let mut buf = vec![0u32; max_row];
             let row0 = u.rows.start;
+            let chunk_end = u.rows.end;
+            let local = std::cell::RefCell::new(u.local);
             for i in u.rows {
                 let l = i - row0;
-                let (xi, vi, wi, ri, mi) = (pos[i], vel[i], omega[i], radius[i], mass[i]);
-                let mut f = Vector3::zeros();
-                let mut fd = Vector3::zeros();
-                let mut ft = Vector3::zeros();
-                let mut tq = Vector3::zeros();
-                let in_silo = xi.z > bottom;
-                for k in start[i] as usize..start[i + 1] as usize {
-                    let kl = k - u.k0;
-                    let j = partner[k] as usize;
-                    let d = xi - pos[j];
-                    let rj = radius[j];
-                    let rsum = ri + rj;
-                    let dist2 = d.norm_squared();
-                    if dist2 >= rsum * rsum {
-                        u.shear[kl] = Vector3::zeros();
-                        u.out[kl] = PairOut::default();
-                        continue;
-                    }
-                    let dist = dist2.sqrt();
-                    let nrm = d / dist;
-                    let overlap = rsum - dist;
-                    let mj = mass[j];
-                    let vrel = vi - vel[j];
-                    let vn_sep = vrel.dot(&nrm);
-                    let vt = vrel - nrm * vn_sep - (wi * ri + omega[j] * rj).cross(&nrm);
-                    let c = law.contact(
-                        ri * rj / rsum,
-                        mi * mj / (mi + mj),
-                        overlap,
-                        &nrm,
-                        -vn_sep,
-                        &vt,
-                        &mut u.shear[kl],
-                        dt,
-                    );
-                    f += nrm * c.normal + c.tangential;
-                    fd += nrm * c.damping;
-                    ft += c.tangential;
-                    tq -= nrm.cross(&c.tangential) * ri;
-                    u.out[kl] = PairOut {
-                        n: nrm,
-                        f_n: c.normal,
-                        f_d: c.damping,
-                        f_t: c.tangential,
-                    };
-                    sums.elastic_normal += c.elastic_normal;
-                    sums.elastic_tangential += c.elastic_tangential;
-                    if in_silo {
-                        sums.virial_silo += c.normal * dist;
-                    }
-                    sums.contacts += 1;
-                }
-                if alive[i] {
-                    for (w, wall) in walls.iter().enumerate() {
-                        let hist = &mut u.wall_shear[l * nw + w];
-                        let contact = if wall_on[w] {
-                            wall.contact(&xi, ri)
+                let (k0, k1) = (start[i] as usize - u.k0, start[i + 1] as usize - u.k0);
+                let out = std::cell::RefCell::new(&mut u.out[k0..k1]);
+                u.own[l] = row::<L, true>(
+                    law,
+                    &env,
+                    &grains,
+                    i,
+                    &partner[start[i] as usize..start[i + 1] as usize],
+                    &mut u.shear[k0..k1],
+                    &mut buf,
+                    alive[i],
+                    wall_near[i],
+                    wall_on,
+                    &mut u.wall_shear[l * nw..(l + 1) * nw],
+                    &mut sums,
+                    |kl, j, t, terms| {
+                        if j < chunk_end {
+                            local.borrow_mut()[j - row0].add_terms(t, terms);
                         } else {
-                            None
-                        };
-                        let Some(wc) = contact else {
-                            *hist = Vector3::zeros();
-                            continue;
-                        };
-                        let nrm = wc.normal;
-                        let vn_sep = vi.dot(&nrm);
-                        let vt = vi - nrm * vn_sep - (wi * ri).cross(&nrm);
-                        let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, hist, dt);
-                        f += nrm * c.normal + c.tangential;
-                        fd += nrm * c.damping;
-                        ft += c.tangential;
-                        tq -= nrm.cross(&c.tangential) * ri;
-                        sums.elastic_normal += c.elastic_normal;
-                        sums.elastic_tangential += c.elastic_tangential;
-                        if in_silo {
-                            sums.virial_silo += c.normal * (ri - wc.overlap);
+                            out.borrow_mut()[kl] = *t;
                         }
-                        sums.contacts += 1;
-                    }
-                }
-                u.force[l] = f;
-                u.torque[l] = tq;
-                u.damp[l] = fd;
-                u.tang[l] = ft;
+                    },
+                    |kl, j| {
+                        if j >= chunk_end {
+                            out.borrow_mut()[kl] = PairOut::default();
+                        }
+                    },
+                );
             }
             sums
         };
@@ -630,67 +1002,58 @@ impl Engine {
             None => units.into_iter().map(work).collect(),
         };
         let mut cs = ContactState::default();
-        for s in sums {
-            cs.elastic_normal += s.elastic_normal;
-            cs.elastic_tangential += s.elastic_tangential;
-            cs.virial_silo += s.virial_silo;
-            cs.contacts += s.contacts;
+        for s in &sums {
+            cs.add(s);
         }
         st.contact = cs;
     }
 
-    /// Pass 3: reactions gathered, second half kick, the powers of the damping and tangential
-    /// forces at the full-step velocities, grains below the outlet collected.
+    /// Pass 3 on several threads: reactions across chunks gathered in ascending pair order, the
+    /// second half kick, the powers, grains below the outlet collected.
     fn gather_kick(&mut self, kick: bool) -> Removed {
-        let dt = self.setup.dt;
-        let g = self.setup.gravity;
-        let removal_z = self.setup.removal_z;
+        let env = self.setup.env();
         let st = &mut self.state;
         let (in_start, in_pair) = (&st.list.in_start, &st.list.in_pair);
-        let (radius, mass, alive, pos) = (&st.radius, &st.mass, &st.alive, &st.pos);
-        let (pair_out, damp, tang) = (&self.pair_out, &self.damp, &self.tang);
-        let work = |(c, (((force, torque), vel), omega)): (
+        let (alive, pos) = (&st.alive, &st.pos);
+        let (pair_out, own, inverse) = (&self.pair_out, &self.own, &self.inverse);
+        let work = |(c, ((((force, torque), vel), omega), local)): (
             usize,
             (
-                ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
-                &mut [Vector3<f64>],
+                (
+                    ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
+                    &mut [Vector3<f64>],
+                ),
+                &mut [Reaction],
             ),
         )| {
             let mut gone = Vec::new();
-            let (mut p_damp, mut p_tang) = (0.0f64, 0.0f64);
+            let mut powers = (0.0f64, 0.0f64);
             for l in 0..force.len() {
                 let j = c * CHUNK + l;
-                if !alive[j] {
-                    continue;
-                }
-                let rj = radius[j];
-                let mut f = force[l];
-                let mut fd = damp[j];
-                let mut ft = tang[j];
-                let mut cr = Vector3::zeros();
+                let mut remote = Reaction::default();
                 for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
-                    let o = &pair_out[k as usize];
-                    f -= o.n * o.f_n + o.f_t;
-                    fd -= o.n * o.f_d;
-                    ft -= o.f_t;
-                    cr += o.n.cross(&o.f_t);
+                    remote.add(&pair_out[k as usize]);
                 }
-                force[l] = f;
-                torque[l] -= cr * rj;
-                if !kick {
-                    continue;
-                }
-                let inv_m = 1.0 / mass[j];
-                let inv_i = 2.5 * inv_m / (rj * rj);
-                vel[l] += (f * inv_m + g) * (0.5 * dt);
-                omega[l] += torque[l] * (0.5 * dt * inv_i);
-                p_damp += fd.dot(&vel[l]);
-                p_tang += ft.dot(&vel[l]) + torque[l].dot(&omega[l]);
-                if pos[j].z < removal_z {
+                let loc = std::mem::take(&mut local[l]);
+                if finish(
+                    &env,
+                    kick,
+                    own[j],
+                    &remote,
+                    &loc,
+                    alive[j],
+                    inverse[j],
+                    &pos[j],
+                    &mut vel[l],
+                    &mut omega[l],
+                    &mut force[l],
+                    &mut torque[l],
+                    &mut powers,
+                ) {
                     gone.push(j);
                 }
             }
-            (gone, p_damp, p_tang)
+            (gone, powers)
         };
         let chunks = st
             .force
@@ -698,8 +1061,9 @@ impl Engine {
             .zip(st.torque.chunks_mut(CHUNK))
             .zip(st.vel.chunks_mut(CHUNK))
             .zip(st.omega.chunks_mut(CHUNK))
+            .zip(self.local.chunks_mut(CHUNK))
             .enumerate();
-        let parts: Vec<(Vec<usize>, f64, f64)> = match &self.pool {
+        let parts: Vec<(Vec<usize>, (f64, f64))> = match &self.pool {
             Some(p) => {
                 let v: Vec<_> = chunks.collect();
                 p.install(|| v.into_par_iter().map(work).collect())
@@ -707,9 +1071,9 @@ impl Engine {
             None => chunks.map(work).collect(),
         };
         let mut removed = Vec::new();
-        for (gone, p_damp, p_tang) in parts {
-            st.accounts.normal_damping -= p_damp * dt;
-            st.accounts.tangential_work -= p_tang * dt;
+        for (gone, powers) in parts {
+            st.accounts.normal_damping -= powers.0 * env.dt;
+            st.accounts.tangential_work -= powers.1 * env.dt;
             removed.extend(gone);
         }
         removed

@@ -11,8 +11,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Rows per work unit in every parallel loop. Fixed, so that sums reduced chunk by chunk do not
-/// depend on the number of threads.
-pub const CHUNK: usize = 128;
+/// depend on the number of threads. Large enough that most partners of a grain lie in its own
+/// chunk (the grains are numbered roughly in layers).
+pub const CHUNK: usize = 512;
 
 /// The half Verlet list with its pair history.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -23,7 +24,8 @@ pub struct NeighbourList {
     pub partner: Vec<u32>,
     /// tangential displacement of i relative to j stored for each pair [m]
     pub shear: Vec<Vector3<f64>>,
-    /// transposed rows: the pairs in which grain j is the partner are
+    /// transposed rows of the pairs whose two grains lie in different chunks of [`CHUNK`]
+    /// grains: the pairs in which grain j is such a partner are
     /// `in_pair[in_start[j]..in_start[j + 1]]`, ascending
     pub in_start: Vec<u32>,
     /// pair indices of the transposed rows
@@ -32,6 +34,8 @@ pub struct NeighbourList {
     pub ref_pos: Vec<Vector3<f64>>,
     /// the skin the list was built with [m]
     pub skin: f64,
+    /// the longest row [-]
+    pub max_row: usize,
 }
 
 impl NeighbourList {
@@ -96,7 +100,9 @@ impl NeighbourList {
             partner.extend_from_slice(partners);
         }
         let (in_start, in_pair) = transpose(n, &start, &partner);
+        let max_row = start.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0);
         let mut list = NeighbourList {
+            max_row,
             start,
             partner,
             shear: vec![Vector3::zeros(); total],
@@ -163,22 +169,29 @@ impl NeighbourList {
     }
 }
 
-/// Transposes the rows: for each grain, the ascending list of pairs where it is the partner.
+/// Transposes the rows of the pairs that cross a chunk boundary: for each grain, the ascending
+/// list of those pairs where it is the partner.
 fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
     let mut in_start = vec![0u32; n + 1];
-    for &j in partner {
-        in_start[j as usize + 1] += 1;
+    for i in 0..n {
+        for &j in &partner[start[i] as usize..start[i + 1] as usize] {
+            if j as usize / CHUNK != i / CHUNK {
+                in_start[j as usize + 1] += 1;
+            }
+        }
     }
     for j in 0..n {
         in_start[j + 1] += in_start[j];
     }
     let mut fill = in_start.clone();
-    let mut in_pair = vec![0u32; partner.len()];
+    let mut in_pair = vec![0u32; in_start[n] as usize];
     for i in 0..n {
         for k in start[i]..start[i + 1] {
             let j = partner[k as usize] as usize;
-            in_pair[fill[j] as usize] = k;
-            fill[j] += 1;
+            if j / CHUNK != i / CHUNK {
+                in_pair[fill[j] as usize] = k;
+                fill[j] += 1;
+            }
         }
     }
     (in_start, in_pair)
@@ -340,12 +353,23 @@ mod tests {
             }
         }
         assert_eq!(brute, list.len());
-        // the transpose lists each pair once, under its partner
+        // the transpose lists each pair across chunks once, under its partner
+        let mut crossing = 0;
         for j in 0..pos.len() {
             for &k in &list.in_pair[list.in_start[j] as usize..list.in_start[j + 1] as usize] {
                 assert_eq!(list.partner[k as usize] as usize, j);
+                crossing += 1;
             }
         }
+        let expected = (0..pos.len())
+            .map(|i| {
+                list.partner[list.start[i] as usize..list.start[i + 1] as usize]
+                    .iter()
+                    .filter(|&&j| j as usize / CHUNK != i / CHUNK)
+                    .count()
+            })
+            .sum::<usize>();
+        assert_eq!(crossing, expected);
         let parallel = NeighbourList::build(&pos, &radius, &active, skin, None, true);
         assert_eq!(parallel.partner, list.partner);
     }

@@ -414,6 +414,28 @@ impl Simulation {
         Ok(())
     }
 
+    /// Changes the length of the discharge (for instance of a run resumed from a settled
+    /// checkpoint) [s].
+    pub fn set_discharge_time(&mut self, time: f64) -> Result<(), DemError> {
+        let mut d = self.scenario.dem.clone();
+        d.discharge_time = time;
+        d.validate()?;
+        self.scenario.dem = d;
+        self.steps.discharge = steps_of(time, self.engine.setup.dt);
+        Ok(())
+    }
+
+    /// Changes the Verlet skin (a performance setting; the lists are rebuilt) [m].
+    pub fn set_skin(&mut self, skin: f64) -> Result<(), DemError> {
+        let mut scenario = self.scenario.clone();
+        scenario.dem.skin = skin;
+        scenario.validate()?;
+        self.scenario = scenario;
+        self.engine.setup.skin = skin;
+        self.engine.state.dirty = true;
+        Ok(())
+    }
+
     /// Opens the shutter: the discharge begins now.
     pub fn open_shutter(&mut self) {
         self.driver.settled_height = Some(self.column_height());

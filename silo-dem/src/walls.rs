@@ -44,6 +44,15 @@ pub enum Wall {
 }
 
 impl Wall {
+    /// Whether a sphere centre `c` lies within `reach` of the wall's surface (either side of a
+    /// plane), so that the wall may touch the grain before the next list rebuild.
+    pub fn near(&self, c: &Vector3<f64>, reach: f64) -> bool {
+        match *self {
+            Wall::Plane { point, normal } => (c - point).dot(&normal).abs() < reach,
+            _ => self.contact(c, reach).is_some(),
+        }
+    }
+
     /// The contact of a sphere (centre `c`, radius `r`) with the wall, if they overlap.
     #[inline]
     pub fn contact(&self, c: &Vector3<f64>, r: f64) -> Option<WallContact> {

@@ -1,0 +1,205 @@
+//! The engine on small systems: energy conservation without dissipation, the energy budget of
+//! a discharge, grain-count conservation, thread-count independence, checkpoint and resume, and
+//! the refusals of bad input.
+
+mod common;
+
+use silo_dem::sim::Phase;
+use silo_dem::{DemError, DemSample, Observer, Simulation};
+use silo_model::Scenario;
+
+/// Keeps every sample.
+#[derive(Default)]
+struct Keep(Vec<DemSample>);
+
+impl Observer for Keep {
+    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
+        self.0.push(*s);
+        Ok(())
+    }
+}
+
+/// The bit patterns of every grain's position, velocity and angular velocity.
+fn fingerprint(sim: &Simulation) -> Vec<u64> {
+    let st = &sim.engine.state;
+    let mut v = Vec::new();
+    for i in 0..st.pos.len() {
+        for x in st.pos[i].iter().chain(st.vel[i].iter()).chain(st.omega[i].iter()) {
+            v.push(x.to_bits());
+        }
+    }
+    v
+}
+
+#[test]
+fn elastic_frictionless_grains_conserve_energy() {
+    // e = 1 and mu = 0: no damping, no friction; gravity work must reappear as kinetic and
+    // elastic energy. A loose lattice falls onto the closed bottom and bounces.
+    let mut s = common::small(60, 0.08, 0.0);
+    s.grains.restitution = 1.0;
+    s.grains.friction = 0.0;
+    s.dem.time_step = 1e-6;
+    s.dem.sample_interval = 0.002;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    while sim.driver.phase == Phase::Settling {
+        sim.step_once(&mut keep).unwrap();
+    }
+    let worst = keep
+        .0
+        .iter()
+        .map(|smp| smp.budget.residual().abs())
+        .fold(0.0, f64::max);
+    let last = keep.0.last().unwrap();
+    let scale = last.budget.gravity;
+    assert!(scale > 0.0 && last.contacts > 0, "the grains must fall and touch");
+    assert!(
+        last.budget.dissipated_normal.abs() < 1e-9 * scale
+            && last.budget.dissipated_tangential.abs() < 1e-9 * scale,
+        "no dissipation without damping and friction: {:?}",
+        last.budget
+    );
+    assert!(worst < 1e-6 * scale, "energy drift {worst:e} J of {scale:e} J");
+}
+
+#[test]
+fn a_small_discharge_conserves_grains_and_closes_its_energy_budget() {
+    let s = common::small(250, 0.12, 0.15);
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed,
+            total,
+            "grain count at t = {}",
+            smp.t
+        );
+    }
+    let last = keep.0.last().unwrap();
+    assert_eq!(last.phase, Phase::Done);
+    assert!(last.removed > 20, "the silo must discharge: {} out", last.removed);
+    let b = &last.budget;
+    assert!(b.gravity > 0.0 && b.dissipated_normal > 0.0 && b.dissipated_tangential > 0.0);
+    assert!(
+        b.residual().abs() < 0.01 * b.gravity,
+        "budget residual {:e} J of W_g = {:e} J: {b:?}",
+        b.residual(),
+        b.gravity
+    );
+    // the mass out is what the removed grains weigh
+    let m = sim.scenario.grains.grain_mass();
+    assert!((last.mass_out - last.removed as f64 * m).abs() < 1e-9 * m);
+    // Q is positive during the discharge and the column is shorter at the end
+    let first = keep.0.iter().find(|x| x.phase != Phase::Settling).unwrap();
+    assert!(last.height < first.height);
+}
+
+#[test]
+fn results_do_not_depend_on_the_number_of_threads() {
+    // more grains than one chunk, so that pairs cross chunk boundaries
+    let s = common::small(1300, 0.02, 0.02);
+    let run = |threads| {
+        let mut sim = Simulation::new(s.clone(), threads).unwrap();
+        sim.run(&mut (), None).unwrap();
+        (fingerprint(&sim), sim.engine.state.accounts.gravity_work.to_bits())
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(3));
+}
+
+#[test]
+fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
+    let s = common::small(300, 0.03, 0.03);
+    let mut straight = Simulation::new(s.clone(), 1).unwrap();
+    straight.run(&mut (), None).unwrap();
+
+    let dir = tempdir();
+    let path = dir.join("ckpt.bin");
+    let mut first = Simulation::new(s, 2).unwrap();
+    // stop inside the settling phase, then again inside the discharge
+    first.run(&mut (), Some(2_500)).unwrap();
+    first.save_checkpoint(&path).unwrap();
+    drop(first);
+    let mut second = Simulation::resume(&path, 1).unwrap();
+    second.run(&mut (), Some(2_000)).unwrap();
+    assert_eq!(second.driver.phase, Phase::Discharging);
+    second.save_checkpoint(&path).unwrap();
+    let mut third = Simulation::resume(&path, 2).unwrap();
+    third.run(&mut (), None).unwrap();
+    assert_eq!(fingerprint(&third), fingerprint(&straight));
+    assert_eq!(
+        third.engine.state.accounts,
+        straight.engine.state.accounts,
+        "running totals"
+    );
+    // a damaged checkpoint is refused, not half-read
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(matches!(
+        Simulation::resume(&path, 1),
+        Err(DemError::Checkpoint { .. })
+    ));
+    std::fs::write(&path, b"not a checkpoint").unwrap();
+    assert!(matches!(
+        Simulation::resume(&path, 1),
+        Err(DemError::Checkpoint { .. })
+    ));
+}
+
+#[test]
+fn a_step_that_cannot_be_stable_is_refused_with_its_limit() {
+    let mut s = common::small(50, 0.01, 0.01);
+    s.dem.time_step = 5e-5; // silo-mini's Rayleigh time is 1.09e-4 s: the limit is 2.19e-5 s
+    let err = Simulation::new(s, 1).err().expect("refused");
+    match &err {
+        DemError::TimeStep { step, limit, .. } => {
+            assert_eq!(*step, 5e-5);
+            assert!((limit / 2.189e-5 - 1.0).abs() < 1e-3, "{limit}");
+        }
+        other => panic!("wrong error: {other}"),
+    }
+    let text = err.to_string();
+    assert!(text.contains("dem.time_step") && text.contains("5e-5"), "{text}");
+}
+
+#[test]
+fn invalid_dem_fields_are_named_with_their_values() {
+    let cases: [(&str, fn(&mut Scenario)); 6] = [
+        ("dem.skin", |s| s.dem.skin = -1e-4),
+        ("dem.time_step", |s| s.dem.time_step = f64::NAN),
+        ("dem.size_spread", |s| s.dem.size_spread = 0.7),
+        ("dem.grains", |s| s.dem.grains = Some(0)),
+        ("dem.sample_interval", |s| s.dem.sample_interval = 1e-7),
+        ("dem.settle_max_time", |s| s.dem.settle_max_time = 0.1),
+    ];
+    for (field, spoil) in cases {
+        let mut s = common::small(50, 0.2, 0.01);
+        spoil(&mut s);
+        let err = Simulation::new(s, 1).err().expect("refused").to_string();
+        assert!(err.contains(field), "{field}: {err}");
+    }
+    // a particle file with a grain outside the silo names the grain
+    let dir = tempdir();
+    let path = dir.join("p.csv");
+    std::fs::write(&path, "id,x,y,z,d\n1,0,0,0.01,0.002\n7,0.0058,0,0.01,0.002\n").unwrap();
+    let mut s = common::small(50, 0.01, 0.01);
+    s.dem.particle_file = Some(path);
+    let err = Simulation::new(s, 1).err().expect("refused").to_string();
+    assert!(err.contains("grain 7") && err.contains("outside the silo"), "{err}");
+}
+
+fn tempdir() -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "silo-dem-test-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}

@@ -1,0 +1,243 @@
+//! `silo dem`: a DEM discharge of a scenario, with its trace (CSV), summary, plot, VTK snapshots
+//! and checkpoints written into one folder as the run goes, so that a run stopped at any moment
+//! keeps everything written so far and can be resumed from its last checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use silo_dem::vtk::SnapshotSeries;
+use silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
+use silo_model::beverloo;
+
+use crate::output::Summary;
+use crate::plot::{Curve, Panel, stacked_png};
+
+/// How a DEM job reports and saves.
+#[derive(Debug, Clone, Default)]
+pub struct DemOptions {
+    /// worker threads (0: every core; results do not depend on it)
+    pub threads: usize,
+    /// no progress bar
+    pub quiet: bool,
+}
+
+/// The figures of a finished DEM job.
+#[derive(Debug, Clone)]
+pub struct DemReport {
+    /// the folder written
+    pub dir: PathBuf,
+    /// `name = value` figures
+    pub summary: Summary,
+}
+
+/// Streams samples to CSV, writes snapshots and checkpoints on schedule, and drives the bar.
+struct JobObserver {
+    csv: csv::Writer<std::fs::File>,
+    samples: Vec<DemSample>,
+    snapshots: Option<(SnapshotSeries, f64, f64)>,
+    checkpoint: Option<(PathBuf, f64, f64)>,
+    bar: Option<ProgressBar>,
+    started: Instant,
+    steps_at_start: u64,
+    end_time: f64,
+}
+
+impl JobObserver {
+    fn io(&self, path: &Path, e: impl std::fmt::Display) -> DemError {
+        DemError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}
+
+impl Observer for JobObserver {
+    fn sample(&mut self, sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
+        self.csv
+            .write_record(s.csv_record())
+            .and_then(|_| self.csv.flush().map_err(csv::Error::from))
+            .map_err(|e| self.io(Path::new("trace.csv"), e))?;
+        self.samples.push(*s);
+        let t = sim.engine.state.time;
+        if let Some((series, every, next)) = &mut self.snapshots
+            && t + 1e-12 >= *next
+        {
+            series.write(s.t, &sim.engine.state)?;
+            *next += *every;
+        }
+        if let Some((path, every, next)) = &mut self.checkpoint
+            && t + 1e-12 >= *next
+        {
+            sim.save_checkpoint(&*path)?;
+            *next += *every;
+        }
+        Ok(())
+    }
+
+    fn progress(&mut self, sim: &Simulation) {
+        if let Some(bar) = &self.bar {
+            let st = &sim.engine.state;
+            let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
+            let rate = (st.step - self.steps_at_start) as f64 * sim.engine.alive_count() as f64
+                / elapsed;
+            bar.set_position((st.time / self.end_time * 1000.0) as u64);
+            bar.set_message(format!(
+                "{} t = {:.3} s, {} grains left, {:.2e} particle-steps/s",
+                sim.driver.phase.name(),
+                sim.time(),
+                sim.engine.alive_count(),
+                rate
+            ));
+        }
+    }
+}
+
+/// Runs (or resumes) a DEM discharge into `dir`.
+pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemReport> {
+    let scenario = sim.scenario.clone();
+    std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())
+        .with_context(|| format!("cannot write {}", dir.join("scenario.toml").display()))?;
+    let trace = dir.join("trace.csv");
+    let mut csv = csv::Writer::from_path(&trace)
+        .with_context(|| format!("cannot create {}", trace.display()))?;
+    csv.write_record(DemSample::CSV_HEADER)?;
+    let d = &scenario.dem;
+    let now = sim.engine.state.time;
+    let snapshots = (d.snapshot_interval > 0.0).then(|| {
+        let sub = dir.join("snapshots");
+        (SnapshotSeries::new(sub, "grains"), d.snapshot_interval, now)
+    });
+    if snapshots.is_some() {
+        std::fs::create_dir_all(dir.join("snapshots"))?;
+    }
+    let checkpoint = (d.checkpoint_interval > 0.0)
+        .then(|| (dir.join("checkpoint.bin"), d.checkpoint_interval, now + d.checkpoint_interval));
+    let end_time = d.settle_time + d.discharge_time;
+    let bar = (!options.quiet).then(|| {
+        let bar = ProgressBar::new(1000);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} {percent:>3}% {elapsed_precise} {msg}")
+                .expect("a valid template"),
+        );
+        bar
+    });
+    let mut obs = JobObserver {
+        csv,
+        samples: Vec::new(),
+        snapshots,
+        checkpoint,
+        bar,
+        started: Instant::now(),
+        steps_at_start: sim.engine.state.step,
+        end_time,
+    };
+    let mut discharge_wall = 0.0;
+    let mut discharge_particle_steps = 0.0;
+    while sim.driver.phase != Phase::Done {
+        let discharging = sim.driver.phase == Phase::Discharging;
+        let t0 = Instant::now();
+        let n = sim.engine.alive_count() as f64;
+        sim.step_once(&mut obs)?;
+        if discharging {
+            discharge_wall += t0.elapsed().as_secs_f64();
+            discharge_particle_steps += n;
+        }
+    }
+    if let Some(bar) = &obs.bar {
+        bar.finish_and_clear();
+    }
+    sim.save_checkpoint(dir.join("checkpoint.bin"))?;
+
+    let mut summary = Summary::default();
+    let g = &scenario;
+    summary.text("grains", sim.total_grains());
+    if let Some(rho_b) = sim.settled_bulk_density() {
+        let q_b = beverloo::flow_rate(
+            g.model.beverloo_c,
+            rho_b,
+            g.gravity,
+            g.silo.orifice_diameter,
+            g.model.beverloo_k,
+            g.grains.diameter,
+        );
+        summary.num("rho_b_kg_m3", rho_b).num("Q_beverloo_kg_s", q_b);
+        let t_end = d.discharge_time;
+        let window = (0.1 * t_end / 0.6, 0.5 * t_end / 0.6);
+        if let Some(q) = sim.flow_rate_between(window.0, window.1) {
+            summary
+                .num("Q_kg_s", q)
+                .num("Q_over_beverloo", q / q_b)
+                .text("Q_window_s", format!("[{:.3}, {:.3}]", window.0, window.1));
+        }
+    }
+    if let Some(last) = obs.samples.last() {
+        summary
+            .text("grains_removed", last.removed)
+            .num("gravity_work_J", last.budget.gravity)
+            .num(
+                "energy_residual_over_gravity_work",
+                last.budget.residual() / last.budget.gravity,
+            );
+    }
+    if discharge_wall > 0.0 {
+        summary.num(
+            "particle_steps_per_s",
+            discharge_particle_steps / discharge_wall,
+        );
+    }
+    summary.num("discharge_wall_s", discharge_wall);
+    summary.write(&dir.join("summary.txt"))?;
+    plot(&obs.samples, &dir.join("discharge.png"))?;
+    Ok(DemReport {
+        dir: dir.to_path_buf(),
+        summary,
+    })
+}
+
+/// Discharged mass, flow rate and the cumulative energy budget against time.
+fn plot(samples: &[DemSample], path: &Path) -> Result<()> {
+    let dis: Vec<&DemSample> = samples
+        .iter()
+        .filter(|s| s.phase != Phase::Settling)
+        .collect();
+    if dis.len() < 2 {
+        return Ok(());
+    }
+    let curve = |label: &str, f: &dyn Fn(&DemSample) -> f64, dashed: bool| Curve {
+        label: label.to_string(),
+        points: dis.iter().map(|s| (s.t, f(s))).collect(),
+        dashed,
+    };
+    let panels = [
+        Panel {
+            y_label: "mass [kg]".into(),
+            curves: vec![
+                curve("in the silo", &|s| s.mass_silo, false),
+                curve("discharged", &|s| s.mass_out, true),
+            ],
+            legend: plotters::prelude::SeriesLabelPosition::UpperRight,
+        },
+        Panel {
+            y_label: "Q [kg/s]".into(),
+            curves: vec![curve("DEM, windowed", &|s| s.flow_rate, false)],
+            legend: plotters::prelude::SeriesLabelPosition::LowerRight,
+        },
+        Panel {
+            y_label: "energy [J]".into(),
+            curves: vec![
+                curve("W_g", &|s| s.budget.gravity, false),
+                curve(
+                    "W_D",
+                    &|s| s.budget.dissipated_normal + s.budget.dissipated_tangential,
+                    true,
+                ),
+                curve("E_out", &|s| s.budget.out, true),
+                curve("residual", &|s| s.budget.residual(), false),
+            ],
+            legend: plotters::prelude::SeriesLabelPosition::UpperLeft,
+        },
+    ];
+    stacked_png(path, "DEM discharge", "t [s]", &panels)
+}
