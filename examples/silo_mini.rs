@@ -48,7 +48,11 @@ struct Counter {
 }
 
 impl Observer for Counter {
-    fn sample(&mut self, sim: &Simulation, s: &silo_dem::DemSample) -> Result<(), silo_dem::DemError> {
+    fn sample(
+        &mut self,
+        sim: &Simulation,
+        s: &silo_dem::DemSample,
+    ) -> Result<(), silo_dem::DemError> {
         if s.phase == Phase::Discharging {
             self.alive.push(sim.engine.alive_count());
         }
@@ -101,12 +105,16 @@ fn main() -> anyhow::Result<()> {
     let q = match sim.flow_rate_between(0.1, 0.5) {
         Some(q) => q,
         None => {
-            eprintln!("note: the discharge is shorter than SPEC's window [0.1, 0.5] s; Q is fitted over all of it");
+            eprintln!(
+                "note: the discharge is shorter than SPEC's window [0.1, 0.5] s; Q is fitted over all of it"
+            );
             sim.flow_rate_between(0.0, f64::INFINITY)
                 .context("too few discharge samples to fit Q")?
         }
     };
-    let rho_b = sim.settled_bulk_density().context("the shutter never opened")?;
+    let rho_b = sim
+        .settled_bulk_density()
+        .context("the shutter never opened")?;
     let s = &sim.scenario;
     let q_b = beverloo::flow_rate(
         0.58,
@@ -128,7 +136,10 @@ fn main() -> anyhow::Result<()> {
     println!("Q_kg_s = {q:.6}");
     println!("Q_over_beverloo = {:.4}", q / q_b);
     println!("rho_b_kg_m3 = {rho_b:.2}");
-    println!("particle_steps_per_s = {:.4e}", mean_alive * steps as f64 / wall);
+    println!(
+        "particle_steps_per_s = {:.4e}",
+        mean_alive * steps as f64 / wall
+    );
     println!("wall_s = {wall:.2}");
     println!("settle_wall_s = {settle_wall:.2}");
     println!("threads = {}", args.threads);

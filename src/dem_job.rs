@@ -80,8 +80,8 @@ impl Observer for JobObserver {
         if let Some(bar) = &self.bar {
             let st = &sim.engine.state;
             let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
-            let rate = (st.step - self.steps_at_start) as f64 * sim.engine.alive_count() as f64
-                / elapsed;
+            let rate =
+                (st.step - self.steps_at_start) as f64 * sim.engine.alive_count() as f64 / elapsed;
             bar.set_position((st.time / self.end_time * 1000.0) as u64);
             bar.set_message(format!(
                 "{} t = {:.3} s, {} grains left, {:.2e} particle-steps/s",
@@ -112,8 +112,13 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     if snapshots.is_some() {
         std::fs::create_dir_all(dir.join("snapshots"))?;
     }
-    let checkpoint = (d.checkpoint_interval > 0.0)
-        .then(|| (dir.join("checkpoint.bin"), d.checkpoint_interval, now + d.checkpoint_interval));
+    let checkpoint = (d.checkpoint_interval > 0.0).then(|| {
+        (
+            dir.join("checkpoint.bin"),
+            d.checkpoint_interval,
+            now + d.checkpoint_interval,
+        )
+    });
     let end_time = d.settle_time + d.discharge_time;
     let bar = (!options.quiet).then(|| {
         let bar = ProgressBar::new(1000);
@@ -162,7 +167,9 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
             g.model.beverloo_k,
             g.grains.diameter,
         );
-        summary.num("rho_b_kg_m3", rho_b).num("Q_beverloo_kg_s", q_b);
+        summary
+            .num("rho_b_kg_m3", rho_b)
+            .num("Q_beverloo_kg_s", q_b);
         let t_end = d.discharge_time;
         let window = (0.1 * t_end / 0.6, 0.5 * t_end / 0.6);
         if let Some(q) = sim.flow_rate_between(window.0, window.1) {

@@ -125,3 +125,84 @@ fn beverloo_predicts_and_fits() {
     let (ok, _, err) = silo(&["beverloo", "--fit", "bad.csv"], tmp.path());
     assert!(!ok && err.contains("abc"), "{err}");
 }
+
+#[test]
+fn dem_writes_trace_summary_plot_snapshots_and_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("small.toml");
+    let mut s = silo::silo_model::Scenario::silo_mini();
+    s.name = "small-dem".into();
+    s.silo.radius = 0.006;
+    s.silo.orifice_diameter = 0.010;
+    s.dem.grains = Some(120);
+    s.dem.settle_time = 0.05;
+    s.dem.discharge_time = 0.05;
+    s.dem.sample_interval = 0.005;
+    s.dem.snapshot_interval = 0.025;
+    std::fs::write(&scenario, s.to_toml_string()).unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--threads", "2", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("grains = 120") && text.contains("energy_residual_over_gravity_work"));
+    for f in [
+        "trace.csv",
+        "summary.txt",
+        "discharge.png",
+        "scenario.toml",
+        "checkpoint.bin",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert!(out.join("snapshots/grains.pvd").exists());
+    let vtp = std::fs::read_to_string(out.join("snapshots/grains_00000.vtp")).unwrap();
+    assert!(vtp.contains("NumberOfPoints=\"120\""));
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let header = trace.lines().next().unwrap();
+    assert!(header.starts_with("t [s],phase,") && header.contains("W_g [J]"));
+    // 10 settling samples + 10 discharge samples
+    assert_eq!(trace.lines().count(), 1 + 20);
+    // the same folder is refused, and nothing in it is touched
+    let again = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+    assert_eq!(
+        std::fs::read_to_string(out.join("trace.csv")).unwrap(),
+        trace
+    );
+    // the final checkpoint resumes into a run that is already done: it rewrites nothing new
+    let resumed = dir.path().join("resumed");
+    let o = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--resume"])
+        .arg(out.join("checkpoint.bin"))
+        .arg("--out")
+        .arg(&resumed)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // a bad scenario names the field
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        s.to_toml_string().replace("skin = 0.0005", "skin = -0.001"),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--scenario"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("dem.skin"));
+}

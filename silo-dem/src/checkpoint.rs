@@ -84,6 +84,7 @@ impl Simulation {
             return Err(bad("trailing bytes after the state".into()));
         }
         let scenario = Scenario::from_toml_str(&body.scenario)?;
+        scenario.validate_dem()?;
         let n = body.state.pos.len();
         let consistent = [
             body.state.vel.len(),

@@ -92,13 +92,13 @@ fn tangential_force(
     rotate_into_tangent_plane(shear, n);
     let spring = -k_t * *shear;
     let spring2 = spring.norm_squared();
-    if spring2 > limit * limit {
-        let ratio = limit / spring2.sqrt();
-        *shear *= ratio;
-        spring * ratio
-    } else {
-        spring - gamma_t * v_t
-    }
+    // written without branches (both sides are computed, one is selected) so that a batch of
+    // contacts vectorises
+    let sliding = spring2 > limit * limit;
+    let ratio = if sliding { limit / spring2.sqrt() } else { 1.0 };
+    let damping = if sliding { 0.0 } else { gamma_t };
+    *shear *= ratio;
+    spring * ratio - v_t * damping
 }
 
 /// What one contact gives the engine: the force on the grain, and the parts of it the energy

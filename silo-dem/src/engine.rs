@@ -18,6 +18,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
+use crate::kernel::Batch;
 use crate::neighbours::{CHUNK, NeighbourList};
 use crate::walls::Wall;
 
@@ -159,6 +160,9 @@ pub struct Engine {
     pair_out: Vec<PairOut>,
     /// per grain (1 / m, 1 / I) [1/kg], [1/(kg m^2)], derived from the state
     inverse: Vec<(f64, f64)>,
+    /// contact batch of the single-thread pass, and one per chunk for the parallel one
+    batch: Batch,
+    batches: Vec<Batch>,
     /// packed copies of the grains for the force pass (see [`Grains`])
     xr: Vec<[f64; 4]>,
     vw: Vec<[f64; 8]>,
@@ -193,6 +197,7 @@ struct RowUnit<'a> {
     own: &'a mut [Own],
     local: &'a mut [Reaction],
     wall_shear: &'a mut [Vector3<f64>],
+    batch: &'a mut Batch,
 }
 
 /// Fixed parameters every pass needs.
@@ -290,141 +295,190 @@ impl ContactState {
     }
 }
 
-/// One row of the half list (grain i with its partners j > i) and grain i's walls. Calls
-/// `partner(k, j, terms)` for each touching pair (k relative to the row) and, if `STORE_APART`,
-/// `apart(k, j)` for each pair that does not touch; returns grain i's own sums.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn row<L: ContactLaw, const STORE_APART: bool>(
-    law: &L,
-    env: &Env,
-    g: &Grains,
-    i: usize,
-    partners: &[u32],
-    shear: &mut [Vector3<f64>],
-    buf: &mut [u32],
-    alive: bool,
-    near: u8,
-    wall_on: &[bool],
-    wall_shear: &mut [Vector3<f64>],
-    sums: &mut ContactSums,
-    mut partner: impl FnMut(usize, usize, &PairOut, &Terms),
-    mut apart: impl FnMut(usize, usize),
-) -> Own {
-    let dt = env.dt;
-    let (xri, vwi) = (&g.xr[i], &g.vw[i]);
-    let (xi, ri) = (v3(xri), xri[3]);
-    let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
-    let mut own = Own::default();
-    let in_silo = xi.z > env.bottom;
-    // which pairs touch, without branches; a pair that has just parted loses its history
-    // (the rare case: a pair apart for longer already holds zero)
-    let mut touching = 0usize;
-    for (kl, &j) in partners.iter().enumerate() {
-        let j = j as usize;
-        let xrj = &g.xr[j];
-        let rsum = ri + xrj[3];
-        let t = (xi - v3(xrj)).norm_squared() < rsum * rsum;
-        buf[touching] = kl as u32;
-        touching += t as usize;
-        let s = &mut shear[kl];
-        if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
-            *s = Vector3::zeros();
+/// Everything the force pass reads.
+struct Ctx<'a> {
+    grains: Grains<'a>,
+    start: &'a [u32],
+    partner: &'a [u32],
+    alive: &'a [bool],
+    wall_on: &'a [bool],
+    wall_near: &'a [u8],
+}
+
+/// Where the force pass puts the reaction of a pair on its partner.
+trait Sink {
+    /// whether [`Sink::apart`] must be called for the pairs that do not touch
+    const APART: bool;
+    /// pair `k` (global index) touches; `j` is the partner
+    fn touch(&mut self, k: usize, j: usize, out: &PairOut, terms: &Terms);
+    /// pair `k` does not touch
+    fn apart(&mut self, k: usize, j: usize);
+}
+
+/// One thread: reactions summed straight into the partner, split by chunk.
+struct SerialSink<'a> {
+    local: &'a mut [Reaction],
+    remote: &'a mut [Reaction],
+    chunk_end: usize,
+}
+
+impl Sink for SerialSink<'_> {
+    const APART: bool = false;
+    #[inline(always)]
+    fn touch(&mut self, _k: usize, j: usize, out: &PairOut, terms: &Terms) {
+        let r = if j < self.chunk_end {
+            &mut self.local[j]
+        } else {
+            &mut self.remote[j]
+        };
+        r.add_terms(out, terms);
+    }
+    #[inline(always)]
+    fn apart(&mut self, _k: usize, _j: usize) {}
+}
+
+/// Several threads: reactions inside the chunk summed in place, the others left with the pair.
+struct ParallelSink<'a> {
+    local: &'a mut [Reaction],
+    row0: usize,
+    chunk_end: usize,
+    out: &'a mut [PairOut],
+    k0: usize,
+}
+
+impl Sink for ParallelSink<'_> {
+    const APART: bool = true;
+    #[inline(always)]
+    fn touch(&mut self, k: usize, j: usize, out: &PairOut, terms: &Terms) {
+        if j < self.chunk_end {
+            self.local[j - self.row0].add_terms(out, terms);
+        } else {
+            self.out[k - self.k0] = *out;
         }
     }
-    if STORE_APART && touching < partners.len() {
-        let mut next = 0;
-        for kl in 0..partners.len() {
-            if next < touching && buf[next] as usize == kl {
-                next += 1;
-            } else {
-                apart(kl, partners[kl] as usize);
+    #[inline(always)]
+    fn apart(&mut self, k: usize, j: usize) {
+        if j >= self.chunk_end {
+            self.out[k - self.k0] = PairOut::default();
+        }
+    }
+}
+
+/// The contact forces of one chunk of rows (grains `rows` with their partners j > i, and their
+/// walls): touching pairs are batched and computed together, then read back in pair order into
+/// the grains' own sums (`own`, one per row) and the `sink`. `shear` holds the chunk's pairs
+/// (from pair `k0`), `wall_shear` its rows' wall histories.
+#[allow(clippy::too_many_arguments)]
+fn chunk_forces<L: ContactLaw, S: Sink>(
+    law: &L,
+    env: &Env,
+    ctx: &Ctx,
+    rows: std::ops::Range<usize>,
+    k0: usize,
+    shear: &mut [Vector3<f64>],
+    wall_shear: &mut [Vector3<f64>],
+    own: &mut [Own],
+    batch: &mut Batch,
+    sink: &mut S,
+) -> ContactSums {
+    let g = &ctx.grains;
+    let row0 = rows.start;
+    let nw = env.walls.len();
+    batch.reset(ctx.start[rows.end] as usize - k0);
+    for i in rows.clone() {
+        let xri = &g.xr[i];
+        for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
+            let j = ctx.partner[k] as usize;
+            let xrj = &g.xr[j];
+            let d = [xri[0] - xrj[0], xri[1] - xrj[1], xri[2] - xrj[2]];
+            let rsum = xri[3] + xrj[3];
+            let t = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rsum * rsum;
+            // a pair that has just parted loses its history (a pair apart for longer already
+            // holds zero, so the branch is rarely taken)
+            let s = &mut shear[k - k0];
+            if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
+                *s = Vector3::zeros();
+            }
+            batch.offer(t, (i as u32, j as u32, k as u32));
+            if S::APART && !t {
+                sink.apart(k, j);
             }
         }
     }
-    for &kl in &buf[..touching] {
-        let kl = kl as usize;
-        let j = partners[kl] as usize;
-        let (xrj, vwj) = (&g.xr[j], &g.vw[j]);
-        let d = xi - v3(xrj);
-        let (rj, mj) = (xrj[3], vwj[3]);
-        let rsum = ri + rj;
-        let dist = d.norm();
-        let nrm = d * (1.0 / dist);
-        let overlap = rsum - dist;
-        // lever arms to the contact point, as LIGGGHTS: r - delta / 2
-        let (ci, cj) = (ri - 0.5 * overlap, rj - 0.5 * overlap);
-        let vrel = vi - v3(vwj);
-        let vn_sep = vrel.dot(&nrm);
-        let vt = vrel - nrm * vn_sep - (wi * ci + v3(&vwj[4..]) * cj).cross(&nrm);
-        // R* = r_i r_j / (r_i + r_j) and m* = m_i m_j / (m_i + m_j) with one division
-        let msum = mi + mj;
-        let inv = 1.0 / (rsum * msum);
-        let c = law.contact(
-            ri * rj * msum * inv,
-            mi * mj * rsum * inv,
-            overlap,
-            &nrm,
-            -vn_sep,
-            &vt,
-            &mut shear[kl],
-            dt,
-        );
+    batch.gather(g.xr, g.vw, shear, k0);
+    batch.compute(law, env.dt);
+    for o in own.iter_mut() {
+        *o = Own::default();
+    }
+    let mut sums = ContactSums::default();
+    let results = batch.results();
+    for (c, &(i, j, k)) in results.who.iter().enumerate() {
+        let (i, j, k) = (i as usize, j as usize, k as usize);
+        let r = results.get(c);
+        shear[k - k0] = r.shear;
         let out = PairOut {
-            n: nrm,
-            f_n: c.normal,
-            f_d: c.damping,
-            f_t: c.tangential,
-            lever: cj,
+            n: r.n,
+            f_n: r.f_n,
+            f_d: r.f_d,
+            f_t: r.f_t,
+            lever: r.lever_j,
         };
         let terms = out.terms();
-        let (fc, fd, cr) = terms;
-        own.f += fc;
-        own.fd += fd;
-        own.ft += c.tangential;
-        own.torque -= cr * ci;
-        partner(kl, j, &out, &terms);
-        sums.elastic_normal += c.elastic_normal;
-        sums.elastic_tangential += c.elastic_tangential;
-        if in_silo {
-            sums.virial_silo += c.normal * dist;
+        let o = &mut own[i - row0];
+        o.f += terms.0;
+        o.fd += terms.1;
+        o.ft += r.f_t;
+        o.torque -= terms.2 * r.lever_i;
+        sink.touch(k, j, &out, &terms);
+        sums.elastic_normal += r.elastic_normal;
+        sums.elastic_tangential += r.elastic_tangential;
+        if g.xr[i][2] > env.bottom {
+            sums.virial_silo += r.f_n * r.dist;
         }
         sums.contacts += 1;
     }
-    if alive && near != 0 {
+    for i in rows {
+        let l = i - row0;
+        let hist = &mut wall_shear[l * nw..(l + 1) * nw];
+        let near = ctx.wall_near[i];
+        if !ctx.alive[i] || near == 0 {
+            for h in hist.iter_mut() {
+                *h = Vector3::zeros();
+            }
+            continue;
+        }
+        let (xri, vwi) = (&g.xr[i], &g.vw[i]);
+        let (xi, ri) = (v3(xri), xri[3]);
+        let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
+        let o = &mut own[l];
         for (w, wall) in env.walls.iter().enumerate() {
-            let hist = &mut wall_shear[w];
-            let contact = if wall_on[w] && near & (1 << w) != 0 {
+            let contact = if ctx.wall_on[w] && near & (1 << w) != 0 {
                 wall.contact(&xi, ri)
             } else {
                 None
             };
             let Some(wc) = contact else {
-                *hist = Vector3::zeros();
+                hist[w] = Vector3::zeros();
                 continue;
             };
             let nrm = wc.normal;
             let ci = ri - 0.5 * wc.overlap;
             let vn_sep = vi.dot(&nrm);
             let vt = vi - nrm * vn_sep - (wi * ci).cross(&nrm);
-            let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, hist, dt);
-            own.f += nrm * c.normal + c.tangential;
-            own.fd += nrm * c.damping;
-            own.ft += c.tangential;
-            own.torque -= nrm.cross(&c.tangential) * ci;
+            let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, &mut hist[w], env.dt);
+            o.f += nrm * c.normal + c.tangential;
+            o.fd += nrm * c.damping;
+            o.ft += c.tangential;
+            o.torque -= nrm.cross(&c.tangential) * ci;
             sums.elastic_normal += c.elastic_normal;
             sums.elastic_tangential += c.elastic_tangential;
-            if in_silo {
+            if xi.z > env.bottom {
                 sums.virial_silo += c.normal * (ri - wc.overlap);
             }
             sums.contacts += 1;
         }
-    } else {
-        for h in wall_shear.iter_mut() {
-            *h = Vector3::zeros();
-        }
     }
-    own
+    sums
 }
 
 /// Completes a grain: own sums plus the reactions from other chunks (`remote`) and from its own
@@ -465,6 +519,24 @@ fn finish(
     pos.z < env.removal_z
 }
 
+/// A chunk of one per-grain vector array.
+type V3s<'a> = &'a mut [Vector3<f64>];
+/// The chunk of the kick-drift pass: index, (positions, velocities), angular velocities, and
+/// the packed copies.
+type DriftChunk<'a> = (
+    usize,
+    (
+        ((V3s<'a>, V3s<'a>), V3s<'a>),
+        (&'a mut [[f64; 4]], &'a mut [[f64; 8]]),
+    ),
+);
+/// The chunk of the gather pass: index, forces, torques, velocities, angular velocities and
+/// the reactions from inside the chunk.
+type GatherChunk<'a> = (
+    usize,
+    ((((V3s<'a>, V3s<'a>), V3s<'a>), V3s<'a>), &'a mut [Reaction]),
+);
+
 /// Grains removed in the last step, in index order.
 pub type Removed = Vec<usize>;
 
@@ -485,6 +557,8 @@ impl Engine {
             state,
             pair_out: Vec::new(),
             inverse: Vec::new(),
+            batch: Batch::default(),
+            batches: Vec::new(),
             xr: Vec::new(),
             vw: Vec::new(),
             own: Vec::new(),
@@ -739,14 +813,7 @@ impl Engine {
         let (mass, alive) = (&st.mass, &st.alive);
         let (force, torque) = (&st.force, &st.torque);
         let (inverse, radius) = (&self.inverse, &st.radius);
-        type Packed<'a> = (&'a mut [[f64; 4]], &'a mut [[f64; 8]]);
-        let work = |(c, (((pos, vel), omega), (xr, vw))): (
-            usize,
-            (
-                ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
-                Packed,
-            ),
-        )| {
+        let work = |(c, (((pos, vel), omega), (xr, vw))): DriftChunk| {
             let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
             for l in 0..pos.len() {
                 let i = c * CHUNK + l;
@@ -763,8 +830,8 @@ impl Engine {
                 sums.0 += m * g.dot(&step);
                 let z_new = pos[l].z;
                 if (z_old >= bottom) != (z_new >= bottom) {
-                    let ke = 0.5 * m * vel[l].norm_squared()
-                        + 0.5 * omega[l].norm_squared() / inv_i;
+                    let ke =
+                        0.5 * m * vel[l].norm_squared() + 0.5 * omega[l].norm_squared() / inv_i;
                     let sign = if z_new < bottom { 1.0 } else { -1.0 };
                     sums.1 += sign * ke;
                     sums.2 += sign * m;
@@ -782,11 +849,7 @@ impl Engine {
             .chunks_mut(CHUNK)
             .zip(st.vel.chunks_mut(CHUNK))
             .zip(st.omega.chunks_mut(CHUNK))
-            .zip(
-                self.xr
-                    .chunks_mut(CHUNK)
-                    .zip(self.vw.chunks_mut(CHUNK)),
-            )
+            .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK)))
             .enumerate();
         let sums: Vec<(f64, f64, f64, f64)> = if parallel {
             let v: Vec<_> = chunks.collect();
@@ -839,49 +902,52 @@ impl Engine {
         self.remote.resize(n, Reaction::default());
         let (local, remote) = (&mut self.local, &mut self.remote);
         let inverse = &self.inverse;
-        let (xr, vw) = (&self.xr, &self.vw);
-        let mut buf = vec![0u32; st.list.max_row];
+        let batch = &mut self.batch;
+        let list = &mut st.list;
+        let ctx = Ctx {
+            grains: Grains {
+                xr: &self.xr,
+                vw: &self.vw,
+            },
+            start: &list.start,
+            partner: &list.partner,
+            alive: &st.alive,
+            wall_on: &st.wall_on,
+            wall_near: &st.wall_near,
+        };
+        let mut own = vec![Own::default(); CHUNK.min(n)];
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
         for c in 0..n.div_ceil(CHUNK) {
-            let chunk_end = ((c + 1) * CHUNK).min(n);
-            let mut sums = ContactSums::default();
+            let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
+            let (k0, k1) = (ctx.start[rows.start] as usize, ctx.start[rows.end] as usize);
+            let mut sink = SerialSink {
+                local,
+                remote,
+                chunk_end: rows.end,
+            };
+            let sums = chunk_forces(
+                law,
+                &env,
+                &ctx,
+                rows.clone(),
+                k0,
+                &mut list.shear[k0..k1],
+                &mut st.wall_shear[rows.start * nw..rows.end * nw],
+                &mut own[..rows.len()],
+                batch,
+                &mut sink,
+            );
             let mut powers = (0.0f64, 0.0f64);
-            for i in c * CHUNK..chunk_end {
-                let grains = Grains {
-                    xr: xr,
-                    vw: vw,
-                };
-                let list = &mut st.list;
-                let (k0, k1) = (list.start[i] as usize, list.start[i + 1] as usize);
-                let own = row::<L, false>(
-                    law,
-                    &env,
-                    &grains,
-                    i,
-                    &list.partner[k0..k1],
-                    &mut list.shear[k0..k1],
-                    &mut buf,
-                    st.alive[i],
-                    st.wall_near[i],
-                    &st.wall_on,
-                    &mut st.wall_shear[i * nw..(i + 1) * nw],
-                    &mut sums,
-                    |_, j, t, terms| {
-                        let r = if j < chunk_end {
-                            &mut local[j]
-                        } else {
-                            &mut remote[j]
-                        };
-                        r.add_terms(t, terms);
-                    },
-                    |_, _| {},
+            for i in rows.clone() {
+                let (rem, loc) = (
+                    std::mem::take(&mut remote[i]),
+                    std::mem::take(&mut local[i]),
                 );
-                let (rem, loc) = (std::mem::take(&mut remote[i]), std::mem::take(&mut local[i]));
-                let done = finish(
+                if finish(
                     &env,
                     kick,
-                    own,
+                    own[i - rows.start],
                     &rem,
                     &loc,
                     st.alive[i],
@@ -892,8 +958,7 @@ impl Engine {
                     &mut st.force[i],
                     &mut st.torque[i],
                     &mut powers,
-                );
-                if done {
+                ) {
                     removed.push(i);
                 }
             }
@@ -905,9 +970,9 @@ impl Engine {
         removed
     }
 
-    /// Pass 2 on several threads: rows in parallel chunks; reactions on partners in the same
-    /// chunk are summed in place, those across chunks are left with the pairs; each grain's
-    /// own-row sums are left in `own`.
+    /// Pass 2 on several threads: chunks in parallel; reactions on partners in the same chunk
+    /// are summed in place, those across chunks are left with the pairs; each grain's own sums
+    /// are left in `own`.
     fn parallel_forces<L: ContactLaw>(&mut self, law: &L) {
         let env = self.setup.env();
         let nw = env.walls.len();
@@ -917,17 +982,19 @@ impl Engine {
         self.pair_out.resize(list.partner.len(), PairOut::default());
         self.own.resize(n, Own::default());
         self.local.resize(n, Reaction::default());
-        let max_row = list.max_row;
-        // split the per-pair and per-grain arrays at the chunk boundaries of the rows
-        let mut units = Vec::with_capacity(n.div_ceil(CHUNK));
+        let chunks = n.div_ceil(CHUNK);
+        self.batches.resize_with(chunks, Batch::default);
+        // split the per-pair and per-grain arrays at the chunk boundaries
+        let mut units = Vec::with_capacity(chunks);
         {
             let mut shear_rest: &mut [Vector3<f64>] = &mut list.shear;
             let mut out_rest: &mut [PairOut] = &mut self.pair_out;
             let mut own_rest: &mut [Own] = &mut self.own;
             let mut local_rest: &mut [Reaction] = &mut self.local;
             let mut wall_rest: &mut [Vector3<f64>] = &mut st.wall_shear;
+            let mut batches = self.batches.iter_mut();
             let mut taken = 0usize;
-            for c in 0..n.div_ceil(CHUNK) {
+            for c in 0..chunks {
                 let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
                 let end = list.start[rows.end] as usize;
                 let (s, sr) = std::mem::take(&mut shear_rest).split_at_mut(end - taken);
@@ -948,54 +1015,42 @@ impl Engine {
                     own: f,
                     local: lo,
                     wall_shear: w,
+                    batch: batches.next().expect("one batch per chunk"),
                 });
                 taken = end;
             }
         }
-        let grains = Grains {
-            xr: &self.xr,
-            vw: &self.vw,
+        let ctx = Ctx {
+            grains: Grains {
+                xr: &self.xr,
+                vw: &self.vw,
+            },
+            start: &list.start,
+            partner: &list.partner,
+            alive: &st.alive,
+            wall_on: &st.wall_on,
+            wall_near: &st.wall_near,
         };
-        let (alive, wall_on, wall_near) = (&st.alive, &st.wall_on, &st.wall_near);
-        let (start, partner) = (&list.start, &list.partner);
         let work = |u: RowUnit| {
-            let mut sums = ContactSums::default();
-            let mut buf = vec![0u32; max_row];
-            let row0 = u.rows.start;
-            let chunk_end = u.rows.end;
-            let local = std::cell::RefCell::new(u.local);
-            for i in u.rows {
-                let l = i - row0;
-                let (k0, k1) = (start[i] as usize - u.k0, start[i + 1] as usize - u.k0);
-                let out = std::cell::RefCell::new(&mut u.out[k0..k1]);
-                u.own[l] = row::<L, true>(
-                    law,
-                    &env,
-                    &grains,
-                    i,
-                    &partner[start[i] as usize..start[i + 1] as usize],
-                    &mut u.shear[k0..k1],
-                    &mut buf,
-                    alive[i],
-                    wall_near[i],
-                    wall_on,
-                    &mut u.wall_shear[l * nw..(l + 1) * nw],
-                    &mut sums,
-                    |kl, j, t, terms| {
-                        if j < chunk_end {
-                            local.borrow_mut()[j - row0].add_terms(t, terms);
-                        } else {
-                            out.borrow_mut()[kl] = *t;
-                        }
-                    },
-                    |kl, j| {
-                        if j >= chunk_end {
-                            out.borrow_mut()[kl] = PairOut::default();
-                        }
-                    },
-                );
-            }
-            sums
+            let mut sink = ParallelSink {
+                local: u.local,
+                row0: u.rows.start,
+                chunk_end: u.rows.end,
+                out: u.out,
+                k0: u.k0,
+            };
+            chunk_forces(
+                law,
+                &env,
+                &ctx,
+                u.rows,
+                u.k0,
+                u.shear,
+                u.wall_shear,
+                u.own,
+                u.batch,
+                &mut sink,
+            )
         };
         let sums: Vec<ContactSums> = match &self.pool {
             Some(p) => p.install(|| units.into_par_iter().map(work).collect()),
@@ -1016,16 +1071,7 @@ impl Engine {
         let (in_start, in_pair) = (&st.list.in_start, &st.list.in_pair);
         let (alive, pos) = (&st.alive, &st.pos);
         let (pair_out, own, inverse) = (&self.pair_out, &self.own, &self.inverse);
-        let work = |(c, ((((force, torque), vel), omega), local)): (
-            usize,
-            (
-                (
-                    ((&mut [Vector3<f64>], &mut [Vector3<f64>]), &mut [Vector3<f64>]),
-                    &mut [Vector3<f64>],
-                ),
-                &mut [Reaction],
-            ),
-        )| {
+        let work = |(c, ((((force, torque), vel), omega), local)): GatherChunk| {
             let mut gone = Vec::new();
             let mut powers = (0.0f64, 0.0f64);
             for l in 0..force.len() {

@@ -17,6 +17,7 @@ pub mod contact;
 pub mod engine;
 pub mod error;
 pub mod fill;
+mod kernel;
 pub mod neighbours;
 pub mod particles;
 pub mod sim;

@@ -100,7 +100,11 @@ impl NeighbourList {
             partner.extend_from_slice(partners);
         }
         let (in_start, in_pair) = transpose(n, &start, &partner);
-        let max_row = start.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0);
+        let max_row = start
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as usize)
+            .max()
+            .unwrap_or(0);
         let mut list = NeighbourList {
             max_row,
             start,
@@ -303,8 +307,8 @@ impl Grid {
             for cy in range(1) {
                 for cx in range(0) {
                     let cell = Self::index(&self.dims, &[cx, cy, cz]);
-                    let members =
-                        &self.order[self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
+                    let members = &self.order
+                        [self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
                     for &j in members {
                         let ju = j as usize;
                         if ju <= i || !active[ju] {
@@ -332,7 +336,9 @@ mod tests {
         let pos = (0..n)
             .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()) * 0.02)
             .collect();
-        let radius = (0..n).map(|_| 0.0008 + 0.0004 * rng.random::<f64>()).collect();
+        let radius = (0..n)
+            .map(|_| 0.0008 + 0.0004 * rng.random::<f64>())
+            .collect();
         (pos, radius)
     }
 

@@ -278,7 +278,7 @@ impl Simulation {
     /// Builds the run: checks the scenario and the time step, places the grains, closes the
     /// shutter and computes the first forces. `threads` = 0 uses every core.
     pub fn new(scenario: Scenario, threads: usize) -> Result<Simulation, DemError> {
-        scenario.validate()?;
+        scenario.validate_dem()?;
         let (pos, radius, id) = initial_grains(&scenario)?;
         let state = Engine::initial_state(pos, radius, id, scenario.grains.density, 3);
         let total = state.pos.len();
@@ -379,7 +379,19 @@ impl Simulation {
         if st.step % 256 == 0 {
             observer.progress(self);
         }
-        if since % self.steps.sample == 0 {
+        let at_sample = since % self.steps.sample == 0;
+        // does the phase end with this step?
+        let ends = match self.driver.phase {
+            Phase::Settling => {
+                let threshold = self.scenario.dem.settle_kinetic_energy;
+                since >= self.steps.settle_max
+                    || (since >= self.steps.settle
+                        && (threshold == 0.0 || (at_sample && self.calm(threshold))))
+            }
+            Phase::Discharging => since >= self.steps.discharge || self.engine.alive_count() == 0,
+            Phase::Done => false,
+        };
+        if at_sample || ends {
             if !self.engine.is_finite() {
                 return Err(DemError::Unstable {
                     time: self.engine.state.time,
@@ -393,25 +405,21 @@ impl Simulation {
             }
             self.driver.previous = Some(s.budget);
             observer.sample(self, &s)?;
+        }
+        if ends {
             match self.driver.phase {
-                Phase::Settling => {
-                    let threshold = self.scenario.dem.settle_kinetic_energy;
-                    let n = self.engine.alive_count().max(1) as f64;
-                    let (kt, kr) = self.engine.kinetic_energy();
-                    let calm = threshold == 0.0 || (kt + kr) / n < threshold;
-                    if (since >= self.steps.settle && calm) || since >= self.steps.settle_max {
-                        self.open_shutter();
-                    }
-                }
-                Phase::Discharging => {
-                    if since >= self.steps.discharge || self.engine.alive_count() == 0 {
-                        self.driver.phase = Phase::Done;
-                    }
-                }
-                Phase::Done => {}
+                Phase::Settling => self.open_shutter(),
+                _ => self.driver.phase = Phase::Done,
             }
         }
         Ok(())
+    }
+
+    /// Whether the mean kinetic energy per grain is below `threshold` [J].
+    fn calm(&self, threshold: f64) -> bool {
+        let n = self.engine.alive_count().max(1) as f64;
+        let (kt, kr) = self.engine.kinetic_energy();
+        (kt + kr) / n < threshold
     }
 
     /// Changes the length of the discharge (for instance of a run resumed from a settled
@@ -429,7 +437,7 @@ impl Simulation {
     pub fn set_skin(&mut self, skin: f64) -> Result<(), DemError> {
         let mut scenario = self.scenario.clone();
         scenario.dem.skin = skin;
-        scenario.validate()?;
+        scenario.validate_dem()?;
         self.scenario = scenario;
         self.engine.setup.skin = skin;
         self.engine.state.dirty = true;
@@ -753,8 +761,11 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
     })
 }
 
+/// Centres [m], radii [m] and ids of the starting grains.
+type InitialGrains = (Vec<Vector3<f64>>, Vec<f64>, Vec<u32>);
+
 /// Grains of the start: from the particle file, or inserted on a seeded lattice.
-fn initial_grains(scenario: &Scenario) -> Result<(Vec<Vector3<f64>>, Vec<f64>, Vec<u32>), DemError> {
+fn initial_grains(scenario: &Scenario) -> Result<InitialGrains, DemError> {
     let r_s = scenario.silo.radius;
     let d = &scenario.dem;
     if let Some(path) = &d.particle_file {
@@ -775,7 +786,10 @@ fn initial_grains(scenario: &Scenario) -> Result<(Vec<Vector3<f64>>, Vec<f64>, V
                 )));
             }
             if p.z - r < 0.0 {
-                return Err(bad(format!("its bottom z = {} m is below the floor", p.z - r)));
+                return Err(bad(format!(
+                    "its bottom z = {} m is below the floor",
+                    p.z - r
+                )));
             }
             if g.diameter >= d_orifice {
                 return Err(bad(format!(

@@ -26,7 +26,9 @@ pub fn polydata(state: &State) -> String {
         s,
         "<Piece NumberOfPoints=\"{n}\" NumberOfVerts=\"{n}\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"0\">"
     );
-    s.push_str("<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n");
+    s.push_str(
+        "<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n",
+    );
     for &i in &alive {
         let p = state.pos[i];
         let _ = writeln!(s, "{:e} {:e} {:e}", p.x, p.y, p.z);
@@ -90,7 +92,10 @@ impl SnapshotSeries {
             "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>\n",
         );
         for (t, f) in &self.entries {
-            let _ = writeln!(pvd, "<DataSet timestep=\"{t}\" group=\"\" part=\"0\" file=\"{f}\"/>");
+            let _ = writeln!(
+                pvd,
+                "<DataSet timestep=\"{t}\" group=\"\" part=\"0\" file=\"{f}\"/>"
+            );
         }
         pvd.push_str("</Collection>\n</VTKFile>\n");
         let pvd_path = self.dir.join(format!("{}.pvd", self.stem));

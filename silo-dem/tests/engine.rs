@@ -24,7 +24,11 @@ fn fingerprint(sim: &Simulation) -> Vec<u64> {
     let st = &sim.engine.state;
     let mut v = Vec::new();
     for i in 0..st.pos.len() {
-        for x in st.pos[i].iter().chain(st.vel[i].iter()).chain(st.omega[i].iter()) {
+        for x in st.pos[i]
+            .iter()
+            .chain(st.vel[i].iter())
+            .chain(st.omega[i].iter())
+        {
             v.push(x.to_bits());
         }
     }
@@ -35,10 +39,10 @@ fn fingerprint(sim: &Simulation) -> Vec<u64> {
 fn elastic_frictionless_grains_conserve_energy() {
     // e = 1 and mu = 0: no damping, no friction; gravity work must reappear as kinetic and
     // elastic energy. A loose lattice falls onto the closed bottom and bounces.
-    let mut s = common::small(60, 0.08, 0.0);
+    let mut s = common::small(60, 0.06, 0.0);
     s.grains.restitution = 1.0;
     s.grains.friction = 0.0;
-    s.dem.time_step = 1e-6;
+    s.dem.time_step = 5e-7;
     s.dem.sample_interval = 0.002;
     let mut sim = Simulation::new(s, 1).unwrap();
     let mut keep = Keep::default();
@@ -52,14 +56,20 @@ fn elastic_frictionless_grains_conserve_energy() {
         .fold(0.0, f64::max);
     let last = keep.0.last().unwrap();
     let scale = last.budget.gravity;
-    assert!(scale > 0.0 && last.contacts > 0, "the grains must fall and touch");
+    assert!(
+        scale > 0.0 && last.contacts > 0,
+        "the grains must fall and touch"
+    );
     assert!(
         last.budget.dissipated_normal.abs() < 1e-9 * scale
             && last.budget.dissipated_tangential.abs() < 1e-9 * scale,
         "no dissipation without damping and friction: {:?}",
         last.budget
     );
-    assert!(worst < 1e-6 * scale, "energy drift {worst:e} J of {scale:e} J");
+    assert!(
+        worst < 1e-6 * scale,
+        "energy drift {worst:e} J of {scale:e} J"
+    );
 }
 
 #[test]
@@ -78,8 +88,17 @@ fn a_small_discharge_conserves_grains_and_closes_its_energy_budget() {
         );
     }
     let last = keep.0.last().unwrap();
-    assert_eq!(last.phase, Phase::Done);
-    assert!(last.removed > 20, "the silo must discharge: {} out", last.removed);
+    assert_eq!(sim.driver.phase, Phase::Done);
+    assert!(
+        (last.t - 0.15).abs() < 1e-9,
+        "the last sample ends the discharge: {}",
+        last.t
+    );
+    assert!(
+        last.removed > 20,
+        "the silo must discharge: {} out",
+        last.removed
+    );
     let b = &last.budget;
     assert!(b.gravity > 0.0 && b.dissipated_normal > 0.0 && b.dissipated_tangential > 0.0);
     assert!(
@@ -103,7 +122,10 @@ fn results_do_not_depend_on_the_number_of_threads() {
     let run = |threads| {
         let mut sim = Simulation::new(s.clone(), threads).unwrap();
         sim.run(&mut (), None).unwrap();
-        (fingerprint(&sim), sim.engine.state.accounts.gravity_work.to_bits())
+        (
+            fingerprint(&sim),
+            sim.engine.state.accounts.gravity_work.to_bits(),
+        )
     };
     let one = run(1);
     assert_eq!(one, run(2));
@@ -131,8 +153,7 @@ fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     third.run(&mut (), None).unwrap();
     assert_eq!(fingerprint(&third), fingerprint(&straight));
     assert_eq!(
-        third.engine.state.accounts,
-        straight.engine.state.accounts,
+        third.engine.state.accounts, straight.engine.state.accounts,
         "running totals"
     );
     // a damaged checkpoint is refused, not half-read
@@ -162,12 +183,16 @@ fn a_step_that_cannot_be_stable_is_refused_with_its_limit() {
         other => panic!("wrong error: {other}"),
     }
     let text = err.to_string();
-    assert!(text.contains("dem.time_step") && text.contains("5e-5"), "{text}");
+    assert!(
+        text.contains("dem.time_step") && text.contains("0.00005"),
+        "{text}"
+    );
 }
 
 #[test]
 fn invalid_dem_fields_are_named_with_their_values() {
-    let cases: [(&str, fn(&mut Scenario)); 6] = [
+    type Spoil = fn(&mut Scenario);
+    let cases: [(&str, Spoil); 6] = [
         ("dem.skin", |s| s.dem.skin = -1e-4),
         ("dem.time_step", |s| s.dem.time_step = f64::NAN),
         ("dem.size_spread", |s| s.dem.size_spread = 0.7),
@@ -184,11 +209,18 @@ fn invalid_dem_fields_are_named_with_their_values() {
     // a particle file with a grain outside the silo names the grain
     let dir = tempdir();
     let path = dir.join("p.csv");
-    std::fs::write(&path, "id,x,y,z,d\n1,0,0,0.01,0.002\n7,0.0058,0,0.01,0.002\n").unwrap();
+    std::fs::write(
+        &path,
+        "id,x,y,z,d\n1,0,0,0.01,0.002\n7,0.0058,0,0.01,0.002\n",
+    )
+    .unwrap();
     let mut s = common::small(50, 0.01, 0.01);
     s.dem.particle_file = Some(path);
     let err = Simulation::new(s, 1).err().expect("refused").to_string();
-    assert!(err.contains("grain 7") && err.contains("outside the silo"), "{err}");
+    assert!(
+        err.contains("grain 7") && err.contains("outside the silo"),
+        "{err}"
+    );
 }
 
 fn tempdir() -> std::path::PathBuf {

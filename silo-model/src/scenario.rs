@@ -455,7 +455,13 @@ impl Scenario {
         m.rheology.validate()?;
         m.pressure.validate()?;
         self.solver.validate()?;
-        self.dem.validate()?;
+        self.dem.validate()
+    }
+
+    /// The checks a DEM run adds to [`Scenario::validate`]: the skin and the size distribution
+    /// against the grains and the orifice. (`silo model` does not need them.)
+    pub fn validate_dem(&self) -> Result<()> {
+        self.validate()?;
         if self.dem.skin >= self.grains.diameter {
             return Err(invalid(
                 "dem.skin",

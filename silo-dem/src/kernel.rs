@@ -1,0 +1,361 @@
+//! The pair-contact kernel over a batch: the touching pairs of one chunk of grains are copied
+//! into structure-of-arrays buffers, the contact law runs over them in one loop without
+//! branches (which the compiler vectorises), and the results are read back in pair order. Every
+//! contact is computed with exactly the same operations whatever batch it falls in, so batching
+//! changes nothing in the results.
+
+use nalgebra::Vector3;
+
+use crate::contact::ContactLaw;
+
+/// Inputs per contact.
+const IN: usize = 19;
+/// Outputs per contact.
+const OUT: usize = 16;
+
+/// Structure-of-arrays buffers for the touching pairs of a chunk.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct Batch {
+    /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
+    /// stored tangential displacement (3)
+    inp: [Vec<f64>; IN],
+    /// outputs: n (3), f_n, f_d, f_t (3), new displacement (3), lever i, lever j, normal and
+    /// tangential elastic energy, distance
+    out: [Vec<f64>; OUT],
+    /// (grain i, grain j, pair index) of each contact
+    pub(crate) who: Vec<(u32, u32, u32)>,
+    /// contacts in the batch
+    pub(crate) len: usize,
+}
+
+/// One contact's results, read back from a batch.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairResult {
+    pub n: Vector3<f64>,
+    pub f_n: f64,
+    pub f_d: f64,
+    pub f_t: Vector3<f64>,
+    pub shear: Vector3<f64>,
+    pub lever_i: f64,
+    pub lever_j: f64,
+    pub elastic_normal: f64,
+    pub elastic_tangential: f64,
+    pub dist: f64,
+}
+
+impl Batch {
+    /// Makes room for up to `n` contacts and empties the batch.
+    pub(crate) fn reset(&mut self, n: usize) {
+        for v in self.inp.iter_mut().chain(self.out.iter_mut()) {
+            if v.len() < n {
+                v.resize(n, 0.0);
+            }
+        }
+        if self.who.len() < n {
+            self.who.resize(n, (0, 0, 0));
+        }
+        self.len = 0;
+    }
+
+    /// Notes a candidate pair; it stays in the batch only if `keep` (so that the caller needs
+    /// no branch).
+    #[inline(always)]
+    pub(crate) fn offer(&mut self, keep: bool, who: (u32, u32, u32)) {
+        self.who[self.len] = who;
+        self.len += keep as usize;
+    }
+
+    /// Copies the touching pairs' data into the input arrays: positions and radii `xr`,
+    /// velocities, masses and angular velocities `vw`, and the stored displacements `shear`
+    /// (indexed by pair minus `k0`).
+    pub(crate) fn gather(
+        &mut self,
+        xr: &[[f64; 4]],
+        vw: &[[f64; 8]],
+        shear: &[Vector3<f64>],
+        k0: usize,
+    ) {
+        let m = self.len;
+        let who = &self.who[..m];
+        let [
+            dx,
+            dy,
+            dz,
+            vx,
+            vy,
+            vz,
+            wix,
+            wiy,
+            wiz,
+            wjx,
+            wjy,
+            wjz,
+            ri,
+            rj,
+            mi,
+            mj,
+            sx,
+            sy,
+            sz,
+        ] = &mut self.inp;
+        let (dx, dy, dz, vx, vy, vz) = (
+            &mut dx[..m],
+            &mut dy[..m],
+            &mut dz[..m],
+            &mut vx[..m],
+            &mut vy[..m],
+            &mut vz[..m],
+        );
+        let (wix, wiy, wiz, wjx, wjy, wjz) = (
+            &mut wix[..m],
+            &mut wiy[..m],
+            &mut wiz[..m],
+            &mut wjx[..m],
+            &mut wjy[..m],
+            &mut wjz[..m],
+        );
+        let (ri, rj, mi, mj, sx, sy, sz) = (
+            &mut ri[..m],
+            &mut rj[..m],
+            &mut mi[..m],
+            &mut mj[..m],
+            &mut sx[..m],
+            &mut sy[..m],
+            &mut sz[..m],
+        );
+        for (c, &(i, j, k)) in who.iter().enumerate() {
+            let (a, b) = (&xr[i as usize], &xr[j as usize]);
+            let (u, w) = (&vw[i as usize], &vw[j as usize]);
+            let s = &shear[k as usize - k0];
+            dx[c] = a[0] - b[0];
+            dy[c] = a[1] - b[1];
+            dz[c] = a[2] - b[2];
+            ri[c] = a[3];
+            rj[c] = b[3];
+            vx[c] = u[0] - w[0];
+            vy[c] = u[1] - w[1];
+            vz[c] = u[2] - w[2];
+            mi[c] = u[3];
+            mj[c] = w[3];
+            wix[c] = u[4];
+            wiy[c] = u[5];
+            wiz[c] = u[6];
+            wjx[c] = w[4];
+            wjy[c] = w[5];
+            wjz[c] = w[6];
+            sx[c] = s.x;
+            sy[c] = s.y;
+            sz[c] = s.z;
+        }
+    }
+
+    /// Runs the contact law over the batch.
+    pub(crate) fn compute<L: ContactLaw>(&mut self, law: &L, dt: f64) {
+        let m = self.len;
+        let [
+            dx,
+            dy,
+            dz,
+            vx,
+            vy,
+            vz,
+            wix,
+            wiy,
+            wiz,
+            wjx,
+            wjy,
+            wjz,
+            ri,
+            rj,
+            mi,
+            mj,
+            sx,
+            sy,
+            sz,
+        ] = &self.inp;
+        let [
+            nx,
+            ny,
+            nz,
+            f_n,
+            f_d,
+            ftx,
+            fty,
+            ftz,
+            osx,
+            osy,
+            osz,
+            li,
+            lj,
+            e_n,
+            e_t,
+            dist_out,
+        ] = &mut self.out;
+        // every slice a separate argument: the compiler then knows they do not overlap
+        contact_loop(
+            law,
+            dt,
+            &dx[..m],
+            &dy[..m],
+            &dz[..m],
+            &vx[..m],
+            &vy[..m],
+            &vz[..m],
+            &wix[..m],
+            &wiy[..m],
+            &wiz[..m],
+            &wjx[..m],
+            &wjy[..m],
+            &wjz[..m],
+            &ri[..m],
+            &rj[..m],
+            &mi[..m],
+            &mj[..m],
+            &sx[..m],
+            &sy[..m],
+            &sz[..m],
+            &mut nx[..m],
+            &mut ny[..m],
+            &mut nz[..m],
+            &mut f_n[..m],
+            &mut f_d[..m],
+            &mut ftx[..m],
+            &mut fty[..m],
+            &mut ftz[..m],
+            &mut osx[..m],
+            &mut osy[..m],
+            &mut osz[..m],
+            &mut li[..m],
+            &mut lj[..m],
+            &mut e_n[..m],
+            &mut e_t[..m],
+            &mut dist_out[..m],
+        );
+    }
+
+    /// The results of every contact, as slices (read back in one pass).
+    pub(crate) fn results(&self) -> Results<'_> {
+        let m = self.len;
+        let o = &self.out;
+        Results {
+            who: &self.who[..m],
+            cols: std::array::from_fn(|c| &o[c][..m]),
+        }
+    }
+}
+
+/// The results of a batch: `who` and the sixteen output columns, all of the batch's length.
+pub(crate) struct Results<'a> {
+    pub(crate) who: &'a [(u32, u32, u32)],
+    cols: [&'a [f64]; OUT],
+}
+
+impl Results<'_> {
+    /// The results of contact `c`.
+    #[inline(always)]
+    pub(crate) fn get(&self, c: usize) -> PairResult {
+        let o = &self.cols;
+        PairResult {
+            n: Vector3::new(o[0][c], o[1][c], o[2][c]),
+            f_n: o[3][c],
+            f_d: o[4][c],
+            f_t: Vector3::new(o[5][c], o[6][c], o[7][c]),
+            shear: Vector3::new(o[8][c], o[9][c], o[10][c]),
+            lever_i: o[11][c],
+            lever_j: o[12][c],
+            elastic_normal: o[13][c],
+            elastic_tangential: o[14][c],
+            dist: o[15][c],
+        }
+    }
+}
+
+/// The contact law over slices of equal length (see [`Batch`] for their meaning).
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn contact_loop<L: ContactLaw>(
+    law: &L,
+    dt: f64,
+    dx: &[f64],
+    dy: &[f64],
+    dz: &[f64],
+    vx: &[f64],
+    vy: &[f64],
+    vz: &[f64],
+    wix: &[f64],
+    wiy: &[f64],
+    wiz: &[f64],
+    wjx: &[f64],
+    wjy: &[f64],
+    wjz: &[f64],
+    ri: &[f64],
+    rj: &[f64],
+    mi: &[f64],
+    mj: &[f64],
+    sx: &[f64],
+    sy: &[f64],
+    sz: &[f64],
+    nx: &mut [f64],
+    ny: &mut [f64],
+    nz: &mut [f64],
+    f_n: &mut [f64],
+    f_d: &mut [f64],
+    ftx: &mut [f64],
+    fty: &mut [f64],
+    ftz: &mut [f64],
+    osx: &mut [f64],
+    osy: &mut [f64],
+    osz: &mut [f64],
+    li: &mut [f64],
+    lj: &mut [f64],
+    e_n: &mut [f64],
+    e_t: &mut [f64],
+    dist_out: &mut [f64],
+) {
+    let m = dx.len();
+    for c in 0..m {
+        let d = Vector3::new(dx[c], dy[c], dz[c]);
+        let (r_i, r_j, m_i, m_j) = (ri[c], rj[c], mi[c], mj[c]);
+        let rsum = r_i + r_j;
+        let dist = d.norm();
+        let n = d * (1.0 / dist);
+        let overlap = rsum - dist;
+        // lever arms to the contact point, as LIGGGHTS: r - delta / 2
+        let (ci, cj) = (r_i - 0.5 * overlap, r_j - 0.5 * overlap);
+        let vrel = Vector3::new(vx[c], vy[c], vz[c]);
+        let wi = Vector3::new(wix[c], wiy[c], wiz[c]);
+        let wj = Vector3::new(wjx[c], wjy[c], wjz[c]);
+        let vn_sep = vrel.dot(&n);
+        let vt = vrel - n * vn_sep - (wi * ci + wj * cj).cross(&n);
+        // R* = r_i r_j / (r_i + r_j) and m* = m_i m_j / (m_i + m_j) with one division
+        let msum = m_i + m_j;
+        let inv = 1.0 / (rsum * msum);
+        let mut shear = Vector3::new(sx[c], sy[c], sz[c]);
+        let k = law.contact(
+            r_i * r_j * msum * inv,
+            m_i * m_j * rsum * inv,
+            overlap,
+            &n,
+            -vn_sep,
+            &vt,
+            &mut shear,
+            dt,
+        );
+        nx[c] = n.x;
+        ny[c] = n.y;
+        nz[c] = n.z;
+        f_n[c] = k.normal;
+        f_d[c] = k.damping;
+        ftx[c] = k.tangential.x;
+        fty[c] = k.tangential.y;
+        ftz[c] = k.tangential.z;
+        osx[c] = shear.x;
+        osy[c] = shear.y;
+        osz[c] = shear.z;
+        li[c] = ci;
+        lj[c] = cj;
+        e_n[c] = k.elastic_normal;
+        e_t[c] = k.elastic_tangential;
+        dist_out[c] = dist;
+    }
+}
