@@ -176,16 +176,15 @@ pub struct Engine {
     pool: Option<rayon::ThreadPool>,
 }
 
-/// What the force pass leaves with each pair for its partner: the contact normal, the normal
-/// force and its damping part, the tangential force and the partner's lever arm.
+/// What a pair gives its partner (the kernel computes it): the contact force on the grain
+/// (the partner receives minus it), its damping part, its tangential part, and the partner's
+/// lever arm times n x f_t (the partner's torque is minus it).
 #[derive(Debug, Clone, Copy, Default)]
-struct PairOut {
-    n: Vector3<f64>,
-    f_n: f64,
-    f_d: f64,
-    f_t: Vector3<f64>,
-    /// the partner's lever arm to the contact point, r_j - delta / 2 [m]
-    lever: f64,
+pub(crate) struct PairOut {
+    pub(crate) f: Vector3<f64>,
+    pub(crate) fd: Vector3<f64>,
+    pub(crate) ft: Vector3<f64>,
+    pub(crate) tq: Vector3<f64>,
 }
 
 /// The slices of one chunk of rows in the parallel force pass.
@@ -254,35 +253,14 @@ struct Reaction {
     cr: Vector3<f64>,
 }
 
-/// (n f_n + f_t, n f_d, n x f_t) of a pair.
-type Terms = (Vector3<f64>, Vector3<f64>, Vector3<f64>);
-
 impl Reaction {
-    /// Adds the reaction of one pair on its partner, given the pair's terms.
-    #[inline(always)]
-    fn add_terms(&mut self, t: &PairOut, &(fc, fd, cr): &Terms) {
-        self.f -= fc;
-        self.fd -= fd;
-        self.ft -= t.f_t;
-        self.cr += cr * t.lever;
-    }
-
     /// Adds the reaction of one pair on its partner.
     #[inline(always)]
     fn add(&mut self, t: &PairOut) {
-        self.add_terms(t, &t.terms());
-    }
-}
-
-impl PairOut {
-    /// (n f_n + f_t, n f_d, n x f_t): computed the same way for the grain and its partner.
-    #[inline(always)]
-    fn terms(&self) -> Terms {
-        (
-            self.n * self.f_n + self.f_t,
-            self.n * self.f_d,
-            self.n.cross(&self.f_t),
-        )
+        self.f -= t.f;
+        self.fd -= t.fd;
+        self.ft -= t.ft;
+        self.cr += t.tq;
     }
 }
 
@@ -310,7 +288,7 @@ trait Sink {
     /// whether [`Sink::apart`] must be called for the pairs that do not touch
     const APART: bool;
     /// pair `k` (global index) touches; `j` is the partner
-    fn touch(&mut self, k: usize, j: usize, out: &PairOut, terms: &Terms);
+    fn touch(&mut self, k: usize, j: usize, out: &PairOut);
     /// pair `k` does not touch
     fn apart(&mut self, k: usize, j: usize);
 }
@@ -325,13 +303,13 @@ struct SerialSink<'a> {
 impl Sink for SerialSink<'_> {
     const APART: bool = false;
     #[inline(always)]
-    fn touch(&mut self, _k: usize, j: usize, out: &PairOut, terms: &Terms) {
+    fn touch(&mut self, _k: usize, j: usize, out: &PairOut) {
         let r = if j < self.chunk_end {
             &mut self.local[j]
         } else {
             &mut self.remote[j]
         };
-        r.add_terms(out, terms);
+        r.add(out);
     }
     #[inline(always)]
     fn apart(&mut self, _k: usize, _j: usize) {}
@@ -349,9 +327,9 @@ struct ParallelSink<'a> {
 impl Sink for ParallelSink<'_> {
     const APART: bool = true;
     #[inline(always)]
-    fn touch(&mut self, k: usize, j: usize, out: &PairOut, terms: &Terms) {
+    fn touch(&mut self, k: usize, j: usize, out: &PairOut) {
         if j < self.chunk_end {
-            self.local[j - self.row0].add_terms(out, terms);
+            self.local[j - self.row0].add(out);
         } else {
             self.out[k - self.k0] = *out;
         }
@@ -385,25 +363,32 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     let row0 = rows.start;
     let nw = env.walls.len();
     batch.reset(ctx.start[rows.end] as usize - k0);
-    for i in rows.clone() {
-        let xri = &g.xr[i];
-        for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
-            let j = ctx.partner[k] as usize;
-            let xrj = &g.xr[j];
-            let d = [xri[0] - xrj[0], xri[1] - xrj[1], xri[2] - xrj[2]];
-            let rsum = xri[3] + xrj[3];
-            let t = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rsum * rsum;
-            // a pair that has just parted loses its history (a pair apart for longer already
-            // holds zero, so the branch is rarely taken)
-            let s = &mut shear[k - k0];
-            if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
-                *s = Vector3::zeros();
-            }
-            batch.offer(t, (i as u32, j as u32, k as u32));
-            if S::APART && !t {
-                sink.apart(k, j);
+    {
+        let who = &mut batch.who[..];
+        let mut m = 0usize;
+        for i in rows.clone() {
+            let xri = &g.xr[i];
+            for k in ctx.start[i] as usize..ctx.start[i + 1] as usize {
+                let j = ctx.partner[k] as usize;
+                let xrj = &g.xr[j];
+                let d = [xri[0] - xrj[0], xri[1] - xrj[1], xri[2] - xrj[2]];
+                let rsum = xri[3] + xrj[3];
+                let t = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rsum * rsum;
+                // a pair that has just parted loses its history (a pair apart for longer
+                // already holds zero, so the branch is rarely taken)
+                let s = &mut shear[k - k0];
+                if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
+                    *s = Vector3::zeros();
+                }
+                // written always, kept only if touching: no branch
+                who[m] = (i as u32, j as u32, k as u32);
+                m += t as usize;
+                if S::APART && !t {
+                    sink.apart(k, j);
+                }
             }
         }
+        batch.len = m;
     }
     batch.gather(g.xr, g.vw, shear, k0);
     batch.compute(law, env.dt);
@@ -416,24 +401,16 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         let (i, j, k) = (i as usize, j as usize, k as usize);
         let r = results.get(c);
         shear[k - k0] = r.shear;
-        let out = PairOut {
-            n: r.n,
-            f_n: r.f_n,
-            f_d: r.f_d,
-            f_t: r.f_t,
-            lever: r.lever_j,
-        };
-        let terms = out.terms();
         let o = &mut own[i - row0];
-        o.f += terms.0;
-        o.fd += terms.1;
-        o.ft += r.f_t;
-        o.torque -= terms.2 * r.lever_i;
-        sink.touch(k, j, &out, &terms);
+        o.f += r.out.f;
+        o.fd += r.out.fd;
+        o.ft += r.out.ft;
+        o.torque -= r.torque_i;
+        sink.touch(k, j, &r.out);
         sums.elastic_normal += r.elastic_normal;
         sums.elastic_tangential += r.elastic_tangential;
         if g.xr[i][2] > env.bottom {
-            sums.virial_silo += r.f_n * r.dist;
+            sums.virial_silo += r.virial;
         }
         sums.contacts += 1;
     }

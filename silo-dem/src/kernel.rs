@@ -7,11 +7,12 @@
 use nalgebra::Vector3;
 
 use crate::contact::ContactLaw;
+use crate::engine::PairOut;
 
 /// Inputs per contact.
 const IN: usize = 19;
 /// Outputs per contact.
-const OUT: usize = 16;
+const OUT: usize = 21;
 
 /// Structure-of-arrays buffers for the touching pairs of a chunk.
 #[derive(Debug, Default, Clone)]
@@ -19,9 +20,10 @@ pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
     /// stored tangential displacement (3)
     inp: [Vec<f64>; IN],
-    /// outputs: n (3), f_n, f_d, f_t (3), new displacement (3), lever i, lever j, normal and
-    /// tangential elastic energy, distance
-    out: [Vec<f64>; OUT],
+    /// outputs: force on i f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's
+    /// lever x (n x f_t) (3), grain i's lever x (n x f_t) (3), new displacement (3), normal and
+    /// tangential elastic energy, f_n times the centre distance
+    out: Vec<[f64; OUT]>,
     /// (grain i, grain j, pair index) of each contact
     pub(crate) who: Vec<(u32, u32, u32)>,
     /// contacts in the batch
@@ -31,38 +33,32 @@ pub(crate) struct Batch {
 /// One contact's results, read back from a batch.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PairResult {
-    pub n: Vector3<f64>,
-    pub f_n: f64,
-    pub f_d: f64,
-    pub f_t: Vector3<f64>,
+    /// what the pair gives its partner (and, with the other sign, grain i)
+    pub out: PairOut,
+    /// grain i's lever arm times n x f_t: its torque is minus this
+    pub torque_i: Vector3<f64>,
     pub shear: Vector3<f64>,
-    pub lever_i: f64,
-    pub lever_j: f64,
     pub elastic_normal: f64,
     pub elastic_tangential: f64,
-    pub dist: f64,
+    /// f_n times the centre distance (the contact's share of Tr(sigma) V)
+    pub virial: f64,
 }
 
 impl Batch {
     /// Makes room for up to `n` contacts and empties the batch.
     pub(crate) fn reset(&mut self, n: usize) {
-        for v in self.inp.iter_mut().chain(self.out.iter_mut()) {
+        for v in self.inp.iter_mut() {
             if v.len() < n {
                 v.resize(n, 0.0);
             }
+        }
+        if self.out.len() < n {
+            self.out.resize(n, [0.0; OUT]);
         }
         if self.who.len() < n {
             self.who.resize(n, (0, 0, 0));
         }
         self.len = 0;
-    }
-
-    /// Notes a candidate pair; it stays in the batch only if `keep` (so that the caller needs
-    /// no branch).
-    #[inline(always)]
-    pub(crate) fn offer(&mut self, keep: bool, who: (u32, u32, u32)) {
-        self.who[self.len] = who;
-        self.len += keep as usize;
     }
 
     /// Copies the touching pairs' data into the input arrays: positions and radii `xr`,
@@ -173,28 +169,11 @@ impl Batch {
             sy,
             sz,
         ] = &self.inp;
-        let [
-            nx,
-            ny,
-            nz,
-            f_n,
-            f_d,
-            ftx,
-            fty,
-            ftz,
-            osx,
-            osy,
-            osz,
-            li,
-            lj,
-            e_n,
-            e_t,
-            dist_out,
-        ] = &mut self.out;
         // every slice a separate argument: the compiler then knows they do not overlap
         contact_loop(
             law,
             dt,
+            &mut self.out[..m],
             &dx[..m],
             &dy[..m],
             &dz[..m],
@@ -214,58 +193,43 @@ impl Batch {
             &sx[..m],
             &sy[..m],
             &sz[..m],
-            &mut nx[..m],
-            &mut ny[..m],
-            &mut nz[..m],
-            &mut f_n[..m],
-            &mut f_d[..m],
-            &mut ftx[..m],
-            &mut fty[..m],
-            &mut ftz[..m],
-            &mut osx[..m],
-            &mut osy[..m],
-            &mut osz[..m],
-            &mut li[..m],
-            &mut lj[..m],
-            &mut e_n[..m],
-            &mut e_t[..m],
-            &mut dist_out[..m],
         );
     }
 
-    /// The results of every contact, as slices (read back in one pass).
+    /// The results of every contact (read back in one pass).
     pub(crate) fn results(&self) -> Results<'_> {
         let m = self.len;
-        let o = &self.out;
         Results {
             who: &self.who[..m],
-            cols: std::array::from_fn(|c| &o[c][..m]),
+            rows: &self.out[..m],
         }
     }
 }
 
-/// The results of a batch: `who` and the sixteen output columns, all of the batch's length.
+/// The results of a batch: `who` and one row of outputs per contact.
 pub(crate) struct Results<'a> {
     pub(crate) who: &'a [(u32, u32, u32)],
-    cols: [&'a [f64]; OUT],
+    rows: &'a [[f64; OUT]],
 }
 
 impl Results<'_> {
     /// The results of contact `c`.
     #[inline(always)]
     pub(crate) fn get(&self, c: usize) -> PairResult {
-        let o = &self.cols;
+        let o = &self.rows[c];
+        let v = |a: usize| Vector3::new(o[a], o[a + 1], o[a + 2]);
         PairResult {
-            n: Vector3::new(o[0][c], o[1][c], o[2][c]),
-            f_n: o[3][c],
-            f_d: o[4][c],
-            f_t: Vector3::new(o[5][c], o[6][c], o[7][c]),
-            shear: Vector3::new(o[8][c], o[9][c], o[10][c]),
-            lever_i: o[11][c],
-            lever_j: o[12][c],
-            elastic_normal: o[13][c],
-            elastic_tangential: o[14][c],
-            dist: o[15][c],
+            out: PairOut {
+                f: v(0),
+                fd: v(3),
+                ft: v(6),
+                tq: v(9),
+            },
+            torque_i: v(12),
+            shear: v(15),
+            elastic_normal: o[18],
+            elastic_tangential: o[19],
+            virial: o[20],
         }
     }
 }
@@ -276,6 +240,7 @@ impl Results<'_> {
 fn contact_loop<L: ContactLaw>(
     law: &L,
     dt: f64,
+    out: &mut [[f64; OUT]],
     dx: &[f64],
     dy: &[f64],
     dz: &[f64],
@@ -295,22 +260,6 @@ fn contact_loop<L: ContactLaw>(
     sx: &[f64],
     sy: &[f64],
     sz: &[f64],
-    nx: &mut [f64],
-    ny: &mut [f64],
-    nz: &mut [f64],
-    f_n: &mut [f64],
-    f_d: &mut [f64],
-    ftx: &mut [f64],
-    fty: &mut [f64],
-    ftz: &mut [f64],
-    osx: &mut [f64],
-    osy: &mut [f64],
-    osz: &mut [f64],
-    li: &mut [f64],
-    lj: &mut [f64],
-    e_n: &mut [f64],
-    e_t: &mut [f64],
-    dist_out: &mut [f64],
 ) {
     let m = dx.len();
     for c in 0..m {
@@ -341,21 +290,32 @@ fn contact_loop<L: ContactLaw>(
             &mut shear,
             dt,
         );
-        nx[c] = n.x;
-        ny[c] = n.y;
-        nz[c] = n.z;
-        f_n[c] = k.normal;
-        f_d[c] = k.damping;
-        ftx[c] = k.tangential.x;
-        fty[c] = k.tangential.y;
-        ftz[c] = k.tangential.z;
-        osx[c] = shear.x;
-        osy[c] = shear.y;
-        osz[c] = shear.z;
-        li[c] = ci;
-        lj[c] = cj;
-        e_n[c] = k.elastic_normal;
-        e_t[c] = k.elastic_tangential;
-        dist_out[c] = dist;
+        let f = n * k.normal + k.tangential;
+        let fd = n * k.damping;
+        let cr = n.cross(&k.tangential);
+        let (tj, ti) = (cr * cj, cr * ci);
+        out[c] = [
+            f.x,
+            f.y,
+            f.z,
+            fd.x,
+            fd.y,
+            fd.z,
+            k.tangential.x,
+            k.tangential.y,
+            k.tangential.z,
+            tj.x,
+            tj.y,
+            tj.z,
+            ti.x,
+            ti.y,
+            ti.z,
+            shear.x,
+            shear.y,
+            shear.z,
+            k.elastic_normal,
+            k.elastic_tangential,
+            k.normal * dist,
+        ];
     }
 }
