@@ -166,8 +166,6 @@ pub struct Engine {
     /// packed copies of the grains for the force pass (see [`Grains`])
     xr: Vec<[f64; 4]>,
     vw: Vec<[f64; 8]>,
-    /// per grain, the sums over its own row (parallel passes)
-    own: Vec<Own>,
     /// per grain, the reactions received from pairs in its own chunk (zero between steps)
     local: Vec<Reaction>,
     /// per grain, the reactions received from pairs in other chunks (single-thread pass; zero
@@ -193,7 +191,6 @@ struct RowUnit<'a> {
     k0: usize,
     shear: &'a mut [Vector3<f64>],
     out: &'a mut [PairOut],
-    own: &'a mut [Own],
     local: &'a mut [Reaction],
     wall_shear: &'a mut [Vector3<f64>],
     batch: &'a mut Batch,
@@ -234,23 +231,13 @@ fn v3(a: &[f64]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
 }
 
-/// A grain's sums over its own row and its walls.
-#[derive(Debug, Clone, Copy, Default)]
-struct Own {
-    f: Vector3<f64>,
-    fd: Vector3<f64>,
-    ft: Vector3<f64>,
-    torque: Vector3<f64>,
-}
-
-/// The sums a grain receives as the partner of pairs: force, damping force, tangential force
-/// and the sum of lever x (n x f_t), whose negative is the torque.
+/// Contact sums of a grain: force, its damping part, its tangential part, and torque.
 #[derive(Debug, Clone, Copy, Default)]
 struct Reaction {
     f: Vector3<f64>,
     fd: Vector3<f64>,
     ft: Vector3<f64>,
-    cr: Vector3<f64>,
+    torque: Vector3<f64>,
 }
 
 impl Reaction {
@@ -260,7 +247,16 @@ impl Reaction {
         self.f -= t.f;
         self.fd -= t.fd;
         self.ft -= t.ft;
-        self.cr += t.tq;
+        self.torque -= t.tq;
+    }
+
+    /// Adds a pair's force on its first grain (`torque` is that grain's lever x (n x f_t)).
+    #[inline(always)]
+    fn add_own(&mut self, t: &PairOut, torque: &Vector3<f64>) {
+        self.f += t.f;
+        self.fd += t.fd;
+        self.ft += t.ft;
+        self.torque -= torque;
     }
 }
 
@@ -287,38 +283,29 @@ struct Ctx<'a> {
 trait Sink {
     /// whether [`Sink::apart`] must be called for the pairs that do not touch
     const APART: bool;
-    /// pair `k` (global index) touches; `j` is the partner
+    /// pair `k` (global index) touches; `j` is the partner, in a later chunk
     fn touch(&mut self, k: usize, j: usize, out: &PairOut);
     /// pair `k` does not touch
     fn apart(&mut self, k: usize, j: usize);
 }
 
-/// One thread: reactions summed straight into the partner, split by chunk.
+/// One thread: reactions on partners in later chunks summed straight into them.
 struct SerialSink<'a> {
-    local: &'a mut [Reaction],
     remote: &'a mut [Reaction],
-    chunk_end: usize,
 }
 
 impl Sink for SerialSink<'_> {
     const APART: bool = false;
     #[inline(always)]
     fn touch(&mut self, _k: usize, j: usize, out: &PairOut) {
-        let r = if j < self.chunk_end {
-            &mut self.local[j]
-        } else {
-            &mut self.remote[j]
-        };
-        r.add(out);
+        self.remote[j].add(out);
     }
     #[inline(always)]
     fn apart(&mut self, _k: usize, _j: usize) {}
 }
 
-/// Several threads: reactions inside the chunk summed in place, the others left with the pair.
+/// Several threads: reactions on partners in later chunks left with the pair.
 struct ParallelSink<'a> {
-    local: &'a mut [Reaction],
-    row0: usize,
     chunk_end: usize,
     out: &'a mut [PairOut],
     k0: usize,
@@ -327,12 +314,8 @@ struct ParallelSink<'a> {
 impl Sink for ParallelSink<'_> {
     const APART: bool = true;
     #[inline(always)]
-    fn touch(&mut self, k: usize, j: usize, out: &PairOut) {
-        if j < self.chunk_end {
-            self.local[j - self.row0].add(out);
-        } else {
-            self.out[k - self.k0] = *out;
-        }
+    fn touch(&mut self, k: usize, _j: usize, out: &PairOut) {
+        self.out[k - self.k0] = *out;
     }
     #[inline(always)]
     fn apart(&mut self, k: usize, j: usize) {
@@ -344,7 +327,9 @@ impl Sink for ParallelSink<'_> {
 
 /// The contact forces of one chunk of rows (grains `rows` with their partners j > i, and their
 /// walls): touching pairs are batched and computed together, then read back in pair order into
-/// the grains' own sums (`own`, one per row) and the `sink`. `shear` holds the chunk's pairs
+/// the chunk's sums (`local`, one per row: each grain's own contacts and the reactions of pairs
+/// within the chunk, in pair order) and the `sink` (partners in later chunks). `shear` holds
+/// the chunk's pairs
 /// (from pair `k0`), `wall_shear` its rows' wall histories.
 #[allow(clippy::too_many_arguments)]
 fn chunk_forces<L: ContactLaw, S: Sink>(
@@ -355,12 +340,12 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     k0: usize,
     shear: &mut [Vector3<f64>],
     wall_shear: &mut [Vector3<f64>],
-    own: &mut [Own],
+    local: &mut [Reaction],
     batch: &mut Batch,
     sink: &mut S,
 ) -> ContactSums {
     let g = &ctx.grains;
-    let row0 = rows.start;
+    let (row0, rows_end) = (rows.start, rows.end);
     let nw = env.walls.len();
     batch.reset(ctx.start[rows.end] as usize - k0);
     {
@@ -392,21 +377,18 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     }
     batch.gather(g.xr, g.vw, shear, k0);
     batch.compute(law, env.dt);
-    for o in own.iter_mut() {
-        *o = Own::default();
-    }
     let mut sums = ContactSums::default();
     let results = batch.results();
     for (c, &(i, j, k)) in results.who.iter().enumerate() {
         let (i, j, k) = (i as usize, j as usize, k as usize);
         let r = results.get(c);
         shear[k - k0] = r.shear;
-        let o = &mut own[i - row0];
-        o.f += r.out.f;
-        o.fd += r.out.fd;
-        o.ft += r.out.ft;
-        o.torque -= r.torque_i;
-        sink.touch(k, j, &r.out);
+        local[i - row0].add_own(&r.out, &r.torque_i);
+        if j < rows_end {
+            local[j - row0].add(&r.out);
+        } else {
+            sink.touch(k, j, &r.out);
+        }
         sums.elastic_normal += r.elastic_normal;
         sums.elastic_tangential += r.elastic_tangential;
         if g.xr[i][2] > env.bottom {
@@ -427,7 +409,7 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         let (xri, vwi) = (&g.xr[i], &g.vw[i]);
         let (xi, ri) = (v3(xri), xri[3]);
         let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
-        let o = &mut own[l];
+        let o = &mut local[l];
         for (w, wall) in env.walls.iter().enumerate() {
             let contact = if ctx.wall_on[w] && near & (1 << w) != 0 {
                 wall.contact(&xi, ri)
@@ -458,7 +440,7 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     sums
 }
 
-/// Completes a grain: own sums plus the reactions from other chunks (`remote`) and from its own
+/// Completes a grain: the reactions from other chunks (`remote`) plus the sums from its own
 /// chunk (`local`), always added in that order; then (if `kick`) the second half kick, the
 /// powers of its damping and tangential forces at the full-step velocity, and whether it has
 /// fallen below the outlet.
@@ -467,7 +449,6 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
 fn finish(
     env: &Env,
     kick: bool,
-    own: Own,
     remote: &Reaction,
     local: &Reaction,
     alive: bool,
@@ -479,10 +460,10 @@ fn finish(
     torque: &mut Vector3<f64>,
     powers: &mut (f64, f64),
 ) -> bool {
-    let f = own.f + remote.f + local.f;
-    let fd = own.fd + remote.fd + local.fd;
-    let ft = own.ft + remote.ft + local.ft;
-    let tq = own.torque - remote.cr - local.cr;
+    let f = remote.f + local.f;
+    let fd = remote.fd + local.fd;
+    let ft = remote.ft + local.ft;
+    let tq = remote.torque + local.torque;
     *force = f;
     *torque = tq;
     if !kick || !alive {
@@ -538,7 +519,6 @@ impl Engine {
             batches: Vec::new(),
             xr: Vec::new(),
             vw: Vec::new(),
-            own: Vec::new(),
             local: Vec::new(),
             remote: Vec::new(),
             pool,
@@ -875,9 +855,8 @@ impl Engine {
         let st = &mut self.state;
         let n = st.pos.len();
         let nw = env.walls.len();
-        self.local.resize(n, Reaction::default());
         self.remote.resize(n, Reaction::default());
-        let (local, remote) = (&mut self.local, &mut self.remote);
+        let remote = &mut self.remote;
         let inverse = &self.inverse;
         let batch = &mut self.batch;
         let list = &mut st.list;
@@ -892,17 +871,14 @@ impl Engine {
             wall_on: &st.wall_on,
             wall_near: &st.wall_near,
         };
-        let mut own = vec![Own::default(); CHUNK.min(n)];
+        let mut local = vec![Reaction::default(); CHUNK.min(n)];
+        let ctx_in_start = &list.in_start;
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
         for c in 0..n.div_ceil(CHUNK) {
             let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
             let (k0, k1) = (ctx.start[rows.start] as usize, ctx.start[rows.end] as usize);
-            let mut sink = SerialSink {
-                local,
-                remote,
-                chunk_end: rows.end,
-            };
+            let mut sink = SerialSink { remote };
             let sums = chunk_forces(
                 law,
                 &env,
@@ -911,20 +887,22 @@ impl Engine {
                 k0,
                 &mut list.shear[k0..k1],
                 &mut st.wall_shear[rows.start * nw..rows.end * nw],
-                &mut own[..rows.len()],
+                &mut local[..rows.len()],
                 batch,
                 &mut sink,
             );
             let mut powers = (0.0f64, 0.0f64);
             for i in rows.clone() {
-                let (rem, loc) = (
-                    std::mem::take(&mut remote[i]),
-                    std::mem::take(&mut local[i]),
-                );
+                // only grains with partners in earlier chunks hold anything in `remote`
+                let rem = if ctx_in_start[i + 1] > ctx_in_start[i] {
+                    std::mem::take(&mut remote[i])
+                } else {
+                    Reaction::default()
+                };
+                let loc = std::mem::take(&mut local[i - rows.start]);
                 if finish(
                     &env,
                     kick,
-                    own[i - rows.start],
                     &rem,
                     &loc,
                     st.alive[i],
@@ -947,9 +925,8 @@ impl Engine {
         removed
     }
 
-    /// Pass 2 on several threads: chunks in parallel; reactions on partners in the same chunk
-    /// are summed in place, those across chunks are left with the pairs; each grain's own sums
-    /// are left in `own`.
+    /// Pass 2 on several threads: chunks in parallel; each grain's sums within its chunk are
+    /// left in `local`, the reactions on partners in later chunks with the pairs.
     fn parallel_forces<L: ContactLaw>(&mut self, law: &L) {
         let env = self.setup.env();
         let nw = env.walls.len();
@@ -957,7 +934,6 @@ impl Engine {
         let n = st.pos.len();
         let list = &mut st.list;
         self.pair_out.resize(list.partner.len(), PairOut::default());
-        self.own.resize(n, Own::default());
         self.local.resize(n, Reaction::default());
         let chunks = n.div_ceil(CHUNK);
         self.batches.resize_with(chunks, Batch::default);
@@ -966,7 +942,6 @@ impl Engine {
         {
             let mut shear_rest: &mut [Vector3<f64>] = &mut list.shear;
             let mut out_rest: &mut [PairOut] = &mut self.pair_out;
-            let mut own_rest: &mut [Own] = &mut self.own;
             let mut local_rest: &mut [Reaction] = &mut self.local;
             let mut wall_rest: &mut [Vector3<f64>] = &mut st.wall_shear;
             let mut batches = self.batches.iter_mut();
@@ -976,12 +951,10 @@ impl Engine {
                 let end = list.start[rows.end] as usize;
                 let (s, sr) = std::mem::take(&mut shear_rest).split_at_mut(end - taken);
                 let (o, or) = std::mem::take(&mut out_rest).split_at_mut(end - taken);
-                let (f, fr) = std::mem::take(&mut own_rest).split_at_mut(rows.len());
                 let (lo, lr) = std::mem::take(&mut local_rest).split_at_mut(rows.len());
                 let (w, wr) = std::mem::take(&mut wall_rest).split_at_mut(rows.len() * nw);
                 shear_rest = sr;
                 out_rest = or;
-                own_rest = fr;
                 local_rest = lr;
                 wall_rest = wr;
                 units.push(RowUnit {
@@ -989,7 +962,6 @@ impl Engine {
                     k0: taken,
                     shear: s,
                     out: o,
-                    own: f,
                     local: lo,
                     wall_shear: w,
                     batch: batches.next().expect("one batch per chunk"),
@@ -1010,8 +982,6 @@ impl Engine {
         };
         let work = |u: RowUnit| {
             let mut sink = ParallelSink {
-                local: u.local,
-                row0: u.rows.start,
                 chunk_end: u.rows.end,
                 out: u.out,
                 k0: u.k0,
@@ -1024,7 +994,7 @@ impl Engine {
                 u.k0,
                 u.shear,
                 u.wall_shear,
-                u.own,
+                u.local,
                 u.batch,
                 &mut sink,
             )
@@ -1047,7 +1017,7 @@ impl Engine {
         let st = &mut self.state;
         let (in_start, in_pair) = (&st.list.in_start, &st.list.in_pair);
         let (alive, pos) = (&st.alive, &st.pos);
-        let (pair_out, own, inverse) = (&self.pair_out, &self.own, &self.inverse);
+        let (pair_out, inverse) = (&self.pair_out, &self.inverse);
         let work = |(c, ((((force, torque), vel), omega), local)): GatherChunk| {
             let mut gone = Vec::new();
             let mut powers = (0.0f64, 0.0f64);
@@ -1061,7 +1031,6 @@ impl Engine {
                 if finish(
                     &env,
                     kick,
-                    own[j],
                     &remote,
                     &loc,
                     alive[j],

@@ -433,6 +433,21 @@ impl Simulation {
         Ok(())
     }
 
+    /// Changes the orifice diameter (the plate's hole; the settled packing above it is kept)
+    /// [m]. Checked like the scenario field.
+    pub fn set_orifice_diameter(&mut self, diameter: f64) -> Result<(), DemError> {
+        let mut scenario = self.scenario.clone();
+        scenario.silo.orifice_diameter = diameter;
+        scenario.validate_dem()?;
+        self.scenario = scenario;
+        let r_max = self.engine.state.radius.iter().copied().fold(0.0, f64::max);
+        self.engine.setup.walls[WALL_BOTTOM] = bottom_wall(&self.scenario, r_max);
+        let on = self.engine.state.wall_on[WALL_BOTTOM];
+        self.engine.set_wall(WALL_BOTTOM, on);
+        self.engine.state.dirty = true;
+        Ok(())
+    }
+
     /// Changes the Verlet skin (a performance setting; the lists are rebuilt) [m].
     pub fn set_skin(&mut self, skin: f64) -> Result<(), DemError> {
         let mut scenario = self.scenario.clone();
@@ -735,19 +750,16 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
     } else {
         threads
     };
-    let r_s = scenario.silo.radius;
     let r_max = state.radius.iter().copied().fold(0.0, f64::max);
     Ok(Setup {
         dt: d.time_step,
         gravity: Vector3::new(0.0, 0.0, -scenario.gravity),
         law,
         walls: vec![
-            Wall::Cylinder { radius: r_s },
-            Wall::OrificePlate {
-                z: 0.0,
-                orifice_radius: 0.5 * scenario.silo.orifice_diameter,
-                outer_radius: r_s + 2.0 * r_max,
+            Wall::Cylinder {
+                radius: scenario.silo.radius,
             },
+            bottom_wall(scenario, r_max),
             // the shutter, as LIGGGHTS' fill plug: a plane over the whole bottom
             Wall::Plane {
                 point: Vector3::zeros(),
@@ -761,6 +773,23 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
     })
 }
 
+/// The bottom of the silo: the flat plate with the orifice, or the hopper's cone.
+fn bottom_wall(scenario: &Scenario, r_max: f64) -> Wall {
+    let silo = &scenario.silo;
+    match &silo.hopper {
+        None => Wall::OrificePlate {
+            z: 0.0,
+            orifice_radius: 0.5 * silo.orifice_diameter,
+            outer_radius: silo.radius + 2.0 * r_max,
+        },
+        Some(h) => Wall::Cone {
+            r_bottom: 0.5 * silo.orifice_diameter,
+            r_top: silo.radius,
+            height: h.height(silo.radius, silo.orifice_diameter),
+        },
+    }
+}
+
 /// Centres [m], radii [m] and ids of the starting grains.
 type InitialGrains = (Vec<Vector3<f64>>, Vec<f64>, Vec<u32>);
 
@@ -768,6 +797,12 @@ type InitialGrains = (Vec<Vector3<f64>>, Vec<f64>, Vec<u32>);
 fn initial_grains(scenario: &Scenario) -> Result<InitialGrains, DemError> {
     let r_s = scenario.silo.radius;
     let d = &scenario.dem;
+    let d_max = scenario.grains.diameter * (1.0 + d.size_spread);
+    let cone = scenario
+        .silo
+        .hopper
+        .is_some()
+        .then(|| bottom_wall(scenario, 0.5 * d_max));
     if let Some(path) = &d.particle_file {
         let grains = read_particle_file(path)?;
         let mut pos = Vec::with_capacity(grains.len());
@@ -810,8 +845,14 @@ fn initial_grains(scenario: &Scenario) -> Result<InitialGrains, DemError> {
         let m = scenario.fill.bulk_density * scenario.silo.section_area() * scenario.fill.height;
         (m / scenario.grains.grain_mass()).round().max(1.0) as usize
     });
-    let (pos, radius) =
-        crate::fill::lattice(n, r_s, scenario.grains.diameter, d.size_spread, d.seed);
+    let (pos, radius) = crate::fill::lattice(
+        n,
+        r_s,
+        scenario.grains.diameter,
+        d.size_spread,
+        d.seed,
+        cone.as_ref(),
+    );
     let id = (0..n as u32).collect();
     Ok((pos, radius, id))
 }

@@ -41,6 +41,23 @@ pub enum Wall {
         /// outer radius of the plate [m] (at least the silo radius)
         outer_radius: f64,
     },
+    /// The inner face of a cone on the z axis, radius `r_bottom` at z = 0 (the orifice) growing
+    /// linearly to `r_top` at z = `height` (the cylinder); its two rims are edges.
+    Cone {
+        /// radius at the bottom (the orifice's) [m]
+        r_bottom: f64,
+        /// radius at the top (the silo's) [m]
+        r_top: f64,
+        /// height of the cone [m]
+        height: f64,
+    },
+}
+
+/// The closest point to `(rho, z)` on the segment from `a` to `b` in the meridian half-plane.
+fn closest_on_segment(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    let (ex, ez) = (b.0 - a.0, b.1 - a.1);
+    let t = (((p.0 - a.0) * ex + (p.1 - a.1) * ez) / (ex * ex + ez * ez)).clamp(0.0, 1.0);
+    (a.0 + t * ex, a.1 + t * ez)
 }
 
 impl Wall {
@@ -121,6 +138,27 @@ impl Wall {
                     point,
                 })
             }
+            Wall::Cone {
+                r_bottom,
+                r_top,
+                height,
+            } => {
+                let rho = (c.x * c.x + c.y * c.y).sqrt();
+                if rho == 0.0 || c.z < -r || c.z > height + r {
+                    return None;
+                }
+                // the closest point of the cone's generator in the grain's meridian plane
+                let (pr, pz) = closest_on_segment((rho, c.z), (r_bottom, 0.0), (r_top, height));
+                let (u, w) = (c.x / rho, c.y / rho);
+                let point = Vector3::new(u * pr, w * pr, pz);
+                let d = c - point;
+                let dist = d.norm();
+                (dist < r && dist > 0.0).then(|| WallContact {
+                    overlap: r - dist,
+                    normal: d / dist,
+                    point,
+                })
+            }
         }
     }
 }
@@ -182,6 +220,35 @@ mod tests {
         // a grain well inside the orifice falls through untouched
         assert!(w.contact(&Vector3::new(0.002, 0.001, 0.0), R).is_none());
         assert!(w.contact(&Vector3::new(0.0, 0.0, 0.0), R).is_none());
+    }
+
+    #[test]
+    fn cone_pushes_along_its_normal_and_its_rim_is_an_edge() {
+        // 45 degrees: radius 5 mm at z = 0 to 15 mm at z = 10 mm
+        let w = Wall::Cone {
+            r_bottom: 0.005,
+            r_top: 0.015,
+            height: 0.010,
+        };
+        // a grain inside, 0.9 mm from the face: the normal is the inward face normal
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        let foot = Vector3::new(0.010, 0.0, 0.005);
+        let c = foot + Vector3::new(-s, 0.0, s) * 0.0009;
+        let k = w.contact(&c, R).unwrap();
+        assert!((k.overlap - 1e-4).abs() < 1e-12, "{}", k.overlap);
+        assert!((k.normal - Vector3::new(-s, 0.0, s)).norm() < 1e-9);
+        assert!((k.point - foot).norm() < 1e-12);
+        // below the orifice rim, the rim itself is the closest point
+        let c = Vector3::new(0.0, 0.0045, -0.0005);
+        let k = w.contact(&c, R).unwrap();
+        assert!((k.point - Vector3::new(0.0, 0.005, 0.0)).norm() < 1e-12);
+        // far from the face, and on the axis: nothing
+        assert!(w.contact(&Vector3::new(0.006, 0.0, 0.008), R).is_none());
+        assert!(w.contact(&Vector3::new(0.0, 0.0, 0.003), R).is_none());
+        // rotating about z changes nothing
+        let a = w.contact(&Vector3::new(0.0095, 0.0, 0.0052), R).unwrap();
+        let b = w.contact(&Vector3::new(0.0, -0.0095, 0.0052), R).unwrap();
+        assert!((a.overlap - b.overlap).abs() < 1e-15);
     }
 
     #[test]

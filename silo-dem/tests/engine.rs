@@ -116,6 +116,66 @@ fn a_small_discharge_conserves_grains_and_closes_its_energy_budget() {
 }
 
 #[test]
+fn a_hopper_discharges_and_keeps_its_grains_inside() {
+    let mut s = common::small(250, 0.12, 0.1);
+    s.silo.hopper = Some(silo_model::Hopper {
+        half_angle_deg: 30.0,
+    });
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(smp.in_silo as u64 + smp.falling as u64 + smp.removed, total);
+    }
+    let last = keep.0.last().unwrap();
+    assert!(last.removed > 20, "{} out", last.removed);
+    assert!(last.budget.residual().abs() < 0.01 * last.budget.gravity);
+    // no grain has left through the cone: every grain above the orifice plane is inside it
+    let st = &sim.engine.state;
+    let cone = sim.engine.setup.walls[silo_dem::sim::WALL_BOTTOM];
+    for i in 0..st.pos.len() {
+        if st.alive[i] && st.pos[i].z > 0.0 {
+            let rho = (st.pos[i].x.powi(2) + st.pos[i].y.powi(2)).sqrt();
+            if let silo_dem::walls::Wall::Cone {
+                r_bottom,
+                r_top,
+                height,
+            } = cone
+            {
+                let r_cone = r_bottom + (r_top - r_bottom) * st.pos[i].z.min(height) / height;
+                assert!(rho < r_cone, "grain {i} at rho = {rho}, cone {r_cone}");
+            } else {
+                panic!("the bottom of a hopper silo is a cone");
+            }
+        }
+    }
+}
+
+#[test]
+fn reinsertion_keeps_the_silo_full() {
+    let mut s = common::small(250, 0.12, 0.12);
+    s.dem.reinsert = true;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
+            total
+        );
+    }
+    let last = keep.0.last().unwrap();
+    assert!(
+        last.removed > 20 && last.reinserted == last.removed,
+        "{last:?}"
+    );
+    // the grains in the simulation never drop below the start, less those falling
+    assert_eq!(sim.engine.alive_count() as u64, total);
+}
+
+#[test]
 fn results_do_not_depend_on_the_number_of_threads() {
     // more grains than one chunk, so that pairs cross chunk boundaries
     let s = common::small(1300, 0.02, 0.02);

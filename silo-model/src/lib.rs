@@ -30,4 +30,4 @@ pub use error::{ModelError, Result};
 pub use ode::{FlowModel, Sample, Solution, StopReason};
 pub use pressure::PressureLaw;
 pub use rheology::Rheology;
-pub use scenario::{Fill, Grains, ModelParams, OdeForm, Scenario, Silo, SolverSettings};
+pub use scenario::{Fill, Grains, Hopper, ModelParams, OdeForm, Scenario, Silo, SolverSettings};

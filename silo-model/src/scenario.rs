@@ -14,7 +14,8 @@ use crate::rheology::Rheology;
 /// Standard gravity [m/s^2] (CGPM 1901).
 pub const STANDARD_GRAVITY: f64 = 9.81;
 
-/// A flat-bottomed cylindrical silo with a centred circular orifice.
+/// A cylindrical silo with a centred circular orifice in a flat bottom, or at the apex of an
+/// optional conical hopper.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Silo {
@@ -22,6 +23,25 @@ pub struct Silo {
     pub radius: f64,
     /// diameter of the circular orifice in the flat bottom D_o [m]
     pub orifice_diameter: f64,
+    /// a conical hopper between the cylinder and the orifice (DEM only: the energy-balance
+    /// model is the paper's, for a flat bottom)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hopper: Option<Hopper>,
+}
+
+/// A conical hopper from the orifice (at z = 0) up to the cylinder.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hopper {
+    /// half-angle of the cone from the vertical [degrees], in (0, 90)
+    pub half_angle_deg: f64,
+}
+
+impl Hopper {
+    /// height of the cone, (R_s - D_o / 2) / tan(theta) [m]
+    pub fn height(&self, silo_radius: f64, orifice_diameter: f64) -> f64 {
+        (silo_radius - 0.5 * orifice_diameter) / self.half_angle_deg.to_radians().tan()
+    }
 }
 
 impl Silo {
@@ -39,6 +59,16 @@ impl Silo {
     pub fn validate(&self) -> Result<()> {
         require_positive("silo.radius", self.radius)?;
         require_positive("silo.orifice_diameter", self.orifice_diameter)?;
+        if let Some(h) = &self.hopper {
+            let a = h.half_angle_deg;
+            if !(a.is_finite() && a > 0.0 && a < 90.0) {
+                return Err(invalid(
+                    "silo.hopper.half_angle_deg",
+                    a,
+                    "must lie in (0, 90) degrees from the vertical",
+                ));
+            }
+        }
         if self.orifice_diameter >= 2.0 * self.radius {
             return Err(invalid(
                 "silo.orifice_diameter",
@@ -316,6 +346,7 @@ impl Scenario {
             silo: Silo {
                 radius: 0.015,
                 orifice_diameter: 0.015,
+                hopper: None,
             },
             grains: Grains {
                 diameter: 0.001,
@@ -354,6 +385,7 @@ impl Scenario {
         let silo = Silo {
             radius: 0.015,
             orifice_diameter: 0.015,
+            hopper: None,
         };
         let height = n as f64 * grains.grain_mass() / (bulk_density * silo.section_area());
         Self {
