@@ -60,6 +60,17 @@ fn closest_on_segment(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> (f64, f64)
     (a.0 + t * ex, a.1 + t * ez)
 }
 
+/// The contact of a sphere (centre `c`, radius `r`) with a wall whose closest point is `point`.
+fn point_contact(c: &Vector3<f64>, point: Vector3<f64>, r: f64) -> Option<WallContact> {
+    let d = c - point;
+    let dist = d.norm();
+    (dist < r && dist > 0.0).then(|| WallContact {
+        overlap: r - dist,
+        normal: d / dist,
+        point,
+    })
+}
+
 impl Wall {
     /// Whether a sphere centre `c` lies within `reach` of the wall's surface (either side of a
     /// plane), so that the wall may touch the grain before the next list rebuild.
@@ -129,14 +140,7 @@ impl Wall {
                     // smaller than the orifice (the scenario checks it)
                     return None;
                 }
-                let point = Vector3::new(c.x * edge / rho, c.y * edge / rho, z);
-                let d = c - point;
-                let dist = d.norm();
-                (dist < r && dist > 0.0).then(|| WallContact {
-                    overlap: r - dist,
-                    normal: d / dist,
-                    point,
-                })
+                point_contact(c, Vector3::new(c.x * edge / rho, c.y * edge / rho, z), r)
             }
             Wall::Cone {
                 r_bottom,
@@ -150,14 +154,7 @@ impl Wall {
                 // the closest point of the cone's generator in the grain's meridian plane
                 let (pr, pz) = closest_on_segment((rho, c.z), (r_bottom, 0.0), (r_top, height));
                 let (u, w) = (c.x / rho, c.y / rho);
-                let point = Vector3::new(u * pr, w * pr, pz);
-                let d = c - point;
-                let dist = d.norm();
-                (dist < r && dist > 0.0).then(|| WallContact {
-                    overlap: r - dist,
-                    normal: d / dist,
-                    point,
-                })
+                point_contact(c, Vector3::new(u * pr, w * pr, pz), r)
             }
         }
     }

@@ -19,6 +19,24 @@ impl Observer for Keep {
     }
 }
 
+/// Runs a discharge, checking at every sample that grains in the silo + falling + removed
+/// - re-inserted = the grains at the start.
+fn discharge_counting_grains(s: Scenario) -> (Simulation, Keep) {
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
+            total,
+            "grain count at t = {}",
+            smp.t
+        );
+    }
+    (sim, keep)
+}
+
 /// The bit patterns of every grain's position, velocity and angular velocity.
 fn fingerprint(sim: &Simulation) -> Vec<u64> {
     let st = &sim.engine.state;
@@ -75,18 +93,7 @@ fn elastic_frictionless_grains_conserve_energy() {
 #[test]
 fn a_small_discharge_conserves_grains_and_closes_its_energy_budget() {
     let s = common::small(250, 0.12, 0.15);
-    let mut sim = Simulation::new(s, 1).unwrap();
-    let mut keep = Keep::default();
-    sim.run(&mut keep, None).unwrap();
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed,
-            total,
-            "grain count at t = {}",
-            smp.t
-        );
-    }
+    let (sim, keep) = discharge_counting_grains(s);
     let last = keep.0.last().unwrap();
     assert_eq!(sim.driver.phase, Phase::Done);
     assert!(
@@ -121,13 +128,7 @@ fn a_hopper_discharges_and_keeps_its_grains_inside() {
     s.silo.hopper = Some(silo_model::Hopper {
         half_angle_deg: 30.0,
     });
-    let mut sim = Simulation::new(s, 1).unwrap();
-    let mut keep = Keep::default();
-    sim.run(&mut keep, None).unwrap();
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(smp.in_silo as u64 + smp.falling as u64 + smp.removed, total);
-    }
+    let (sim, keep) = discharge_counting_grains(s);
     let last = keep.0.last().unwrap();
     assert!(last.removed > 20, "{} out", last.removed);
     assert!(last.budget.residual().abs() < 0.01 * last.budget.gravity);
@@ -156,16 +157,8 @@ fn a_hopper_discharges_and_keeps_its_grains_inside() {
 fn reinsertion_keeps_the_silo_full() {
     let mut s = common::small(250, 0.12, 0.12);
     s.dem.reinsert = true;
-    let mut sim = Simulation::new(s, 1).unwrap();
-    let mut keep = Keep::default();
-    sim.run(&mut keep, None).unwrap();
+    let (sim, keep) = discharge_counting_grains(s);
     let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
-            total
-        );
-    }
     let last = keep.0.last().unwrap();
     assert!(
         last.removed > 20 && last.reinserted == last.removed,
