@@ -234,10 +234,89 @@ impl Results<'_> {
     }
 }
 
-/// The contact law over slices of equal length (see [`Batch`] for their meaning).
+/// The contact law over slices of equal length (see [`Batch`] for their meaning), with the
+/// widest vectors the processor has: AVX2 (four contacts at once) where it is detected at run
+/// time, SSE2 otherwise. No fused multiply-add is enabled, so both give the same bits.
 #[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn contact_loop<L: ContactLaw>(
+    law: &L,
+    dt: f64,
+    out: &mut [[f64; OUT]],
+    dx: &[f64],
+    dy: &[f64],
+    dz: &[f64],
+    vx: &[f64],
+    vy: &[f64],
+    vz: &[f64],
+    wix: &[f64],
+    wiy: &[f64],
+    wiz: &[f64],
+    wjx: &[f64],
+    wjy: &[f64],
+    wjz: &[f64],
+    ri: &[f64],
+    rj: &[f64],
+    mi: &[f64],
+    mj: &[f64],
+    sx: &[f64],
+    sy: &[f64],
+    sz: &[f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor supports AVX2, checked just above
+        unsafe {
+            contact_loop_avx2(
+                law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj,
+                sx, sy, sz,
+            )
+        };
+        return;
+    }
+    contact_loop_body(
+        law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj, sx, sy,
+        sz,
+    );
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn contact_loop_avx2<L: ContactLaw>(
+    law: &L,
+    dt: f64,
+    out: &mut [[f64; OUT]],
+    dx: &[f64],
+    dy: &[f64],
+    dz: &[f64],
+    vx: &[f64],
+    vy: &[f64],
+    vz: &[f64],
+    wix: &[f64],
+    wiy: &[f64],
+    wiz: &[f64],
+    wjx: &[f64],
+    wjy: &[f64],
+    wjz: &[f64],
+    ri: &[f64],
+    rj: &[f64],
+    mi: &[f64],
+    mj: &[f64],
+    sx: &[f64],
+    sy: &[f64],
+    sz: &[f64],
+) {
+    contact_loop_body(
+        law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj, sx, sy,
+        sz,
+    );
+}
+
+/// The loop itself (inlined into both variants).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn contact_loop_body<L: ContactLaw>(
     law: &L,
     dt: f64,
     out: &mut [[f64; OUT]],
