@@ -413,14 +413,22 @@ impl Scenario {
         Ok(scenario)
     }
 
-    /// Reads, parses and validates a TOML scenario file.
+    /// Reads, parses and validates a TOML scenario file. A relative `dem.particle_file` is
+    /// taken relative to the scenario file's folder (as LIGGGHTS reads files next to its input).
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| crate::ModelError::Io {
             path: path.display().to_string(),
             source,
         })?;
-        Self::from_toml_str(&text)
+        let mut scenario = Self::from_toml_str(&text)?;
+        if let Some(file) = &scenario.dem.particle_file
+            && file.is_relative()
+            && let Some(dir) = path.parent()
+        {
+            scenario.dem.particle_file = Some(dir.join(file));
+        }
+        Ok(scenario)
     }
 
     /// The scenario as TOML text (the schema users write).

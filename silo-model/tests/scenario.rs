@@ -205,3 +205,45 @@ fn a_name_that_could_leave_the_output_folder_is_refused() {
     let ok = paper_toml().replace("name = \"paper\"", "name = \"run-2.b_c\"");
     assert!(Scenario::from_toml_str(&ok).is_ok());
 }
+
+#[test]
+fn dem_fields_are_checked_and_a_relative_particle_file_follows_the_scenario() {
+    // the [dem] section round-trips and its ranges are checked by name
+    let s = Scenario::silo_mini();
+    assert_eq!(Scenario::from_toml_str(&s.to_toml_string()).unwrap(), s);
+    let text = s.to_toml_string();
+    for (from, to, field) in [
+        ("time_step = 0.00001", "time_step = -1e-5", "dem.time_step"),
+        ("size_spread = 0.0", "size_spread = 0.6", "dem.size_spread"),
+        (
+            "removal_depth = 0.01",
+            "removal_depth = 0.0",
+            "dem.removal_depth",
+        ),
+    ] {
+        assert!(text.contains(from), "{from}");
+        match Scenario::from_toml_str(&text.replace(from, to)) {
+            Err(ModelError::Invalid { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+    // a hopper's angle is checked, and a DEM-only limit does not bind the model
+    let mut h = Scenario::silo_mini();
+    h.silo.hopper = Some(silo_model::Hopper {
+        half_angle_deg: 95.0,
+    });
+    assert!(h.validate().is_err());
+    let mut fine = Scenario::paper();
+    fine.grains.diameter = 0.0004; // smaller than the default skin: the ODE does not care
+    assert!(fine.validate().is_ok() && fine.validate_dem().is_err());
+    // relative particle files are read from the scenario's folder
+    let dir = std::env::temp_dir().join(format!("silo-scenario-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut s = Scenario::silo_mini();
+    s.dem.particle_file = Some("grains.csv".into());
+    let path = dir.join("s.toml");
+    std::fs::write(&path, s.to_toml_string()).unwrap();
+    let read = Scenario::from_file(&path).unwrap();
+    assert_eq!(read.dem.particle_file.unwrap(), dir.join("grains.csv"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
