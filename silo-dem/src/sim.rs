@@ -773,6 +773,33 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
     })
 }
 
+/// Largest overlap allowed between two grains of a particle file, as a fraction of the smaller
+/// diameter (a start packed tighter than this would explode on the first step).
+pub const MAX_START_OVERLAP: f64 = 0.05;
+
+/// Refuses a start where two grains overlap by more than [`MAX_START_OVERLAP`], naming both.
+fn check_overlaps(pos: &[Vector3<f64>], radius: &[f64], id: &[u32]) -> Result<(), DemError> {
+    let active = vec![true; pos.len()];
+    let list = crate::neighbours::NeighbourList::build(pos, radius, &active, 0.0, None, false);
+    for i in 0..pos.len() {
+        for &j in &list.partner[list.start[i] as usize..list.start[i + 1] as usize] {
+            let j = j as usize;
+            let overlap = radius[i] + radius[j] - (pos[i] - pos[j]).norm();
+            let limit = MAX_START_OVERLAP * 2.0 * radius[i].min(radius[j]);
+            if overlap > limit {
+                return Err(DemError::Grain {
+                    id: id[i] as u64,
+                    message: format!(
+                        "overlaps grain {} by {overlap:.3e} m (more than {} of the smaller diameter)",
+                        id[j], MAX_START_OVERLAP
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The bottom of the silo: the flat plate with the orifice, or the hopper's cone.
 fn bottom_wall(scenario: &Scenario, r_max: f64) -> Wall {
     let silo = &scenario.silo;
@@ -839,6 +866,7 @@ fn initial_grains(scenario: &Scenario) -> Result<InitialGrains, DemError> {
             radius.push(r);
             id.push(g.id as u32);
         }
+        check_overlaps(&pos, &radius, &id)?;
         return Ok((pos, radius, id));
     }
     let n = d.grains.unwrap_or_else(|| {

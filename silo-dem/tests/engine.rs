@@ -268,10 +268,19 @@ fn invalid_dem_fields_are_named_with_their_values() {
     )
     .unwrap();
     let mut s = common::small(50, 0.01, 0.01);
-    s.dem.particle_file = Some(path);
+    s.dem.particle_file = Some(path.clone());
     let err = Simulation::new(s, 1).err().expect("refused").to_string();
     assert!(
         err.contains("grain 7") && err.contains("outside the silo"),
+        "{err}"
+    );
+    // two grains on top of each other are refused, naming both
+    std::fs::write(&path, "id,x,y,z,d\n1,0,0,0.01,0.002\n2,0,0,0.0105,0.002\n").unwrap();
+    let mut s = common::small(50, 0.01, 0.01);
+    s.dem.particle_file = Some(path);
+    let err = Simulation::new(s, 1).err().expect("refused").to_string();
+    assert!(
+        err.contains("grain 1") && err.contains("overlaps grain 2"),
         "{err}"
     );
 }
