@@ -66,6 +66,8 @@ pub struct Driver {
     pub previous: Option<Budget>,
     /// mass-weighted mean height of the settled packing, 2 <z> (SPEC's H_fill) [m]
     pub settled_height: Option<f64>,
+    /// mass of the grains in the silo when the shutter opened [kg]
+    pub settled_mass: Option<f64>,
 }
 
 /// Energies at the start of a phase.
@@ -318,6 +320,7 @@ impl Simulation {
             history: Vec::new(),
             previous: None,
             settled_height: None,
+            settled_mass: None,
         });
         Ok(Simulation {
             scenario,
@@ -462,6 +465,14 @@ impl Simulation {
     /// Opens the shutter: the discharge begins now.
     pub fn open_shutter(&mut self) {
         self.driver.settled_height = Some(self.column_height());
+        let st = &self.engine.state;
+        let bottom = self.engine.setup.bottom_z;
+        self.driver.settled_mass = Some(
+            (0..st.pos.len())
+                .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
+                .map(|i| st.mass[i])
+                .sum(),
+        );
         self.engine.set_wall(WALL_SHUTTER, false);
         self.driver.phase = Phase::Discharging;
         self.driver.phase_start = self.engine.state.step;
@@ -681,12 +692,12 @@ impl Simulation {
         Some(sxy / sxx)
     }
 
-    /// Bulk density of the settled packing N m / (pi R_s^2 2 <z>) [kg/m^3], once the shutter
-    /// has opened.
+    /// Bulk density of the settled packing M / (pi R_s^2 2 <z>) [kg/m^3] (SPEC's
+    /// N m_p / (pi R_s^2 H_fill), with the grains' own masses), once the shutter has opened.
     pub fn settled_bulk_density(&self) -> Option<f64> {
         let h = self.driver.settled_height?;
-        let total_mass = self.driver.total as f64 * self.scenario.grains.grain_mass();
-        Some(total_mass / (self.scenario.silo.section_area() * h))
+        let mass = self.driver.settled_mass?;
+        Some(mass / (self.scenario.silo.section_area() * h))
     }
 
     /// Number of grains at the start.
