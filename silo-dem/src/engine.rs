@@ -2,16 +2,18 @@
 //! (as LIGGGHTS' `fix nve/sphere`), pair and wall contacts with tangential history, a Verlet
 //! list rebuilt on displacement, and the running energy accounts of the budget.
 //!
-//! One step is three passes over the grains, each split into fixed chunks of
-//! [`CHUNK`] grains that rayon may run in parallel:
+//! One step works on fixed chunks of [`CHUNK`] grains that rayon may run in parallel:
 //! 1. half kick and drift (gravity work, crossings of the orifice plane, largest displacement);
-//! 2. contact forces, row by row of the half list: the force on the row's grain is summed in
-//!    place, the reaction on each partner is stored with its pair;
-//! 3. the reactions gathered by each partner in ascending pair order, then the second half kick
-//!    and the removal of grains below the outlet.
+//! 2. contact forces of each chunk: its touching pairs are batched and computed together
+//!    (the `kernel` module); each grain's sums within its chunk are kept in pair order, the
+//!    reactions on partners in later chunks are set aside;
+//! 3. those reactions added in ascending pair order, then the second half kick, the powers of
+//!    the damping and tangential forces, and the removal of grains below the outlet.
 //!
-//! Every sum is reduced chunk by chunk in chunk order, so results are bitwise identical whatever
-//! the number of threads.
+//! On one thread, 2 and 3 are one pass (a grain is complete when its chunk is done); on several,
+//! 3 gathers what 2 left with the pairs. The same terms are added in the same order either way,
+//! and every sum is reduced chunk by chunk in chunk order, so results are bitwise identical
+//! whatever the number of threads.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
