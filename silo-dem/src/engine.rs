@@ -501,7 +501,8 @@ type GatherChunk<'a> = (
 pub type Removed = Vec<usize>;
 
 impl Engine {
-    /// An engine over `state` (its forces are recomputed if `fresh`).
+    /// An engine over `state`. A state without a matching Verlet list (a fresh one) gets its
+    /// list built before the first step; [`Engine::prime`] computes its first forces.
     pub fn new(setup: Setup, state: State) -> Result<Engine, rayon::ThreadPoolBuildError> {
         let pool = if setup.threads > 1 {
             Some(
@@ -583,12 +584,12 @@ impl Engine {
     }
 
     /// Rebuilds the Verlet list, dropping removed grains from the arrays (renumbering the rest
-    /// in order) unless `keep_removed`.
-    pub fn rebuild(&mut self, keep_removed: bool) {
+    /// in order).
+    pub fn rebuild(&mut self) {
         let st = &mut self.state;
         let n = st.pos.len();
         let mut map: Vec<Option<u32>> = (0..n as u32).map(Some).collect();
-        if !keep_removed && st.alive.iter().any(|a| !a) {
+        if st.alive.iter().any(|a| !a) {
             let nw = self.setup.walls.len();
             let mut next = 0u32;
             for (i, m) in map.iter_mut().enumerate() {
@@ -738,7 +739,7 @@ impl Engine {
     /// first force evaluation of a run).
     pub fn prime(&mut self) {
         if self.state.dirty {
-            self.rebuild(false);
+            self.rebuild();
         }
         self.force_kick(false);
     }
@@ -746,11 +747,11 @@ impl Engine {
     /// One velocity-Verlet step. Returns the grains removed in it (already removed).
     pub fn step(&mut self) -> Removed {
         if self.state.dirty {
-            self.rebuild(false);
+            self.rebuild();
         }
         let max_disp2 = self.kick_drift();
         if self.state.list.needs_rebuild(max_disp2) {
-            self.rebuild(false);
+            self.rebuild();
         }
         let removed = self.force_kick(true);
         for &i in &removed {
