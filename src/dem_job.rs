@@ -80,14 +80,14 @@ impl Observer for JobObserver {
         if let Some(bar) = &self.bar {
             let st = &sim.engine.state;
             let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
-            let rate =
-                (st.step - self.steps_at_start) as f64 * sim.engine.alive_count() as f64 / elapsed;
+            let rate = (st.step - self.steps_at_start) as f64 * sim.grains_in_simulation() as f64
+                / elapsed;
             bar.set_position((st.time / self.end_time * 1000.0) as u64);
             bar.set_message(format!(
                 "{} t = {:.3} s, {} grains left, {:.2e} particle-steps/s",
                 sim.driver.phase.name(),
                 sim.time(),
-                sim.engine.alive_count(),
+                sim.grains_in_simulation(),
                 rate
             ));
         }
@@ -143,7 +143,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     while sim.driver.phase != Phase::Done {
         let discharging = sim.driver.phase == Phase::Discharging;
         let t0 = Instant::now();
-        let n = sim.engine.alive_count() as f64;
+        let n = sim.grains_in_simulation() as f64;
         sim.step_once(&mut obs)?;
         if discharging {
             discharge_wall += t0.elapsed().as_secs_f64();

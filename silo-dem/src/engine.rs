@@ -168,7 +168,8 @@ pub struct Engine {
     /// packed copies of the grains for the force pass (see [`Grains`])
     xr: Vec<[f64; 4]>,
     vw: Vec<[f64; 8]>,
-    /// per grain, the reactions received from pairs in its own chunk (zero between steps)
+    /// per grain, its sums within its own chunk: its own contacts and the reactions of pairs in
+    /// the chunk (zero between steps)
     local: Vec<Reaction>,
     /// per grain, the reactions received from pairs in other chunks (single-thread pass; zero
     /// between steps)
@@ -331,8 +332,7 @@ impl Sink for ParallelSink<'_> {
 /// walls): touching pairs are batched and computed together, then read back in pair order into
 /// the chunk's sums (`local`, one per row: each grain's own contacts and the reactions of pairs
 /// within the chunk, in pair order) and the `sink` (partners in later chunks). `shear` holds
-/// the chunk's pairs
-/// (from pair `k0`), `wall_shear` its rows' wall histories.
+/// the chunk's pairs (from pair `k0`), `wall_shear` its rows' wall histories.
 #[allow(clippy::too_many_arguments)]
 fn chunk_forces<L: ContactLaw, S: Sink>(
     law: &L,
@@ -859,7 +859,8 @@ impl Engine {
         let n = st.pos.len();
         let nw = env.walls.len();
         self.remote.resize(n, Reaction::default());
-        let remote = &mut self.remote;
+        self.local.resize(n, Reaction::default());
+        let (remote, local) = (&mut self.remote, &mut self.local);
         let inverse = &self.inverse;
         let batch = &mut self.batch;
         let list = &mut st.list;
@@ -874,7 +875,6 @@ impl Engine {
             wall_on: &st.wall_on,
             wall_near: &st.wall_near,
         };
-        let mut local = vec![Reaction::default(); CHUNK.min(n)];
         let ctx_in_start = &list.in_start;
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
@@ -890,7 +890,7 @@ impl Engine {
                 k0,
                 &mut list.shear[k0..k1],
                 &mut st.wall_shear[rows.start * nw..rows.end * nw],
-                &mut local[..rows.len()],
+                &mut local[rows.clone()],
                 batch,
                 &mut sink,
             );
@@ -902,7 +902,7 @@ impl Engine {
                 } else {
                     Reaction::default()
                 };
-                let loc = std::mem::take(&mut local[i - rows.start]);
+                let loc = std::mem::take(&mut local[i]);
                 if finish(
                     &env,
                     kick,

@@ -145,55 +145,17 @@ impl Batch {
         }
     }
 
-    /// Runs the contact law over the batch.
+    /// Runs the contact law over the batch, with the widest vectors the processor has: AVX2
+    /// (four contacts at once) where it is detected at run time, SSE2 otherwise. No fused
+    /// multiply-add is enabled, so both give the same bits.
     pub(crate) fn compute<L: ContactLaw>(&mut self, law: &L, dt: f64) {
-        let m = self.len;
-        let [
-            dx,
-            dy,
-            dz,
-            vx,
-            vy,
-            vz,
-            wix,
-            wiy,
-            wiz,
-            wjx,
-            wjy,
-            wjz,
-            ri,
-            rj,
-            mi,
-            mj,
-            sx,
-            sy,
-            sz,
-        ] = &self.inp;
-        // every slice a separate argument: the compiler then knows they do not overlap
-        contact_loop(
-            law,
-            dt,
-            &mut self.out[..m],
-            &dx[..m],
-            &dy[..m],
-            &dz[..m],
-            &vx[..m],
-            &vy[..m],
-            &vz[..m],
-            &wix[..m],
-            &wiy[..m],
-            &wiz[..m],
-            &wjx[..m],
-            &wjy[..m],
-            &wjz[..m],
-            &ri[..m],
-            &rj[..m],
-            &mi[..m],
-            &mj[..m],
-            &sx[..m],
-            &sy[..m],
-            &sz[..m],
-        );
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, checked just above
+            unsafe { compute_avx2(self, law, dt) };
+            return;
+        }
+        compute_slices(self, law, dt);
     }
 
     /// The results of every contact (read back in one pass).
@@ -234,89 +196,69 @@ impl Results<'_> {
     }
 }
 
-/// The contact law over slices of equal length (see [`Batch`] for their meaning), with the
-/// widest vectors the processor has: AVX2 (four contacts at once) where it is detected at run
-/// time, SSE2 otherwise. No fused multiply-add is enabled, so both give the same bits.
-#[inline(never)]
-#[allow(clippy::too_many_arguments)]
-fn contact_loop<L: ContactLaw>(
-    law: &L,
-    dt: f64,
-    out: &mut [[f64; OUT]],
-    dx: &[f64],
-    dy: &[f64],
-    dz: &[f64],
-    vx: &[f64],
-    vy: &[f64],
-    vz: &[f64],
-    wix: &[f64],
-    wiy: &[f64],
-    wiz: &[f64],
-    wjx: &[f64],
-    wjy: &[f64],
-    wjz: &[f64],
-    ri: &[f64],
-    rj: &[f64],
-    mi: &[f64],
-    mj: &[f64],
-    sx: &[f64],
-    sy: &[f64],
-    sz: &[f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the processor supports AVX2, checked just above
-        unsafe {
-            contact_loop_avx2(
-                law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj,
-                sx, sy, sz,
-            )
-        };
-        return;
-    }
-    contact_loop_body(
-        law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj, sx, sy,
+/// The contact law over the batch's slices, each a separate argument of
+/// [`contact_loop`], so that the compiler knows they do not overlap and vectorises.
+#[inline(always)]
+fn compute_slices<L: ContactLaw>(batch: &mut Batch, law: &L, dt: f64) {
+    let m = batch.len;
+    let [
+        dx,
+        dy,
+        dz,
+        vx,
+        vy,
+        vz,
+        wix,
+        wiy,
+        wiz,
+        wjx,
+        wjy,
+        wjz,
+        ri,
+        rj,
+        mi,
+        mj,
+        sx,
+        sy,
         sz,
+    ] = &batch.inp;
+    contact_loop(
+        law,
+        dt,
+        &mut batch.out[..m],
+        &dx[..m],
+        &dy[..m],
+        &dz[..m],
+        &vx[..m],
+        &vy[..m],
+        &vz[..m],
+        &wix[..m],
+        &wiy[..m],
+        &wiz[..m],
+        &wjx[..m],
+        &wjy[..m],
+        &wjz[..m],
+        &ri[..m],
+        &rj[..m],
+        &mi[..m],
+        &mj[..m],
+        &sx[..m],
+        &sy[..m],
+        &sz[..m],
     );
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn contact_loop_avx2<L: ContactLaw>(
-    law: &L,
-    dt: f64,
-    out: &mut [[f64; OUT]],
-    dx: &[f64],
-    dy: &[f64],
-    dz: &[f64],
-    vx: &[f64],
-    vy: &[f64],
-    vz: &[f64],
-    wix: &[f64],
-    wiy: &[f64],
-    wiz: &[f64],
-    wjx: &[f64],
-    wjy: &[f64],
-    wjz: &[f64],
-    ri: &[f64],
-    rj: &[f64],
-    mi: &[f64],
-    mj: &[f64],
-    sx: &[f64],
-    sy: &[f64],
-    sz: &[f64],
-) {
-    contact_loop_body(
-        law, dt, out, dx, dy, dz, vx, vy, vz, wix, wiy, wiz, wjx, wjy, wjz, ri, rj, mi, mj, sx, sy,
-        sz,
-    );
+fn compute_avx2<L: ContactLaw>(batch: &mut Batch, law: &L, dt: f64) {
+    compute_slices(batch, law, dt);
 }
 
-/// The loop itself (inlined into both variants).
+/// The contact law over slices of equal length (see [`Batch`] for their meaning); inlined into
+/// the SSE2 and the AVX2 variant.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn contact_loop_body<L: ContactLaw>(
+fn contact_loop<L: ContactLaw>(
     law: &L,
     dt: f64,
     out: &mut [[f64; OUT]],

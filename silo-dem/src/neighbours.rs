@@ -167,7 +167,8 @@ impl NeighbourList {
         }
     }
 
-    /// Largest squared displacement of an active grain since the list was built [m^2].
+    /// Whether a grain has moved more than half the skin since the list was built, given the
+    /// largest squared displacement `max_disp2` [m^2].
     pub fn needs_rebuild(&self, max_disp2: f64) -> bool {
         4.0 * max_disp2 > self.skin * self.skin
     }

@@ -286,8 +286,7 @@ impl Simulation {
         let total = state.pos.len();
         let mut sim = Self::assemble(scenario, state, None, threads)?;
         sim.engine.prime();
-        let (k, _) = sim.engine.kinetic_energy();
-        sim.driver.reference = sim.reference_now(k);
+        sim.driver.reference = sim.reference_now();
         sim.driver.total = total;
         Ok(sim)
     }
@@ -330,11 +329,11 @@ impl Simulation {
         })
     }
 
-    fn reference_now(&self, kinetic_trans: f64) -> Reference {
-        let (_, rot) = self.engine.kinetic_energy();
+    fn reference_now(&self) -> Reference {
+        let (trans, rot) = self.engine.kinetic_energy();
         let c = &self.engine.state.contact;
         Reference {
-            kinetic: kinetic_trans + rot,
+            kinetic: trans + rot,
             elastic_normal: c.elastic_normal,
             elastic_tangential: c.elastic_tangential,
             accounts: self.engine.state.accounts,
@@ -391,7 +390,7 @@ impl Simulation {
                     || (since >= self.steps.settle
                         && (threshold == 0.0 || (at_sample && self.calm(threshold))))
             }
-            Phase::Discharging => since >= self.steps.discharge || self.engine.alive_count() == 0,
+            Phase::Discharging => since >= self.steps.discharge || self.grains_in_simulation() == 0,
             Phase::Done => false,
         };
         if at_sample || ends {
@@ -420,7 +419,7 @@ impl Simulation {
 
     /// Whether the mean kinetic energy per grain is below `threshold` [J].
     fn calm(&self, threshold: f64) -> bool {
-        let n = self.engine.alive_count().max(1) as f64;
+        let n = self.grains_in_simulation().max(1) as f64;
         let (kt, kr) = self.engine.kinetic_energy();
         (kt + kr) / n < threshold
     }
@@ -476,8 +475,7 @@ impl Simulation {
         self.engine.set_wall(WALL_SHUTTER, false);
         self.driver.phase = Phase::Discharging;
         self.driver.phase_start = self.engine.state.step;
-        let (k, _) = self.engine.kinetic_energy();
-        self.driver.reference = self.reference_now(k);
+        self.driver.reference = self.reference_now();
         self.driver.history.clear();
         self.driver.history.push((0.0, 0.0));
         self.driver.previous = None;
@@ -703,6 +701,13 @@ impl Simulation {
     /// Number of grains at the start.
     pub fn total_grains(&self) -> usize {
         self.driver.total
+    }
+
+    /// Grains in the simulation now (in the silo or falling): the start, less those removed,
+    /// plus those re-inserted. Counted from the accounts, without a pass over the grains.
+    pub fn grains_in_simulation(&self) -> usize {
+        let a = &self.engine.state.accounts;
+        (self.driver.total as u64 + a.reinserted - a.removed) as usize
     }
 }
 

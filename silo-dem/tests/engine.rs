@@ -34,6 +34,8 @@ fn discharge_counting_grains(s: Scenario) -> (Simulation, Keep) {
             smp.t
         );
     }
+    // the count kept from the accounts is the grains the engine holds
+    assert_eq!(sim.grains_in_simulation(), sim.engine.alive_count());
     (sim, keep)
 }
 
