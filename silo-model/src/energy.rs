@@ -45,6 +45,24 @@ pub fn dissipation_power(mu: f64, pressure: f64, area: f64, v: f64) -> f64 {
     mu * pressure * area * v
 }
 
+/// Power a piston injects through the free surface, `W_p = F v_s` with `v_s` the free surface's
+/// downward velocity, equal to the column velocity (Madrid, Darias & Pugnaloni, EPL 2018:
+/// forced flow; per unit mass discharged, `sigma_0 / rho_b`) [W].
+///
+/// * `force` — downward force on the free surface [N]; `v_s` — its velocity [m/s]
+pub fn piston_power(force: f64, v_s: f64) -> f64 {
+    force * v_s
+}
+
+/// Power that vibration's fluidisation injects, `W_f = e_f Q`, with `e_f` the energy per unit
+/// mass discharged, `c (A w)^2` (calibrated against the DEM: Janda et al. EPL 2009 find gentle
+/// vibration barely changes Q; Pascot et al. 2020 find either sign at stronger shaking) [W].
+///
+/// * `energy_per_mass` — e_f [J/kg]; `q` — mass flow rate [kg/s]
+pub fn fluidisation_power(energy_per_mass: f64, q: f64) -> f64 {
+    energy_per_mass * q
+}
+
 /// Kinetic energy of the grains inside the silo, `K_in = M v^2 / 2` [J].
 pub fn internal_kinetic_energy(mass: f64, v: f64) -> f64 {
     0.5 * mass * v * v
@@ -62,8 +80,12 @@ pub fn internal_kinetic_rate(mass: f64, dmass_dt: f64, v: f64, dv_dt: f64) -> f6
 /// One evaluation of every term of the balance at a state, [W] each.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PowerBalance {
-    /// gravity power W_g
+    /// gravity power W_g (in the lab's gravity g)
     pub gravity: f64,
+    /// power of the piston on the free surface W_p = F v_s
+    pub forcing: f64,
+    /// power of vibration: the silo frame's pseudo-force M s_z'' v plus fluidisation
+    pub vibration: f64,
     /// rate of change of the internal kinetic energy dK_in/dt (0 in the quasi-static form)
     pub kinetic_rate: f64,
     /// kinetic energy carried out W_out
@@ -76,9 +98,13 @@ pub struct PowerBalance {
 
 impl PowerBalance {
     /// What the balance fails to close by,
-    /// `W_g - dK_in/dt - W_out - dE/dt - W_D` [W]; zero on an exact solution.
+    /// `W_g + W_p + W_v - dK_in/dt - W_out - dE/dt - W_D` [W]; zero on an exact solution.
     pub fn residual(&self) -> f64 {
-        self.gravity - self.kinetic_rate - self.outflow - self.elastic_rate - self.dissipation
+        self.gravity + self.forcing + self.vibration
+            - self.kinetic_rate
+            - self.outflow
+            - self.elastic_rate
+            - self.dissipation
     }
 }
 

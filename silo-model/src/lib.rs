@@ -11,12 +11,14 @@
 //! * [`energy`] — each power term of the balance.
 //! * [`ode`] — the flow-rate ODE (quasi-static and inertial), solved with Dopri5.
 //! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k).
+//! * [`drive`] — what acts on the silo: piston, vibration, orifice gate, as schedules over time.
 //!
 //! SI units everywhere.
 #![warn(missing_docs)]
 
 pub mod beverloo;
 pub mod dem_settings;
+pub mod drive;
 pub mod energy;
 pub mod error;
 pub mod fit;
@@ -26,8 +28,11 @@ pub mod rheology;
 pub mod scenario;
 
 pub use dem_settings::{ContactModel, DemSettings};
+pub use drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};
 pub use error::{ModelError, Result};
 pub use ode::{FlowModel, Sample, Solution, StopReason};
 pub use pressure::PressureLaw;
 pub use rheology::Rheology;
-pub use scenario::{Fill, Grains, Hopper, ModelParams, OdeForm, Scenario, Silo, SolverSettings};
+pub use scenario::{
+    DriveCoefficients, Fill, Grains, Hopper, ModelParams, OdeForm, Scenario, Silo, SolverSettings,
+};

@@ -20,8 +20,23 @@
 //! transient lasts about `M rho_o^2 A_o^2 / (rho_b^2 A_s^2 Q)`, which vanishes as the silo widens:
 //! the paper's argument for dropping dK_in/dt.
 //!
-//! Later power terms (forcing, vibration) enter [`FlowModel::driving_energy`] as further energies
-//! per unit mass discharged; nothing else has to change.
+//! **Drives** ([`crate::drive`]) enter `e` as further energies per unit mass discharged, each
+//! derived from its power in the balance:
+//! * *piston* (force control, surcharge sigma_0): the piston pushes the free surface down at the
+//!   column velocity v, `W_p = sigma_0 A_s v`, so `W_p / Q = sigma_0 / rho_b`. The column screens
+//!   the load (Janssen): in the pressure closure the surcharge raises P by just enough that the
+//!   dissipation takes all but the share `eta e^(-h / lambda_s)` of it
+//!   ([`FlowModel::pressure_under`]), so a tall column barely feels a top load while a nearly
+//!   empty silo feels `eta sigma_0 / rho_b`. With `eta = kappa_s (D_o / D_s)^2` the end of a
+//!   forced discharge follows `Q ~ sqrt(rho_b sigma_0) D_o^3 / D_s` (Pugnaloni, Madrid & Darias
+//!   2025). A velocity-controlled piston sets `Q >= rho_b A_s v_p` and the model returns the
+//!   force that needs ([`FlowModel::piston_force`]).
+//! * *vertical vibration* `s(t)`: in the silo's frame gravity is `g' = g + s''(t)` exactly; it
+//!   replaces g in W_g and in the pressure closure (`W_v = M s'' v` in the balance). Beyond
+//!   that, the fluidisation the shaking causes injects `c_v (A w)^2` per unit mass (calibrated).
+//! * *horizontal vibration*: the shearing walls inject `c_h (A w)^2` per unit mass (calibrated).
+//! * *gate*: D_o(t) sets A_o, hence the outflow coefficient c, and gamma of the paper's law; a
+//!   gate narrower than k d stops the flow.
 
 use std::cell::Cell;
 
@@ -29,11 +44,12 @@ use nalgebra::SVector;
 use ode_solvers::continuous_output_model::ContinuousOutputModel;
 use ode_solvers::{Dopri5, System};
 
+use crate::drive::{Direction, Drives, Piston};
 use crate::energy::{self, PowerBalance};
 use crate::error::{ModelError, Result};
-use crate::pressure::{PressureContext, PressureLaw};
+use crate::pressure::{PressureContext, PressureLaw, janssen_mean_pressure};
 use crate::rheology::{Rheology, inertial_number};
-use crate::scenario::{OdeForm, Scenario, SolverSettings};
+use crate::scenario::{DriveCoefficients, OdeForm, Scenario, SolverSettings};
 
 /// The paper's radicand `gamma = (D_o - k d)^5 / D_o^4` [m], for which the quasi-static ODE gives
 /// Beverloo's rule (9.2e-3 m for D_o = 15 mm, d = 1 mm, k = 1.4).
@@ -93,6 +109,29 @@ pub struct Sample {
     pub radicand: f64,
     /// every power term [W]
     pub powers: PowerBalance,
+    /// the drives at this instant
+    pub actuation: Actuation,
+    /// force of the piston on the free surface [N] (the surcharge's, or the one a
+    /// velocity-controlled piston needs; 0 without a piston)
+    pub piston_force: f64,
+}
+
+/// The drives' values at one instant, as the terms of the balance see them (the actuation
+/// inputs of the controller are the surcharge, the vibration amplitude and the gate diameter).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuation {
+    /// surcharge on the free surface sigma_0 [Pa]
+    pub surcharge: f64,
+    /// orifice diameter D_o [m]
+    pub orifice_diameter: f64,
+    /// vertical acceleration of the silo s_z'' [m/s^2] (the silo frame's gravity is g + s_z'')
+    pub silo_acceleration: f64,
+    /// squared peak wall velocity of a vertical vibration (A w)^2 [m^2/s^2]
+    pub vertical_vibration: f64,
+    /// squared peak wall velocity of a horizontal vibration (A w)^2 [m^2/s^2]
+    pub horizontal_vibration: f64,
+    /// downward speed of a velocity-controlled piston [m/s] (0: none, the flow is free)
+    pub piston_speed: f64,
 }
 
 /// What every power term needs to know about the column at one state.
@@ -107,6 +146,8 @@ struct Column {
     inertial_number: f64,
     /// mu(I) [-]
     mu: f64,
+    /// the silo frame's gravity g + s_z'' [m/s^2]
+    gravity: f64,
 }
 
 /// Integrator statistics.
@@ -140,7 +181,7 @@ pub struct Solution {
 pub struct FlowModel {
     /// silo radius R_s [m]
     pub radius: f64,
-    /// orifice diameter D_o [m]
+    /// orifice diameter D_o without a gate [m]
     pub orifice_diameter: f64,
     /// grain diameter d [m]
     pub grain_diameter: f64,
@@ -154,17 +195,22 @@ pub struct FlowModel {
     pub gravity: f64,
     /// bottom contact-area factor alpha [-]
     pub alpha: f64,
+    /// Beverloo's k [-]
+    pub beverloo_k: f64,
     /// mu(I)
     pub rheology: Rheology,
     /// P(h)
     pub pressure: PressureLaw,
+    /// coefficients of the drive terms
+    pub coefficients: DriveCoefficients,
+    /// what acts on the silo
+    pub drives: Drives,
     /// initial mass M_0 [kg]
     pub initial_mass: f64,
     /// below this mass the silo counts as empty: one grain [kg]
     pub empty_mass: f64,
     ctx: PressureContext,
     section_area: f64,
-    orifice_area: f64,
 }
 
 impl FlowModel {
@@ -185,8 +231,11 @@ impl FlowModel {
             orifice_density: m.orifice_density_ratio * bulk,
             gravity: scenario.gravity,
             alpha: m.alpha,
+            beverloo_k: m.beverloo_k,
             rheology: m.rheology,
             pressure: m.pressure,
+            coefficients: m.drive.clone(),
+            drives: scenario.drive.clone(),
             initial_mass: bulk * section_area * scenario.fill.height,
             empty_mass: scenario.grains.grain_mass(),
             ctx: PressureContext {
@@ -197,16 +246,15 @@ impl FlowModel {
                 gamma,
             },
             section_area,
-            orifice_area: s.orifice_area(),
         })
     }
 
-    /// The paper's radicand gamma [m].
+    /// The paper's radicand gamma [m] for the silo's own orifice.
     pub fn gamma(&self) -> f64 {
         self.ctx.gamma
     }
 
-    /// The pressure closure's fixed context.
+    /// The pressure closure's fixed context (for the silo's own orifice, at rest).
     pub fn pressure_context(&self) -> &PressureContext {
         &self.ctx
     }
@@ -216,9 +264,45 @@ impl FlowModel {
         self.section_area
     }
 
-    /// orifice area A_o [m^2]
+    /// orifice area A_o = pi D_o^2 / 4 of the silo's own orifice [m^2]
     pub fn orifice_area(&self) -> f64 {
-        self.orifice_area
+        std::f64::consts::FRAC_PI_4 * self.orifice_diameter * self.orifice_diameter
+    }
+
+    /// The drives at rest: the silo's own orifice, no load, no vibration.
+    pub fn at_rest(&self) -> Actuation {
+        Actuation {
+            surcharge: 0.0,
+            orifice_diameter: self.orifice_diameter,
+            silo_acceleration: 0.0,
+            vertical_vibration: 0.0,
+            horizontal_vibration: 0.0,
+            piston_speed: 0.0,
+        }
+    }
+
+    /// The scenario's drives at time `t` since the orifice opened.
+    pub fn actuation(&self, t: f64) -> Actuation {
+        let d = &self.drives;
+        let mut a = self.at_rest();
+        a.orifice_diameter = d.orifice_diameter(t, self.orifice_diameter);
+        if let Some(p) = &d.piston {
+            match p {
+                Piston::Force { pressure, .. } => a.surcharge = pressure.value(t),
+                Piston::Velocity { speed, .. } => a.piston_speed = speed.value(t),
+            }
+        }
+        if let Some(v) = &d.vibration {
+            let w2 = v.peak_velocity(t).powi(2);
+            match v.direction {
+                Direction::Vertical => {
+                    a.silo_acceleration = v.motion(t).2;
+                    a.vertical_vibration = w2;
+                }
+                Direction::Horizontal => a.horizontal_vibration = w2,
+            }
+        }
+        a
     }
 
     /// Column height for a mass in the silo, h = M / (rho_b A_s) [m] (0 for M <= 0).
@@ -226,9 +310,67 @@ impl FlowModel {
         mass.max(0.0) / (self.bulk_density * self.section_area)
     }
 
-    /// Mean column pressure P(M) [Pa].
+    /// The pressure context under actuation `act`: the silo frame's gravity g + s_z'' and the
+    /// radicand gamma of the gate's diameter.
+    fn context(&self, act: &Actuation) -> PressureContext {
+        let mut c = self.ctx;
+        c.gravity = self.gravity + act.silo_acceleration;
+        if act.orifice_diameter != self.orifice_diameter {
+            c.gamma = paper_gamma(act.orifice_diameter, self.grain_diameter, self.beverloo_k);
+        }
+        c
+    }
+
+    /// The surcharge's share of the driving energy at the orifice once the column of height
+    /// `h` has screened it: `eta exp(-h / lambda_s)`, `eta = min(1, kappa_s (D_o / D_s)^2)`
+    /// (see [`DriveCoefficients`]) [-].
+    pub fn surcharge_transmission(&self, height: f64, orifice_diameter: f64) -> f64 {
+        let c = &self.coefficients;
+        let ratio = orifice_diameter / (2.0 * self.radius);
+        let eta = (c.surcharge_efficiency * ratio * ratio).min(1.0);
+        let lambda = c.screening_length * 2.0 * self.radius;
+        eta * (-height.max(0.0) / lambda).exp()
+    }
+
+    /// Mean column pressure P [Pa] at mass `mass` under actuation `act`.
+    ///
+    /// The closure's own P(h) in the silo frame's gravity, plus the surcharge sigma_0:
+    /// * the paper's law gains `sigma_0 (1 - eta e^(-h / lambda_s)) / (mu (2 h / R_s + alpha))`,
+    ///   the pressure whose dissipation leaves exactly the screened share
+    ///   `eta e^(-h / lambda_s) sigma_0 / rho_b` of the piston's work per unit mass (as the
+    ///   paper's law itself leaves exactly g gamma of gravity's);
+    /// * Janssen's and the hydrostatic law take sigma_0 as (more) top load.
+    ///
+    /// Grains carry no tension: P >= 0.
+    pub fn pressure_under(&self, mass: f64, act: &Actuation) -> f64 {
+        let ctx = self.context(act);
+        let h = self.height(mass);
+        let s0 = act.surcharge;
+        let p = match self.pressure {
+            PressureLaw::Paper { mu } => {
+                let extra = if s0 > 0.0 {
+                    let share = self.surcharge_transmission(h, act.orifice_diameter);
+                    s0 * (1.0 - share) / (mu * (2.0 * h / ctx.radius + ctx.alpha))
+                } else {
+                    0.0
+                };
+                self.pressure.mean_pressure(&ctx, h) + extra
+            }
+            PressureLaw::Janssen {
+                k,
+                wall_friction,
+                surcharge,
+            } => janssen_mean_pressure(&ctx, k, wall_friction, surcharge + s0, h),
+            PressureLaw::Hydrostatic { surcharge } => {
+                surcharge + s0 + 0.5 * ctx.bulk_density * ctx.gravity * h
+            }
+        };
+        p.max(0.0)
+    }
+
+    /// Mean column pressure P(M) [Pa] at rest.
     pub fn mean_pressure(&self, mass: f64) -> f64 {
-        self.pressure.mean_pressure(&self.ctx, self.height(mass))
+        self.pressure_under(mass, &self.at_rest())
     }
 
     fn velocity(&self, q: f64) -> f64 {
@@ -248,9 +390,9 @@ impl FlowModel {
     }
 
     /// Height, pressure, inertial number and mu at (M, Q): everything the terms share.
-    fn column(&self, mass: f64, q: f64) -> Column {
+    fn column(&self, mass: f64, q: f64, act: &Actuation) -> Column {
         let height = self.height(mass);
-        let pressure = self.pressure.mean_pressure(&self.ctx, height);
+        let pressure = self.pressure_under(mass, act);
         let (inertial_number, mu) = self.friction(q, pressure);
         Column {
             mass: mass.max(0.0),
@@ -258,35 +400,74 @@ impl FlowModel {
             pressure,
             inertial_number,
             mu,
+            gravity: self.gravity + act.silo_acceleration,
         }
     }
 
-    /// `(W_g - W_D) / Q` for a column state, from the energy terms at unit flow rate.
-    fn driving_energy_of(&self, col: &Column) -> f64 {
+    /// The fluidisation energy per unit mass discharged that vibration injects,
+    /// `c_v (A w)^2 + c_h (A w)^2` [J/kg] (calibrated coefficients, [`DriveCoefficients`]).
+    fn fluidisation_energy(&self, act: &Actuation) -> f64 {
+        self.coefficients.vertical_vibration * act.vertical_vibration
+            + self.coefficients.horizontal_vibration * act.horizontal_vibration
+    }
+
+    /// `(W_g + W_v + W_p - W_D) / Q` for a column state, from the energy terms at unit flow
+    /// rate: gravity in the silo frame, the piston's work sigma_0 / rho_b, vibration's
+    /// fluidisation, less the dissipation.
+    fn driving_energy_of(&self, col: &Column, act: &Actuation) -> f64 {
         let v1 = self.velocity(1.0);
         let area = energy::contact_area(self.radius, col.height, self.alpha);
-        energy::gravity_power(col.mass, self.gravity, v1)
+        energy::gravity_power(col.mass, col.gravity, v1)
+            + energy::piston_power(act.surcharge * self.section_area, v1)
+            + energy::fluidisation_power(self.fluidisation_energy(act), 1.0)
             - energy::dissipation_power(col.mu, col.pressure, area, v1)
     }
 
     /// The driving energy per unit mass discharged, `e = (W_g - W_D) / Q` [J/kg], at mass `mass`
-    /// and flow rate `q` (q enters only through mu(I)). Built from [`energy::gravity_power`] and
-    /// [`energy::dissipation_power`] evaluated at unit flow rate.
+    /// and flow rate `q` (q enters only through mu(I)), at rest. Built from
+    /// [`energy::gravity_power`] and [`energy::dissipation_power`] evaluated at unit flow rate.
     pub fn driving_energy(&self, mass: f64, q: f64) -> f64 {
-        self.driving_energy_of(&self.column(mass, q))
+        self.driving_energy_under(mass, q, &self.at_rest())
     }
 
-    /// The outflow coefficient `c = W_out / Q^3 = 1 / (2 rho_o^2 A_o^2)` [m^2/kg^2 ... J s^2/kg^3].
+    /// The driving energy per unit mass discharged under actuation `act` [J/kg]:
+    /// `e = g' h + sigma_0 / rho_b + c (A w)^2 - mu(I) P A / (rho_b A_s)`, g' = g + s_z''.
+    pub fn driving_energy_under(&self, mass: f64, q: f64, act: &Actuation) -> f64 {
+        self.driving_energy_of(&self.column(mass, q, act), act)
+    }
+
+    /// The outflow coefficient `c = W_out / Q^3 = 1 / (2 rho_o^2 A_o^2)` of the silo's own
+    /// orifice [J s^2/kg^3].
     pub fn outflow_coefficient(&self) -> f64 {
-        let vo1 = energy::orifice_velocity(1.0, self.orifice_density, self.orifice_area);
+        self.outflow_coefficient_for(self.orifice_diameter)
+    }
+
+    /// The outflow coefficient for an orifice of diameter `d_o` [J s^2/kg^3].
+    pub fn outflow_coefficient_for(&self, d_o: f64) -> f64 {
+        let area = std::f64::consts::FRAC_PI_4 * d_o * d_o;
+        let vo1 = energy::orifice_velocity(1.0, self.orifice_density, area);
         energy::outflow_power(1.0, vo1)
     }
 
-    /// The quasi-static flow rate Q(M) [kg/s]: the positive root of `e(M, Q) = c Q^2`, or 0 when
-    /// the radicand at rest is not positive (the flow is arrested).
+    /// True when the gate leaves no room for a grain: D_o <= k d.
+    pub fn gate_closed(&self, act: &Actuation) -> bool {
+        act.orifice_diameter <= self.beverloo_k * self.grain_diameter
+    }
+
+    /// The quasi-static flow rate Q(M) [kg/s] at rest.
     pub fn quasi_static_flow(&self, mass: f64) -> f64 {
-        let c = self.outflow_coefficient();
-        let e0 = self.driving_energy(mass, 0.0);
+        self.quasi_static_flow_under(mass, &self.at_rest())
+    }
+
+    /// The free quasi-static flow rate under `act` [kg/s]: the positive root of
+    /// `e(M, Q) = c Q^2`, or 0 when the radicand at rest is not positive (the flow is arrested)
+    /// or the gate is closed. A velocity-controlled piston is not applied here.
+    pub fn free_flow_under(&self, mass: f64, act: &Actuation) -> f64 {
+        if self.gate_closed(act) {
+            return 0.0;
+        }
+        let c = self.outflow_coefficient_for(act.orifice_diameter);
+        let e0 = self.driving_energy_under(mass, 0.0, act);
         if e0.is_nan() || e0 <= 0.0 {
             return 0.0;
         }
@@ -295,62 +476,115 @@ impl FlowModel {
             return q_hi;
         }
         // f(q) = e(q) - c q^2 falls strictly with q (mu(I) rises with q): f(0) > 0 >= f(q_hi).
-        // Illinois-modified regula falsi, bracket kept at every step.
-        let f = |q: f64| self.driving_energy(mass, q) - c * q * q;
-        let (mut a, mut fa) = (0.0, e0);
-        let (mut b, mut fb) = (q_hi, f(q_hi));
-        if fb >= 0.0 {
-            return q_hi;
-        }
-        let mut side = 0i8;
-        for _ in 0..200 {
-            let x = (a * fb - b * fa) / (fb - fa);
-            let fx = f(x);
-            if fx == 0.0 || (b - a).abs() <= 4.0 * f64::EPSILON * q_hi {
-                return x;
-            }
-            if (fx > 0.0) == (fa > 0.0) {
-                a = x;
-                fa = fx;
-                if side == -1 {
-                    fb *= 0.5;
-                }
-                side = -1;
-            } else {
-                b = x;
-                fb = fx;
-                if side == 1 {
-                    fa *= 0.5;
-                }
-                side = 1;
-            }
-        }
-        0.5 * (a + b)
+        let f = |q: f64| self.driving_energy_under(mass, q, act) - c * q * q;
+        falling_root(f, e0, q_hi)
     }
 
-    /// dQ/dt of the inertial form at (M, Q) [kg/s^2].
+    /// The quasi-static flow rate under `act` [kg/s]: the free flow, or the flow a
+    /// velocity-controlled piston forces, `rho_b A_s v_p`, when that is faster (a piston slower
+    /// than the free surface loses contact and the flow is free).
+    pub fn quasi_static_flow_under(&self, mass: f64, act: &Actuation) -> f64 {
+        let free = self.free_flow_under(mass, act);
+        if act.piston_speed > 0.0 && !self.gate_closed(act) {
+            free.max(self.bulk_density * self.section_area * act.piston_speed)
+        } else {
+            free
+        }
+    }
+
+    /// The force on the free surface [N]: sigma_0 A_s for a force-controlled piston; for a
+    /// velocity-controlled one the force that makes the quasi-static flow rate equal
+    /// rho_b A_s v_p (0 when the free flow is faster, infinite against a closed gate).
+    pub fn piston_force(&self, mass: f64, act: &Actuation) -> f64 {
+        if act.piston_speed <= 0.0 {
+            return act.surcharge * self.section_area;
+        }
+        if self.gate_closed(act) {
+            return f64::INFINITY;
+        }
+        let q = self.bulk_density * self.section_area * act.piston_speed;
+        if self.free_flow_under(mass, act) >= q {
+            return 0.0;
+        }
+        let c = self.outflow_coefficient_for(act.orifice_diameter);
+        let g = |s0: f64| {
+            let a = Actuation {
+                surcharge: s0,
+                piston_speed: 0.0,
+                ..*act
+            };
+            self.driving_energy_under(mass, q, &a) - c * q * q
+        };
+        // e is affine in sigma_0 for a constant mu; a few secant steps otherwise
+        let (mut x0, mut g0) = (0.0, g(0.0));
+        let mut x1 = self.bulk_density * self.gravity * (self.height(mass) + 2.0 * self.radius);
+        let mut g1 = g(x1);
+        for _ in 0..30 {
+            if g1 == g0 {
+                break;
+            }
+            let x2 = x1 - g1 * (x1 - x0) / (g1 - g0);
+            (x0, g0) = (x1, g1);
+            x1 = x2;
+            g1 = g(x1);
+            if g1.abs() <= 1e-12 * c * q * q {
+                break;
+            }
+        }
+        x1.max(0.0) * self.section_area
+    }
+
+    /// dQ/dt of the inertial form at (M, Q), at rest [kg/s^2].
     pub fn inertial_dq_dt(&self, mass: f64, q: f64) -> f64 {
+        self.inertial_dq_dt_under(mass, q, &self.at_rest())
+    }
+
+    /// dQ/dt of the inertial form at (M, Q) under `act` [kg/s^2]; a closed gate stops the flow
+    /// at once.
+    pub fn inertial_dq_dt_under(&self, mass: f64, q: f64, act: &Actuation) -> f64 {
         let m = mass.max(1e-6 * self.empty_mass);
         let rho_a = self.bulk_density * self.section_area;
-        let c = self.outflow_coefficient();
-        rho_a * rho_a / m * (self.driving_energy(m, q) - c * q * q + 0.5 * q * q / (rho_a * rho_a))
+        let c = self.outflow_coefficient_for(act.orifice_diameter);
+        rho_a * rho_a / m
+            * (self.driving_energy_under(m, q, act) - c * q * q + 0.5 * q * q / (rho_a * rho_a))
     }
 
-    /// Every term of the balance at (M, Q); `dq_dt` = None drops dK_in/dt (the quasi-static
-    /// form's balance).
+    /// Every term of the balance at (M, Q) at rest; `dq_dt` = None drops dK_in/dt (the
+    /// quasi-static form's balance).
     pub fn balance(&self, mass: f64, q: f64, dq_dt: Option<f64>) -> PowerBalance {
-        self.balance_of(&self.column(mass, q), q, dq_dt)
+        let act = self.at_rest();
+        self.balance_of(&self.column(mass, q, &act), q, dq_dt, &act, 0.0)
     }
 
-    fn balance_of(&self, col: &Column, q: f64, dq_dt: Option<f64>) -> PowerBalance {
+    fn balance_of(
+        &self,
+        col: &Column,
+        q: f64,
+        dq_dt: Option<f64>,
+        act: &Actuation,
+        piston_force: f64,
+    ) -> PowerBalance {
         let v = self.velocity(q);
-        let vo = energy::orifice_velocity(q, self.orifice_density, self.orifice_area);
+        let area = std::f64::consts::FRAC_PI_4 * act.orifice_diameter * act.orifice_diameter;
+        let vo = energy::orifice_velocity(q, self.orifice_density, area);
+        let forcing = if piston_force.is_finite() {
+            energy::piston_power(piston_force, v)
+        } else {
+            0.0
+        };
         PowerBalance {
             gravity: energy::gravity_power(col.mass, self.gravity, v),
+            forcing,
+            vibration: energy::gravity_power(col.mass, act.silo_acceleration, v)
+                + energy::fluidisation_power(self.fluidisation_energy(act), q),
             kinetic_rate: dq_dt.map_or(0.0, |a| {
                 energy::internal_kinetic_rate(col.mass, -q, v, self.velocity(a))
             }),
-            outflow: energy::outflow_power(q, vo),
+            outflow: if q > 0.0 {
+                energy::outflow_power(q, vo)
+            } else {
+                0.0
+            },
             elastic_rate: 0.0,
             dissipation: energy::dissipation_power(
                 col.mu,
@@ -361,12 +595,23 @@ impl FlowModel {
         }
     }
 
-    /// The full sample at a state.
+    /// The full sample at a state, at time `t` (which sets the drives).
     pub fn sample(&self, form: OdeForm, t: f64, mass: f64, q: f64) -> Sample {
-        let col = self.column(mass, q);
+        let act = self.actuation(t);
+        let piston_force = self.piston_force(mass, &act);
+        // the balance sees the piston as the surcharge it exerts
+        let loaded = Actuation {
+            surcharge: if act.piston_speed > 0.0 && piston_force.is_finite() {
+                piston_force / self.section_area
+            } else {
+                act.surcharge
+            },
+            ..act
+        };
+        let col = self.column(mass, q, &loaded);
         let dq_dt = match form {
             OdeForm::QuasiStatic => None,
-            OdeForm::Inertial => Some(self.inertial_dq_dt(mass, q)),
+            OdeForm::Inertial => Some(self.inertial_dq_dt_under(mass, q, &loaded)),
         };
         Sample {
             t,
@@ -378,8 +623,10 @@ impl FlowModel {
             pressure: col.pressure,
             inertial_number: col.inertial_number,
             mu: col.mu,
-            radicand: self.driving_energy_of(&col) / self.gravity,
-            powers: self.balance_of(&col, q, dq_dt),
+            radicand: self.driving_energy_of(&col, &loaded) / self.gravity,
+            powers: self.balance_of(&col, q, dq_dt, &loaded, piston_force),
+            actuation: act,
+            piston_force,
         }
     }
 
@@ -393,47 +640,70 @@ impl FlowModel {
         }
     }
 
-    /// The flow rate Q held in a state vector.
-    fn flow_of(&self, form: OdeForm, y: &[f64]) -> f64 {
+    /// The flow rate Q held in a state vector at time `t`.
+    fn flow_of(&self, form: OdeForm, t: f64, y: &[f64]) -> f64 {
         match form {
-            OdeForm::QuasiStatic => self.quasi_static_flow(self.mass_of(form, y)),
+            OdeForm::QuasiStatic => {
+                self.quasi_static_flow_under(self.mass_of(form, y), &self.actuation(t))
+            }
             OdeForm::Inertial => y[1],
         }
     }
 
-    /// Right-hand side: y = [sqrt(M)] (quasi-static) or [M, Q] (inertial).
-    fn rates(&self, form: OdeForm, y: &[f64], dy: &mut [f64]) {
+    /// Right-hand side at time `t`: y = [sqrt(M)] (quasi-static) or [M, Q] (inertial).
+    fn rates(&self, form: OdeForm, t: f64, y: &[f64], dy: &mut [f64]) {
+        let act = self.actuation(t);
         match form {
             OdeForm::QuasiStatic => {
                 let root = y[0].max(1e-3 * self.empty_mass.sqrt());
-                dy[0] = -0.5 * self.quasi_static_flow(root * root) / root;
+                dy[0] = -0.5 * self.quasi_static_flow_under(root * root, &act) / root;
             }
             OdeForm::Inertial => {
                 dy[0] = -y[1].max(0.0);
-                dy[1] = self.inertial_dq_dt(y[0], y[1]);
+                dy[1] = if self.gate_closed(&act) {
+                    // a closed gate stops the outflow within CLOSED_GATE_TIME
+                    -y[1] / CLOSED_GATE_TIME
+                } else {
+                    self.inertial_dq_dt_under(y[0], y[1], &act)
+                };
             }
         }
     }
 
-    /// The stop condition that holds in state y, if any.
-    fn event(&self, form: OdeForm, y: &[f64]) -> Option<StopReason> {
+    /// The stop condition that holds in state y at time `t`, if any. With drives that change
+    /// in time an arrest is never final (a gate may reopen, a load may grow): only emptying
+    /// stops the solution before the end time.
+    fn event(&self, form: OdeForm, t: f64, y: &[f64]) -> Option<StopReason> {
         let mass = self.mass_of(form, y);
         if mass <= self.empty_mass {
             return Some(StopReason::Empty);
         }
+        if self.drives.is_time_dependent() {
+            return None;
+        }
+        let act = self.actuation(t);
         let arrested = match form {
-            OdeForm::QuasiStatic => self.driving_energy(mass, 0.0) <= 0.0,
-            OdeForm::Inertial => y[1] <= 0.0 && self.inertial_dq_dt(mass, y[1]) <= 0.0,
+            OdeForm::QuasiStatic => self.quasi_static_flow_under(mass, &act) <= 0.0,
+            OdeForm::Inertial => {
+                y[1] <= 0.0
+                    && (self.gate_closed(&act)
+                        || self.inertial_dq_dt_under(mass, y[1], &act) <= 0.0)
+            }
         };
         arrested.then_some(StopReason::Arrested)
     }
 
     /// A function of the state that is positive before the stop `reason` and crosses zero at it.
-    fn event_function(&self, form: OdeForm, reason: StopReason, y: &[f64]) -> f64 {
+    fn event_function(&self, form: OdeForm, reason: StopReason, t: f64, y: &[f64]) -> f64 {
         match (reason, form) {
             (StopReason::Empty, _) => self.mass_of(form, y) - self.empty_mass,
             (StopReason::Arrested, OdeForm::QuasiStatic) => {
-                self.driving_energy(self.mass_of(form, y), 0.0)
+                let act = self.actuation(t);
+                if self.gate_closed(&act) {
+                    -1.0
+                } else {
+                    self.driving_energy_under(self.mass_of(form, y), 0.0, &act)
+                }
             }
             (StopReason::Arrested, OdeForm::Inertial) => y[1],
             (StopReason::EndTime, _) => 1.0,
@@ -444,6 +714,17 @@ impl FlowModel {
     /// the silo is empty, the flow arrests, or `settings.t_end`.
     pub fn solve(&self, form: OdeForm, settings: &SolverSettings) -> Result<Solution> {
         settings.validate()?;
+        if form == OdeForm::Inertial && matches!(self.drives.piston, Some(Piston::Velocity { .. }))
+        {
+            return Err(crate::error::invalid(
+                "drive.piston.speed",
+                self.drives.piston.as_ref().map_or(0.0, |p| match p {
+                    Piston::Velocity { speed, .. } => speed.value(0.0),
+                    Piston::Force { .. } => 0.0,
+                }),
+                "a velocity-controlled piston needs model.form = \"quasi-static\" (it sets Q, not dQ/dt)",
+            ));
+        }
         match form {
             OdeForm::QuasiStatic => self.integrate(
                 form,
@@ -466,7 +747,7 @@ impl FlowModel {
     ) -> Result<Solution> {
         let mut samples = Vec::new();
         let stats = SolveStats::default();
-        if let Some(reason) = self.event(form, y0.as_slice()) {
+        if let Some(reason) = self.event(form, 0.0, y0.as_slice()) {
             samples.push(self.checked_sample(form, 0.0, y0.as_slice())?);
             return Ok(Solution {
                 form,
@@ -531,7 +812,7 @@ impl FlowModel {
                 let g = |t: f64| {
                     dense
                         .evaluate(t)
-                        .map(|y| self.event_function(form, reason, y.as_slice()))
+                        .map(|y| self.event_function(form, reason, t, y.as_slice()))
                         .unwrap_or(-1.0)
                 };
                 let (mut a, mut b) = (t_prev, t_last);
@@ -587,7 +868,7 @@ impl FlowModel {
     }
 
     fn checked_sample(&self, form: OdeForm, t: f64, y: &[f64]) -> Result<Sample> {
-        let q = self.flow_of(form, y).max(0.0);
+        let q = self.flow_of(form, t, y).max(0.0);
         let s = self.sample(form, t, self.mass_of(form, y), q);
         let finite = [
             s.mass,
@@ -611,6 +892,43 @@ impl FlowModel {
     }
 }
 
+/// How fast a closed gate stops the flow in the inertial form [s].
+const CLOSED_GATE_TIME: f64 = 1e-3;
+
+/// The root of a strictly falling `f` on `[0, q_hi]` with `f(0) = f0 > 0`: Illinois-modified
+/// regula falsi, bracket kept at every step.
+fn falling_root(f: impl Fn(f64) -> f64, f0: f64, q_hi: f64) -> f64 {
+    let (mut a, mut fa) = (0.0, f0);
+    let (mut b, mut fb) = (q_hi, f(q_hi));
+    if fb >= 0.0 {
+        return q_hi;
+    }
+    let mut side = 0i8;
+    for _ in 0..200 {
+        let x = (a * fb - b * fa) / (fb - fa);
+        let fx = f(x);
+        if fx == 0.0 || (b - a).abs() <= 4.0 * f64::EPSILON * q_hi {
+            return x;
+        }
+        if (fx > 0.0) == (fa > 0.0) {
+            a = x;
+            fa = fx;
+            if side == -1 {
+                fb *= 0.5;
+            }
+            side = -1;
+        } else {
+            b = x;
+            fb = fx;
+            if side == 1 {
+                fa *= 0.5;
+            }
+            side = 1;
+        }
+    }
+    0.5 * (a + b)
+}
+
 /// The glue between [`FlowModel`] and ode_solvers.
 struct Integrand<'a> {
     model: &'a FlowModel,
@@ -621,12 +939,13 @@ struct Integrand<'a> {
 }
 
 impl<const N: usize> System<f64, SVector<f64, N>> for Integrand<'_> {
-    fn system(&self, _t: f64, y: &SVector<f64, N>, dy: &mut SVector<f64, N>) {
-        self.model.rates(self.form, y.as_slice(), dy.as_mut_slice());
+    fn system(&self, t: f64, y: &SVector<f64, N>, dy: &mut SVector<f64, N>) {
+        self.model
+            .rates(self.form, t, y.as_slice(), dy.as_mut_slice());
     }
 
-    fn solout(&mut self, _t: f64, y: &SVector<f64, N>, _dy: &SVector<f64, N>) -> bool {
-        let event = self.model.event(self.form, y.as_slice());
+    fn solout(&mut self, t: f64, y: &SVector<f64, N>, _dy: &SVector<f64, N>) -> bool {
+        let event = self.model.event(self.form, t, y.as_slice());
         self.stop.set(event);
         event.is_some()
     }

@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::dem_settings::DemSettings;
+use crate::drive::Drives;
 use crate::error::{Result, invalid, require_non_negative, require_positive};
 use crate::pressure::PressureLaw;
 use crate::rheology::Rheology;
@@ -197,6 +198,73 @@ pub struct ModelParams {
     /// closure for the mean column pressure P(M)
     #[serde(default)]
     pub pressure: PressureLaw,
+    /// coefficients of the drive terms (calibrated against the DEM by `silo fit`)
+    #[serde(default)]
+    pub drive: DriveCoefficients,
+}
+
+/// The coefficients of the drive terms of the balance (see [`crate::ode`] for their derivation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveCoefficients {
+    /// kappa_s: the share of the piston's work per unit mass discharged, sigma_0 / rho_b, that
+    /// reaches the orifice of an empty silo is `eta = min(1, kappa_s (D_o / D_s)^2)` [-]. The
+    /// (D_o / D_s)^2 makes the end-of-discharge flow scale as sqrt(rho_b P) D_o^3 / D_s, the DEM
+    /// scaling of Pugnaloni, Madrid & Darias (arXiv:2509.04368, 2025).
+    #[serde(default = "DriveCoefficients::default_surcharge_efficiency")]
+    pub surcharge_efficiency: f64,
+    /// lambda_s / D_s: the depth over which the column screens a surcharge, in silo diameters
+    /// [-]. Janssen's lambda = D_s / (4 mu_w K) gives 0.91 for mu_w = 0.55, K = 0.5.
+    #[serde(default = "DriveCoefficients::default_screening_length")]
+    pub screening_length: f64,
+    /// c_v: energy per unit mass discharged that vertical vibration injects, in units of the
+    /// walls' peak kinetic energy (A w)^2 [-] (fluidisation; beyond the exact effective gravity)
+    #[serde(default)]
+    pub vertical_vibration: f64,
+    /// c_h: the same for horizontal vibration, whose shearing walls inject it [-]
+    #[serde(default)]
+    pub horizontal_vibration: f64,
+}
+
+impl DriveCoefficients {
+    fn default_surcharge_efficiency() -> f64 {
+        1.0
+    }
+    fn default_screening_length() -> f64 {
+        1.0 / (4.0 * 0.55 * 0.5)
+    }
+
+    /// Checks the ranges; fields are named under `model.drive`.
+    pub fn validate(&self) -> Result<()> {
+        require_non_negative(
+            "model.drive.surcharge_efficiency",
+            self.surcharge_efficiency,
+        )?;
+        require_positive("model.drive.screening_length", self.screening_length)?;
+        for (f, v) in [
+            ("model.drive.vertical_vibration", self.vertical_vibration),
+            (
+                "model.drive.horizontal_vibration",
+                self.horizontal_vibration,
+            ),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(f, v, "must be a finite number"));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for DriveCoefficients {
+    fn default() -> Self {
+        Self {
+            surcharge_efficiency: Self::default_surcharge_efficiency(),
+            screening_length: Self::default_screening_length(),
+            vertical_vibration: 0.0,
+            horizontal_vibration: 0.0,
+        }
+    }
 }
 
 impl ModelParams {
@@ -224,6 +292,7 @@ impl Default for ModelParams {
             beverloo_c: Self::default_beverloo_c(),
             rheology: Rheology::default(),
             pressure: PressureLaw::default(),
+            drive: DriveCoefficients::default(),
         }
     }
 }
@@ -322,6 +391,9 @@ pub struct Scenario {
     /// the integrator
     #[serde(default)]
     pub solver: SolverSettings,
+    /// what acts on the silo during the discharge (none: free discharge)
+    #[serde(default, skip_serializing_if = "Drives::is_none")]
+    pub drive: Drives,
     /// the DEM run (silo-dem)
     #[serde(default)]
     pub dem: DemSettings,
@@ -362,6 +434,7 @@ impl Scenario {
             },
             model: ModelParams::default(),
             solver: SolverSettings::default(),
+            drive: Drives::default(),
             dem: DemSettings::default(),
         }
     }
@@ -399,6 +472,7 @@ impl Scenario {
             },
             model: ModelParams::default(),
             solver: SolverSettings::default(),
+            drive: Drives::default(),
             dem: DemSettings {
                 grains: Some(n),
                 ..DemSettings::default()
@@ -494,6 +568,8 @@ impl Scenario {
         }
         m.rheology.validate()?;
         m.pressure.validate()?;
+        m.drive.validate()?;
+        self.drive.validate(self.silo.radius)?;
         self.solver.validate()?;
         self.dem.validate()
     }
