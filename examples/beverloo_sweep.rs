@@ -40,7 +40,7 @@ fn main() -> anyhow::Result<()> {
     scenario.dem.discharge_time = DISCHARGE;
     let d = scenario.grains.diameter;
     let mut sim = Simulation::new(scenario, args.threads).context("setting up the packing")?;
-    while sim.driver.phase == Phase::Settling {
+    while sim.driver.phase.before_discharge() {
         sim.step_once(&mut ())?;
     }
     let rho_b = sim

@@ -87,7 +87,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut obs = Counter::default();
     let t_settle = Instant::now();
-    while sim.driver.phase == Phase::Settling {
+    while sim.driver.phase.before_discharge() {
         sim.step_once(&mut obs)?;
     }
     let settle_wall = t_settle.elapsed().as_secs_f64();

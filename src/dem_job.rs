@@ -207,7 +207,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
 fn plot(samples: &[DemSample], path: &Path) -> Result<()> {
     let dis: Vec<&DemSample> = samples
         .iter()
-        .filter(|s| s.phase != Phase::Settling)
+        .filter(|s| !s.phase.before_discharge())
         .collect();
     if dis.len() < 2 {
         return Ok(());

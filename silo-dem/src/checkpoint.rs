@@ -14,7 +14,7 @@ use crate::engine::State;
 use crate::error::DemError;
 use crate::sim::{Driver, Simulation};
 
-const MAGIC: &[u8; 16] = b"silo-dem ckpt v1";
+const MAGIC: &[u8; 16] = b"silo-dem ckpt v2";
 
 #[derive(Serialize, Deserialize)]
 struct Body {
@@ -98,7 +98,9 @@ impl Simulation {
         ]
         .iter()
         .all(|&l| l == n)
-            && body.state.wall_shear.len() == 3 * n
+            && body.state.wall_shear.len() == crate::sim::WALLS * n
+            && body.state.wall_on.len() == crate::sim::WALLS
+            && body.state.wall_motion.len() == crate::sim::WALLS
             && body.state.list.start.len() == n + 1;
         if !consistent {
             return Err(bad("array lengths disagree".into()));

@@ -27,6 +27,42 @@ use crate::walls::Wall;
 /// Where a removed grain is parked, far from everything, until the next list rebuild drops it.
 const PARKING: f64 = 1.0e6;
 
+/// Most walls an engine can hold (the per-grain near mask is a `u8`).
+pub const MAX_WALLS: usize = 8;
+
+/// How a wall moves: a rigid translation of its rest shape, plus (for an orifice plate whose
+/// rim is a gate) a radial velocity of its material. Its velocity enters the contact forces
+/// (the grains feel the relative velocity) and the work it does on the grains is accounted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct WallMotion {
+    /// displacement of the wall from its rest shape [m]
+    pub offset: Vector3<f64>,
+    /// velocity of the wall [m/s]
+    pub velocity: Vector3<f64>,
+    /// radial velocity of the wall's material away from the axis through `offset` [m/s] (an
+    /// iris closing has a negative one)
+    pub radial_rate: f64,
+    /// how far the wall has moved since the last list rebuild [m]
+    pub travel: f64,
+}
+
+impl WallMotion {
+    /// The wall's velocity at its point `p` [m/s].
+    #[inline]
+    pub fn surface_velocity(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        if self.radial_rate == 0.0 {
+            return self.velocity;
+        }
+        let (x, y) = (p.x - self.offset.x, p.y - self.offset.y);
+        let rho = (x * x + y * y).sqrt();
+        if rho == 0.0 {
+            self.velocity
+        } else {
+            self.velocity + Vector3::new(x / rho, y / rho, 0.0) * self.radial_rate
+        }
+    }
+}
+
 /// The contact law of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Law {
@@ -62,6 +98,9 @@ pub struct Accounts {
     pub orifice_mass: f64,
     /// grains re-inserted at the top [-]
     pub reinserted: u64,
+    /// work done on the grains by each wall, `sum F . u dt` with u the wall's velocity at the
+    /// contact point [J] (zero for a wall at rest)
+    pub wall_work: [f64; MAX_WALLS],
 }
 
 /// Per-chunk sums of the contact pass, reduced in chunk order.
@@ -72,6 +111,33 @@ struct ContactSums {
     /// sum over contacts of grains above the bottom of f_n times the branch length [J]
     virial_silo: f64,
     contacts: u64,
+    walls: WallSums,
+}
+
+/// What the moving walls did in one force pass: per wall the force on the grains and its power
+/// at the wall's velocity; over all walls the power of the damping and tangential parts at the
+/// wall's velocity (the corrections that turn the grains' powers into relative ones).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct WallSums {
+    /// force of each wall on the grains [N]
+    pub force: [Vector3<f64>; MAX_WALLS],
+    /// power of each wall on the grains, F . u [W]
+    pub power: [f64; MAX_WALLS],
+    /// sum over wall contacts of F_damping . u [W]
+    pub damping_power: f64,
+    /// sum over wall contacts of F_t . u [W]
+    pub tangential_power: f64,
+}
+
+impl WallSums {
+    fn add(&mut self, o: &WallSums) {
+        for w in 0..MAX_WALLS {
+            self.force[w] += o.force[w];
+            self.power[w] += o.power[w];
+        }
+        self.damping_power += o.damping_power;
+        self.tangential_power += o.tangential_power;
+    }
 }
 
 /// Snapshot of what the contact pass measured in the last step.
@@ -86,6 +152,8 @@ pub struct ContactState {
     pub virial_silo: f64,
     /// number of contacts [-]
     pub contacts: u64,
+    /// forces and powers of the walls
+    pub walls: WallSums,
 }
 
 /// The whole mutable state of the engine (what a checkpoint holds).
@@ -115,6 +183,8 @@ pub struct State {
     pub wall_on: Vec<bool>,
     /// per grain, bit w set if wall w is within reach until the next list rebuild
     pub wall_near: Vec<u8>,
+    /// how each wall moves
+    pub wall_motion: Vec<WallMotion>,
     /// the Verlet list and the pair history
     pub list: NeighbourList,
     /// the list must be rebuilt before the next force pass
@@ -206,17 +276,17 @@ struct Env<'a> {
     bottom: f64,
     removal_z: f64,
     walls: &'a [Wall],
+    motion: &'a [WallMotion],
 }
 
-impl Setup {
-    fn env(&self) -> Env<'_> {
-        Env {
-            dt: self.dt,
-            gravity: self.gravity,
-            bottom: self.bottom_z,
-            removal_z: self.removal_z,
-            walls: &self.walls,
-        }
+fn env<'a>(setup: &'a Setup, motion: &'a [WallMotion]) -> Env<'a> {
+    Env {
+        dt: setup.dt,
+        gravity: setup.gravity,
+        bottom: setup.bottom_z,
+        removal_z: setup.removal_z,
+        walls: &setup.walls,
+        motion,
     }
 }
 
@@ -269,6 +339,7 @@ impl ContactState {
         self.elastic_tangential += s.elastic_tangential;
         self.virial_silo += s.virial_silo;
         self.contacts += s.contacts;
+        self.walls.add(&s.walls);
     }
 }
 
@@ -413,8 +484,11 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
         let o = &mut local[l];
         for (w, wall) in env.walls.iter().enumerate() {
+            let mv = &env.motion[w];
+            // a moving wall is its rest shape, displaced: seen from the wall, the grain is at
+            // x - offset and moves at v - u
             let contact = if ctx.wall_on[w] && near & (1 << w) != 0 {
-                wall.contact(&xi, ri)
+                wall.contact(&(xi - mv.offset), ri)
             } else {
                 None
             };
@@ -423,14 +497,23 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
                 continue;
             };
             let nrm = wc.normal;
+            let u = mv.surface_velocity(&(wc.point + mv.offset));
             let ci = ri - 0.5 * wc.overlap;
-            let vn_sep = vi.dot(&nrm);
-            let vt = vi - nrm * vn_sep - (wi * ci).cross(&nrm);
+            let vrel = vi - u;
+            let vn_sep = vrel.dot(&nrm);
+            let vt = vrel - nrm * vn_sep - (wi * ci).cross(&nrm);
             let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, &mut hist[w], env.dt);
-            o.f += nrm * c.normal + c.tangential;
-            o.fd += nrm * c.damping;
+            let f = nrm * c.normal + c.tangential;
+            let fd = nrm * c.damping;
+            o.f += f;
+            o.fd += fd;
             o.ft += c.tangential;
             o.torque -= nrm.cross(&c.tangential) * ci;
+            let ws = &mut sums.walls;
+            ws.force[w] += f;
+            ws.power[w] += f.dot(&u);
+            ws.damping_power += fd.dot(&u);
+            ws.tangential_power += c.tangential.dot(&u);
             sums.elastic_normal += c.elastic_normal;
             sums.elastic_tangential += c.elastic_tangential;
             if xi.z > env.bottom {
@@ -559,6 +642,7 @@ impl Engine {
             wall_shear: vec![Vector3::zeros(); n * walls],
             wall_on: vec![true; walls],
             wall_near: Vec::new(),
+            wall_motion: vec![WallMotion::default(); walls],
             list: NeighbourList::default(),
             dirty: true,
             step: 0,
@@ -566,6 +650,45 @@ impl Engine {
             accounts: Accounts::default(),
             contact: ContactState::default(),
             rebuilds: 0,
+        }
+    }
+
+    /// The walls' motions, copied for a pass.
+    fn motion(&self) -> [WallMotion; MAX_WALLS] {
+        let mut m = [WallMotion::default(); MAX_WALLS];
+        m[..self.state.wall_motion.len()].copy_from_slice(&self.state.wall_motion);
+        m
+    }
+
+    /// Moves wall `w` to `offset` with velocity `velocity` and radial rate `radial_rate` (for
+    /// the next force pass). A wall that has travelled half the skin since the last rebuild
+    /// marks the lists for a rebuild (with the grains' half skin, nothing comes within reach
+    /// unseen).
+    pub fn move_wall(
+        &mut self,
+        w: usize,
+        offset: Vector3<f64>,
+        velocity: Vector3<f64>,
+        radial_rate: f64,
+    ) {
+        let m = &mut self.state.wall_motion[w];
+        m.travel += (offset - m.offset).norm();
+        m.offset = offset;
+        m.velocity = velocity;
+        m.radial_rate = radial_rate;
+        if m.travel > 0.5 * self.setup.skin {
+            self.state.dirty = true;
+        }
+    }
+
+    /// Replaces wall `w`'s rest shape by one that differs from it by at most `travel` at any
+    /// point [m] (a gate's rim moving), keeping the contact history.
+    pub fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) {
+        self.setup.walls[w] = wall;
+        let m = &mut self.state.wall_motion[w];
+        m.travel += travel.abs();
+        if m.travel > 0.5 * self.setup.skin {
+            self.state.dirty = true;
         }
     }
 
@@ -654,12 +777,16 @@ impl Engine {
         };
         st.list = list;
         let reach = self.setup.skin;
+        for m in st.wall_motion.iter_mut() {
+            m.travel = 0.0;
+        }
+        let motion = &st.wall_motion;
         st.wall_near = (0..st.pos.len())
             .map(|i| {
                 let mut bits = 0u8;
                 if st.alive[i] {
                     for (w, wall) in self.setup.walls.iter().enumerate() {
-                        if wall.near(&st.pos[i], st.radius[i] + reach) {
+                        if wall.near(&(st.pos[i] - motion[w].offset), st.radius[i] + reach) {
                             bits |= 1 << w;
                         }
                     }
@@ -845,16 +972,29 @@ impl Engine {
     }
 
     fn force_kick_with<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
-        if self.pool.is_none() {
+        let removed = if self.pool.is_none() {
             self.serial_pass(law, kick)
         } else {
             self.parallel_forces(law);
             self.gather_kick(kick)
+        };
+        if kick {
+            // the moving walls' work, and the damping and friction powers made relative to
+            // the walls (the passes used the grains' own velocities)
+            let (dt, st) = (self.setup.dt, &mut self.state);
+            let ws = st.contact.walls;
+            for w in 0..MAX_WALLS {
+                st.accounts.wall_work[w] += ws.power[w] * dt;
+            }
+            st.accounts.normal_damping += ws.damping_power * dt;
+            st.accounts.tangential_work += ws.tangential_power * dt;
         }
+        removed
     }
 
     fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
-        let env = self.setup.env();
+        let motion = self.motion();
+        let env = env(&self.setup, &motion);
         let st = &mut self.state;
         let n = st.pos.len();
         let nw = env.walls.len();
@@ -931,7 +1071,8 @@ impl Engine {
     /// Pass 2 on several threads: chunks in parallel; each grain's sums within its chunk are
     /// left in `local`, the reactions on partners in later chunks with the pairs.
     fn parallel_forces<L: ContactLaw>(&mut self, law: &L) {
-        let env = self.setup.env();
+        let motion = self.motion();
+        let env = env(&self.setup, &motion);
         let nw = env.walls.len();
         let st = &mut self.state;
         let n = st.pos.len();
@@ -1016,7 +1157,8 @@ impl Engine {
     /// Pass 3 on several threads: reactions across chunks gathered in ascending pair order, the
     /// second half kick, the powers, grains below the outlet collected.
     fn gather_kick(&mut self, kick: bool) -> Removed {
-        let env = self.setup.env();
+        let motion = self.motion();
+        let env = env(&self.setup, &motion);
         let st = &mut self.state;
         let (in_start, in_pair) = (&st.list.in_start, &st.list.in_pair);
         let (alive, pos) = (&st.alive, &st.pos);

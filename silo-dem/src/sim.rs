@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use silo_model::{ContactModel, Scenario};
+use silo_model::{ContactModel, Piston, Scenario};
 
 use crate::contact::{HertzMindlin, LinearSpringDashpot, Material};
 use crate::engine::{Accounts, Engine, Law, Setup, State};
@@ -22,6 +22,12 @@ pub const WALL_CYLINDER: usize = 0;
 pub const WALL_BOTTOM: usize = 1;
 /// Index of the shutter that closes the orifice while filling.
 pub const WALL_SHUTTER: usize = 2;
+/// Index of the piston on the free surface (present only with a piston drive).
+pub const WALL_PISTON: usize = 3;
+/// Number of walls of a run.
+pub const WALLS: usize = 4;
+/// The walls that belong to the silo and vibrate with it.
+const SILO_WALLS: [usize; 3] = [WALL_CYLINDER, WALL_BOTTOM, WALL_SHUTTER];
 
 /// Largest time step as a fraction of the Rayleigh time (the usual bound for Hertz contacts:
 /// LIGGGHTS warns above 20%).
@@ -32,6 +38,8 @@ pub const RAYLEIGH_FRACTION: f64 = 0.2;
 pub enum Phase {
     /// shutter closed, grains settling
     Settling,
+    /// shutter closed, the piston settling onto the column under its load
+    Loading,
     /// shutter open
     Discharging,
     /// discharge time reached, or the silo is empty
@@ -39,10 +47,16 @@ pub enum Phase {
 }
 
 impl Phase {
+    /// True before the shutter opens (settling or loading).
+    pub fn before_discharge(&self) -> bool {
+        matches!(self, Phase::Settling | Phase::Loading)
+    }
+
     /// A short name for traces.
     pub fn name(&self) -> &'static str {
         match self {
             Phase::Settling => "settle",
+            Phase::Loading => "load",
             Phase::Discharging => "discharge",
             Phase::Done => "done",
         }
@@ -68,6 +82,25 @@ pub struct Driver {
     pub settled_height: Option<f64>,
     /// mass of the grains in the silo when the shutter opened [kg]
     pub settled_mass: Option<f64>,
+    /// the piston, once it has been put on the column
+    pub piston: Option<PistonBody>,
+}
+
+/// The piston's own dynamics (a body moving along z).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PistonBody {
+    /// height of its face [m] (lab frame)
+    pub z: f64,
+    /// its velocity [m/s]
+    pub v: f64,
+    /// its acceleration in the last step [m/s^2]
+    pub a: f64,
+    /// height relative to the silo (a velocity-controlled piston moves in the silo's frame) [m]
+    pub z_rel: f64,
+    /// upward force of the grains on the piston in the last step [N]
+    pub force: f64,
+    /// downward force applied to it (the servo's, or its weight) [N]
+    pub applied: f64,
 }
 
 /// Energies at the start of a phase.
@@ -91,6 +124,10 @@ pub struct Budget {
     pub t: f64,
     /// work of gravity W_g [J]
     pub gravity: f64,
+    /// work of the piston on the grains [J]
+    pub piston: f64,
+    /// work of the other moving walls (vibration, gate) on the grains [J]
+    pub walls: f64,
     /// change of kinetic energy (translation + rotation) Delta K [J]
     pub kinetic: f64,
     /// change of the elastic energy held in contacts Delta E [J]
@@ -104,9 +141,9 @@ pub struct Budget {
 }
 
 impl Budget {
-    /// gravity work less everything it went into [J]
+    /// the work put in (gravity, piston, walls) less everything it went into [J]
     pub fn residual(&self) -> f64 {
-        self.gravity
+        self.gravity + self.piston + self.walls
             - self.kinetic
             - self.elastic
             - self.out
@@ -155,17 +192,30 @@ pub struct DemSample {
     pub budget: Budget,
     /// gravity power on the column, g sum m (-v_z) over the grains in the silo [W]
     pub power_gravity_column: f64,
-    /// powers over the last sample interval [W]: gravity, dK/dt, out, dE/dt, dissipation
-    pub powers: [f64; 5],
+    /// powers over the last sample interval [W]: gravity, piston, walls, dK/dt, out, dE/dt,
+    /// dissipation
+    pub powers: [f64; 7],
     /// kinetic energy carried down through the orifice plane since the discharge began [J]
     pub orifice_kinetic: f64,
     /// contacts (pairs and walls) [-]
     pub contacts: u64,
+    /// the silo's displacement along its vibration [m]
+    pub silo_offset: f64,
+    /// the silo's velocity along its vibration [m/s]
+    pub silo_velocity: f64,
+    /// the orifice diameter (the gate's) [m]
+    pub orifice_diameter: f64,
+    /// height of the piston's face (NaN without a piston) [m]
+    pub piston_z: f64,
+    /// upward force of the grains on the piston [N]
+    pub piston_force: f64,
+    /// surcharge the piston's servo applies, force / (pi R_s^2) [Pa]
+    pub surcharge: f64,
 }
 
 impl DemSample {
     /// The CSV header, units in brackets.
-    pub const CSV_HEADER: [&'static str; 30] = [
+    pub const CSV_HEADER: [&'static str; 40] = [
         "t [s]",
         "phase",
         "in_silo [-]",
@@ -183,6 +233,8 @@ impl DemSample {
         "P [Pa]",
         "I [-]",
         "W_g [J]",
+        "W_piston [J]",
+        "W_walls [J]",
         "dK [J]",
         "dE [J]",
         "E_out [J]",
@@ -191,11 +243,19 @@ impl DemSample {
         "residual [J]",
         "P_g_column [W]",
         "P_g [W]",
+        "P_piston [W]",
+        "P_walls [W]",
         "dK_dt [W]",
         "P_out [W]",
         "dE_dt [W]",
         "P_D [W]",
         "contacts [-]",
+        "silo_offset [m]",
+        "silo_velocity [m/s]",
+        "orifice_diameter [m]",
+        "piston_z [m]",
+        "piston_force [N]",
+        "surcharge [Pa]",
     ];
 
     /// The values in the order of [`Self::CSV_HEADER`].
@@ -221,6 +281,8 @@ impl DemSample {
             self.pressure,
             self.inertial_number,
             b.gravity,
+            b.piston,
+            b.walls,
             b.kinetic,
             b.elastic,
             b.out,
@@ -235,6 +297,16 @@ impl DemSample {
             v.push(format!("{x:.9e}"));
         }
         v.push(self.contacts.to_string());
+        for x in [
+            self.silo_offset,
+            self.silo_velocity,
+            self.orifice_diameter,
+            self.piston_z,
+            self.piston_force,
+            self.surcharge,
+        ] {
+            v.push(format!("{x:.9e}"));
+        }
         v
     }
 }
@@ -268,6 +340,7 @@ pub struct Simulation {
 struct Steps {
     settle: u64,
     settle_max: u64,
+    preload: u64,
     discharge: u64,
     sample: u64,
 }
@@ -282,7 +355,8 @@ impl Simulation {
     pub fn new(scenario: Scenario, threads: usize) -> Result<Simulation, DemError> {
         scenario.validate_dem()?;
         let (pos, radius, id) = initial_grains(&scenario)?;
-        let state = Engine::initial_state(pos, radius, id, scenario.grains.density, 3);
+        let mut state = Engine::initial_state(pos, radius, id, scenario.grains.density, WALLS);
+        state.wall_on[WALL_PISTON] = false;
         let total = state.pos.len();
         let mut sim = Self::assemble(scenario, state, None, threads)?;
         sim.engine.prime();
@@ -308,6 +382,14 @@ impl Simulation {
         let steps = Steps {
             settle: steps_of(d.settle_time, dt),
             settle_max: steps_of(d.settle_max_time, dt),
+            preload: steps_of(
+                scenario
+                    .drive
+                    .piston
+                    .as_ref()
+                    .map_or(0.0, |p| p.preload_time()),
+                dt,
+            ),
             discharge: steps_of(d.discharge_time, dt),
             sample: steps_of(d.sample_interval, dt).max(1),
         };
@@ -320,13 +402,25 @@ impl Simulation {
             previous: None,
             settled_height: None,
             settled_mass: None,
+            piston: None,
         });
-        Ok(Simulation {
+        let mut sim = Simulation {
             scenario,
             engine,
             driver,
             steps,
-        })
+        };
+        // a run resumed mid-discharge gets its gate's aperture back (the wall shapes are not
+        // part of the state; the motions are)
+        let now = sim.time();
+        if sim.driver.phase == Phase::Discharging
+            && let Some(gate) = &sim.scenario.drive.gate
+            && let Wall::OrificePlate { orifice_radius, .. } =
+                &mut sim.engine.setup.walls[WALL_BOTTOM]
+        {
+            *orifice_radius = 0.5 * gate.diameter.value(now);
+        }
+        Ok(sim)
     }
 
     fn reference_now(&self) -> Reference {
@@ -346,6 +440,10 @@ impl Simulation {
         match self.driver.phase {
             Phase::Settling => {
                 (st.step as f64 - (self.driver.phase_start + self.steps.settle) as f64)
+                    * self.engine.setup.dt
+            }
+            Phase::Loading => {
+                (st.step as f64 - (self.driver.phase_start + self.steps.preload) as f64)
                     * self.engine.setup.dt
             }
             _ => (st.step - self.driver.phase_start) as f64 * self.engine.setup.dt,
@@ -372,7 +470,9 @@ impl Simulation {
 
     /// One step with the phase logic and the measurements.
     pub fn step_once(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        self.drive_before_step();
         let removed = self.engine.step();
+        self.drive_after_step();
         if self.scenario.dem.reinsert && !removed.is_empty() {
             self.reinsert(&removed);
         }
@@ -390,6 +490,7 @@ impl Simulation {
                     || (since >= self.steps.settle
                         && (threshold == 0.0 || (at_sample && self.calm(threshold))))
             }
+            Phase::Loading => since >= self.steps.preload,
             Phase::Discharging => since >= self.steps.discharge || self.grains_in_simulation() == 0,
             Phase::Done => false,
         };
@@ -410,7 +511,8 @@ impl Simulation {
         }
         if ends {
             match self.driver.phase {
-                Phase::Settling => self.open_shutter(),
+                Phase::Settling if self.scenario.drive.piston.is_some() => self.place_piston(),
+                Phase::Settling | Phase::Loading => self.open_shutter(),
                 _ => self.driver.phase = Phase::Done,
             }
         }
@@ -590,9 +692,12 @@ impl Simulation {
         let a = &st.accounts;
         let c = &st.contact;
         let t = self.time();
+        let work = |w: usize| a.wall_work[w] - r.accounts.wall_work[w];
         let budget = Budget {
             t,
             gravity: a.gravity_work - r.accounts.gravity_work,
+            piston: work(WALL_PISTON),
+            walls: SILO_WALLS.iter().map(|&w| work(w)).sum(),
             kinetic: kt_all + kr_all - r.kinetic,
             elastic: c.elastic_normal + c.elastic_tangential
                 - r.elastic_normal
@@ -608,6 +713,8 @@ impl Simulation {
                 let dt = t - prev.t;
                 [
                     (budget.gravity - prev.gravity) / dt,
+                    (budget.piston - prev.piston) / dt,
+                    (budget.walls - prev.walls) / dt,
                     (budget.kinetic - prev.kinetic) / dt,
                     (budget.out - prev.out) / dt,
                     (budget.elastic - prev.elastic) / dt,
@@ -617,7 +724,7 @@ impl Simulation {
                         / dt,
                 ]
             }
-            _ => [0.0; 5],
+            _ => [0.0; 7],
         };
         let mass_out = a.removed_mass - r.accounts.removed_mass;
         let flow_rate = self.flow_rate(t, mass_out);
@@ -629,7 +736,7 @@ impl Simulation {
             removed: a.removed,
             reinserted: a.reinserted,
             mass_silo: m,
-            mass_out: if self.driver.phase == Phase::Settling {
+            mass_out: if self.driver.phase.before_discharge() {
                 0.0
             } else {
                 mass_out
@@ -647,12 +754,172 @@ impl Simulation {
             powers,
             orifice_kinetic: a.orifice_kinetic - r.accounts.orifice_kinetic,
             contacts: c.contacts,
+            silo_offset: self.engine.state.wall_motion[WALL_CYLINDER]
+                .offset
+                .iter()
+                .sum(),
+            silo_velocity: self.engine.state.wall_motion[WALL_CYLINDER]
+                .velocity
+                .iter()
+                .sum(),
+            orifice_diameter: self.orifice_diameter(),
+            piston_z: self.driver.piston.map_or(f64::NAN, |p| p.z),
+            piston_force: self.driver.piston.map_or(0.0, |p| p.force),
+            surcharge: match (&self.scenario.drive.piston, self.driver.piston) {
+                (Some(Piston::Force { .. }), Some(p)) => {
+                    p.applied / self.scenario.silo.section_area()
+                }
+                _ => 0.0,
+            },
         }
+    }
+
+    /// The orifice diameter now (the gate's, or the silo's) [m].
+    pub fn orifice_diameter(&self) -> f64 {
+        match self.engine.setup.walls[WALL_BOTTOM] {
+            Wall::OrificePlate { orifice_radius, .. } => 2.0 * orifice_radius,
+            Wall::Cone { r_bottom, .. } => 2.0 * r_bottom,
+            _ => self.scenario.silo.orifice_diameter,
+        }
+    }
+
+    /// Puts the piston on the column (its face at the top of the highest grain, at rest) and
+    /// starts the loading phase.
+    fn place_piston(&mut self) {
+        let st = &self.engine.state;
+        let top = (0..st.pos.len())
+            .filter(|&i| st.alive[i])
+            .map(|i| st.pos[i].z + st.radius[i])
+            .fold(0.0f64, f64::max);
+        self.driver.piston = Some(PistonBody {
+            z: top,
+            z_rel: top,
+            ..PistonBody::default()
+        });
+        self.engine.set_wall(WALL_PISTON, true);
+        self.engine.move_wall(
+            WALL_PISTON,
+            Vector3::new(0.0, 0.0, top),
+            Vector3::zeros(),
+            0.0,
+        );
+        self.driver.phase = Phase::Loading;
+        self.driver.phase_start = self.engine.state.step;
+        self.driver.reference = self.reference_now();
+        self.driver.previous = None;
+        if self.steps.preload == 0 {
+            self.open_shutter();
+        }
+    }
+
+    /// Sets every moving wall for the step about to be taken (its positions are those at the
+    /// end of the step): the silo's vibration, the gate's rim, and the first half of the
+    /// piston's velocity-Verlet step.
+    fn drive_before_step(&mut self) {
+        let dt = self.engine.setup.dt;
+        let discharging = self.driver.phase == Phase::Discharging;
+        let t = self.time() + dt;
+        let drive = &self.scenario.drive;
+        let (s, u) = if discharging && drive.vibration.is_some() {
+            let (s, u, _) = drive.silo_motion(t);
+            (Vector3::from(s), Vector3::from(u))
+        } else {
+            (Vector3::zeros(), Vector3::zeros())
+        };
+        if drive.vibration.is_some() {
+            for w in SILO_WALLS {
+                self.engine.move_wall(w, s, u, 0.0);
+            }
+        }
+        if discharging && let Some(gate) = &drive.gate {
+            let d = gate.diameter.value(t);
+            let rate = gate.diameter.rate(t);
+            if let Wall::OrificePlate {
+                z,
+                orifice_radius,
+                outer_radius,
+            } = self.engine.setup.walls[WALL_BOTTOM]
+            {
+                let r = 0.5 * d;
+                if r != orifice_radius {
+                    self.engine.reshape_wall(
+                        WALL_BOTTOM,
+                        Wall::OrificePlate {
+                            z,
+                            orifice_radius: r,
+                            outer_radius,
+                        },
+                        r - orifice_radius,
+                    );
+                }
+                self.engine.move_wall(WALL_BOTTOM, s, u, 0.5 * rate);
+            }
+        }
+        let Some(mut p) = self.driver.piston else {
+            return;
+        };
+        match (drive.piston.as_ref(), discharging) {
+            (Some(Piston::Velocity { speed, .. }), true) => {
+                let v_rel = -speed.value(t);
+                p.z_rel += v_rel * dt;
+                p.z = p.z_rel + s.z;
+                p.v = v_rel + u.z;
+                p.a = 0.0;
+            }
+            _ => {
+                // velocity Verlet: half kick, drift
+                p.v += 0.5 * dt * p.a;
+                p.z += p.v * dt;
+                p.z_rel = p.z - s.z;
+            }
+        }
+        // the velocity at the end of the step, as the grains' powers use theirs
+        let v_end = p.v + 0.5 * dt * p.a;
+        self.engine.move_wall(
+            WALL_PISTON,
+            Vector3::new(s.x, s.y, p.z),
+            Vector3::new(u.x, u.y, v_end),
+            0.0,
+        );
+        self.driver.piston = Some(p);
+    }
+
+    /// The second half of the piston's step: the grains' force on it, the servo's (or its
+    /// weight), its acceleration.
+    fn drive_after_step(&mut self) {
+        let Some(mut p) = self.driver.piston else {
+            return;
+        };
+        let dt = self.engine.setup.dt;
+        let drive = &self.scenario.drive;
+        let Some(piston) = drive.piston.as_ref() else {
+            return;
+        };
+        p.force = -self.engine.state.contact.walls.force[WALL_PISTON].z;
+        let discharging = self.driver.phase == Phase::Discharging;
+        let t = if discharging { self.time() } else { 0.0 };
+        let m_p = piston.mass();
+        match piston {
+            Piston::Force { pressure, .. } => {
+                p.applied = pressure.value(t) * self.scenario.silo.section_area();
+                p.a = (p.force - p.applied) / m_p;
+                p.v += 0.5 * dt * p.a;
+            }
+            Piston::Velocity { .. } if !discharging => {
+                p.applied = m_p * self.scenario.gravity;
+                p.a = (p.force - p.applied) / m_p;
+                p.v += 0.5 * dt * p.a;
+            }
+            Piston::Velocity { .. } => {
+                p.applied = p.force;
+            }
+        }
+        self.driver.piston = Some(p);
     }
 
     /// Removed mass over the last flow window, from the sample history [kg/s].
     fn flow_rate(&self, t: f64, mass_out: f64) -> f64 {
-        if self.driver.phase == Phase::Settling {
+        if self.driver.phase.before_discharge() {
             return 0.0;
         }
         let window = self.scenario.dem.flow_window;
@@ -781,6 +1048,11 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
                 point: Vector3::zeros(),
                 normal: Vector3::z(),
             },
+            // the piston's face, facing down, moved to its height by its motion's offset
+            Wall::Plane {
+                point: Vector3::zeros(),
+                normal: -Vector3::z(),
+            },
         ],
         skin: d.skin,
         bottom_z: 0.0,
@@ -822,7 +1094,7 @@ fn bottom_wall(scenario: &Scenario, r_max: f64) -> Wall {
     match &silo.hopper {
         None => Wall::OrificePlate {
             z: 0.0,
-            orifice_radius: 0.5 * silo.orifice_diameter,
+            orifice_radius: 0.5 * scenario.drive.orifice_diameter(0.0, silo.orifice_diameter),
             outer_radius: silo.radius + 2.0 * r_max,
         },
         Some(h) => Wall::Cone {

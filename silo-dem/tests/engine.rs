@@ -66,7 +66,7 @@ fn elastic_frictionless_grains_conserve_energy() {
     s.dem.sample_interval = 0.002;
     let mut sim = Simulation::new(s, 1).unwrap();
     let mut keep = Keep::default();
-    while sim.driver.phase == Phase::Settling {
+    while sim.driver.phase.before_discharge() {
         sim.step_once(&mut keep).unwrap();
     }
     let worst = keep

@@ -588,6 +588,7 @@ impl Scenario {
                 ),
             ));
         }
+        self.validate_dem_drives()?;
         let d_max = self.grains.diameter * (1.0 + self.dem.size_spread);
         if d_max >= self.silo.orifice_diameter {
             return Err(invalid(
@@ -598,6 +599,65 @@ impl Scenario {
                     self.silo.orifice_diameter
                 ),
             ));
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// What the DEM asks of the drives: every moving wall moves by at most 1% of the smallest
+    /// grain's radius per time step (a faster wall would drive overlaps in one step that the
+    /// contact law cannot resolve), a vibration period spans at least 20 steps, and a gate needs
+    /// the flat bottom.
+    fn validate_dem_drives(&self) -> Result<()> {
+        let dt = self.dem.time_step;
+        let r_min = 0.5 * self.grains.diameter * (1.0 - self.dem.size_spread);
+        let limit = 0.01 * r_min / dt;
+        let too_fast = |field: &str, speed: f64| {
+            invalid(
+                field,
+                speed,
+                format!(
+                    "moves a wall at {speed:.4} m/s, faster than the DEM allows: 1% of the smallest grain radius per step, {limit:.4} m/s at dem.time_step = {dt} s"
+                ),
+            )
+        };
+        let d = &self.drive;
+        if let Some(g) = &d.gate {
+            if self.silo.hopper.is_some() {
+                return Err(invalid(
+                    "drive.gate.diameter",
+                    g.diameter.value(0.0),
+                    "a gate needs the flat bottom: remove silo.hopper",
+                ));
+            }
+            let rim = 0.5 * g.diameter.max_rate();
+            if rim > limit {
+                return Err(too_fast("drive.gate.diameter", rim));
+            }
+        }
+        if let Some(v) = &d.vibration {
+            if 1.0 / v.frequency < 20.0 * dt {
+                return Err(invalid(
+                    "drive.vibration.frequency",
+                    v.frequency,
+                    format!(
+                        "a period must span at least 20 steps of dem.time_step = {dt} s (f <= {} Hz)",
+                        1.0 / (20.0 * dt)
+                    ),
+                ));
+            }
+            let (_, a_max) = v.amplitude.range();
+            let speed = a_max * v.omega() + v.amplitude.max_rate();
+            if speed > limit {
+                return Err(too_fast("drive.vibration.amplitude", speed));
+            }
+        }
+        if let Some(crate::drive::Piston::Velocity { speed, .. }) = &d.piston {
+            let (_, v_max) = speed.range();
+            if v_max > limit {
+                return Err(too_fast("drive.piston.speed", v_max));
+            }
         }
         Ok(())
     }

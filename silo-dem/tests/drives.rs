@@ -1,0 +1,267 @@
+//! The drives in the DEM: the piston's work is the integral of the force it reports over its
+//! travel, the energy budget closes with the work the moving walls do, a zero amplitude is the
+//! undriven run bit for bit, a silo shaken below Gamma = 1 with its orifice shut keeps its
+//! packing at rest on the bottom (and one shaken above does not), and a gate's aperture follows
+//! its schedule and throttles the flow.
+
+mod common;
+
+use silo_dem::{DemSample, Observer, Phase, Simulation};
+use silo_model::Scenario;
+use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
+
+#[derive(Default)]
+struct Keep(Vec<DemSample>);
+
+impl Observer for Keep {
+    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), silo_dem::DemError> {
+        self.0.push(*s);
+        Ok(())
+    }
+}
+
+fn run(s: Scenario) -> (Simulation, Keep) {
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    (sim, keep)
+}
+
+fn omega() -> f64 {
+    std::f64::consts::TAU * 50.0
+}
+
+#[test]
+fn piston_work_is_the_integral_of_its_force_over_its_travel() {
+    let mut s = common::small(250, 0.1, 0.08);
+    let a_s = s.silo.section_area();
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Points(vec![[0.0, 200.0], [0.04, 400.0]]),
+        mass: 0.002,
+        preload_time: 0.03,
+    });
+    s.dem.sample_interval = s.dem.time_step; // every step: the trapezoid is then exact enough
+    let (_sim, keep) = run(s);
+    let d: Vec<&DemSample> = keep
+        .0
+        .iter()
+        .filter(|x| x.phase == Phase::Discharging)
+        .collect();
+    assert!(d.len() > 1000);
+    let mut integral = 0.0;
+    for w in d.windows(2) {
+        // work on the grains: minus the grains' force on the piston times its displacement
+        integral -= 0.5 * (w[0].piston_force + w[1].piston_force) * (w[1].piston_z - w[0].piston_z);
+    }
+    let last = d.last().unwrap();
+    let work = last.budget.piston - d[0].budget.piston;
+    assert!(work > 0.0, "the piston pushes the column down: {work}");
+    assert!(
+        (integral / work - 1.0).abs() < 0.01,
+        "integral of F dz {integral:e} J, work {work:e} J"
+    );
+    // the piston went down, and the servo's surcharge followed the schedule
+    assert!(last.piston_z < d[0].piston_z);
+    assert!((last.surcharge - 400.0).abs() < 1e-9 && (d[0].surcharge - 200.0).abs() < 1.0);
+    // on average the grains carry the load: the piston's force is near sigma_0 A_s
+    let mean_f: f64 = d.iter().map(|x| x.piston_force).sum::<f64>() / d.len() as f64;
+    let mean_load: f64 = d.iter().map(|x| x.surcharge * a_s).sum::<f64>() / d.len() as f64;
+    assert!(
+        (mean_f / mean_load - 1.0).abs() < 0.1,
+        "{mean_f} vs {mean_load}"
+    );
+    // and the budget, with the piston's work, closes
+    let b = &last.budget;
+    assert!(
+        b.residual().abs() < 0.01 * (b.gravity + b.piston),
+        "residual {:e} of {:e}: {b:?}",
+        b.residual(),
+        b.gravity + b.piston
+    );
+}
+
+fn vibrated(n: usize, amplitude: Schedule, direction: Direction, discharge: f64) -> Scenario {
+    let mut s = common::small(n, 0.1, discharge);
+    s.drive.vibration = Some(Vibration {
+        direction,
+        frequency: 50.0,
+        amplitude,
+    });
+    s
+}
+
+#[test]
+fn zero_amplitude_is_the_undriven_run_bit_for_bit() {
+    let free = common::small(150, 0.1, 0.05);
+    let still = vibrated(150, Schedule::Constant(0.0), Direction::Vertical, 0.05);
+    let (a, ka) = run(free);
+    let (b, kb) = run(still);
+    assert_eq!(ka.0.len(), kb.0.len());
+    assert_eq!(a.engine.state.pos, b.engine.state.pos);
+    assert_eq!(a.engine.state.vel, b.engine.state.vel);
+    assert!(ka.0.last().unwrap().removed > 0);
+}
+
+#[test]
+fn vibrated_discharge_closes_its_budget_with_the_walls_work() {
+    for dir in [Direction::Vertical, Direction::Horizontal] {
+        let amp = 2.0 * 9.81 / omega().powi(2); // Gamma = 2
+        let s = vibrated(
+            200,
+            Schedule::Points(vec![[0.0, 0.0], [0.02, amp]]),
+            dir,
+            0.1,
+        );
+        let (_sim, keep) = run(s);
+        let last = keep.0.last().unwrap();
+        let b = &last.budget;
+        assert!(
+            b.walls.abs() > 1e-4 * b.gravity,
+            "{dir:?}: the walls must work: {b:?}"
+        );
+        let scale = b.gravity + b.walls.abs();
+        assert!(
+            b.residual().abs() < 0.01 * scale,
+            "{dir:?}: residual {:e} of {scale:e}: {b:?}",
+            b.residual()
+        );
+        // the walls moved as prescribed
+        let peak = keep
+            .0
+            .iter()
+            .map(|x| x.silo_offset.abs())
+            .fold(0.0, f64::max);
+        assert!(
+            (peak / amp - 1.0).abs() < 0.05,
+            "{dir:?}: peak {peak} vs {amp}"
+        );
+    }
+}
+
+/// RMS speed of the grains relative to the shaking silo, over the last half of a vibration
+/// with the orifice shut (a gate of zero diameter).
+fn relative_motion(gamma: f64) -> (f64, f64) {
+    let amp = gamma * 9.81 / omega().powi(2);
+    let ramp = Schedule::Points(vec![[0.0, 0.0], [0.02, amp]]);
+    let mut s = vibrated(200, ramp, Direction::Vertical, 0.1);
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Constant(0.0),
+    });
+    s.dem.sample_interval = 0.001;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    while sim.driver.phase.before_discharge() {
+        sim.step_once(&mut keep).unwrap();
+    }
+    let h0 = sim.column_height();
+    let mut sum = 0.0;
+    let mut count = 0usize;
+    while sim.driver.phase != Phase::Done {
+        sim.step_once(&mut ()).unwrap();
+        if sim.time() > 0.05 && sim.engine.state.step % 50 == 0 {
+            let st = &sim.engine.state;
+            let u = st.wall_motion[0].velocity;
+            for i in 0..st.pos.len() {
+                if st.alive[i] {
+                    sum += (st.vel[i] - u).norm_squared();
+                    count += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(
+        sim.grains_in_simulation(),
+        sim.total_grains(),
+        "the orifice is shut"
+    );
+    let rms = (sum / count as f64).sqrt();
+    let dh = (sim.column_height() - h0).abs();
+    (rms / (amp * omega()), dh)
+}
+
+#[test]
+fn shaken_below_gamma_one_the_packing_rests_on_the_bottom() {
+    let d = 0.002;
+    let (gentle, dh) = relative_motion(0.5);
+    let (strong, dh3) = relative_motion(3.0);
+    // at Gamma = 0.5 the grains follow the silo up to the soft contacts' elastic breathing
+    // (E = 5 MPa: measured 0.13 A w RMS), and the column keeps its height in the silo
+    assert!(
+        gentle < 0.2,
+        "RMS relative speed {gentle} of A w at Gamma = 0.5"
+    );
+    assert!(
+        dh < 0.025 * d,
+        "the column moved by {dh} m relative to the silo"
+    );
+    // at Gamma = 3 the packing leaves the bottom every period and dilates
+    assert!(
+        strong > 4.0 * gentle,
+        "Gamma = 3: {strong} (Gamma = 0.5: {gentle})"
+    );
+    assert!(
+        dh3 > 10.0 * dh,
+        "Gamma = 3 moved the column by {dh3} m (0.5: {dh} m)"
+    );
+}
+
+#[test]
+fn gate_aperture_follows_its_schedule_and_throttles_the_flow() {
+    let mut s = common::small(300, 0.12, 0.2);
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[0.0, 0.010], [0.08, 0.010], [0.09, 0.006]]),
+    });
+    let (_sim, keep) = run(s);
+    let d: Vec<&DemSample> = keep
+        .0
+        .iter()
+        .filter(|x| x.phase == Phase::Discharging)
+        .collect();
+    for x in &d {
+        let expected = if x.t <= 0.08 {
+            0.010
+        } else if x.t >= 0.09 {
+            0.006
+        } else {
+            0.010 - 0.004 * (x.t - 0.08) / 0.01
+        };
+        assert!(
+            (x.orifice_diameter - expected).abs() < 1e-9,
+            "t = {}: {}",
+            x.t,
+            x.orifice_diameter
+        );
+    }
+    let at = |t: f64| d.iter().find(|x| (x.t - t).abs() < 1e-6).unwrap().mass_out;
+    let q_open = (at(0.075) - at(0.025)) / 0.05;
+    let q_shut = (at(0.2) - at(0.15)) / 0.05;
+    assert!(q_open > 0.0);
+    assert!(
+        q_shut < 0.6 * q_open,
+        "open {q_open} kg/s, throttled {q_shut} kg/s"
+    );
+    // the budget, with the rim's work, closes
+    let b = &d.last().unwrap().budget;
+    assert!(b.residual().abs() < 0.01 * b.gravity, "{b:?}");
+}
+
+#[test]
+fn drives_too_fast_for_the_time_step_are_refused() {
+    let mut s = common::small(50, 0.01, 0.01);
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[0.0, 0.010], [1e-4, 0.006]]),
+    });
+    let e = Simulation::new(s, 1).err().unwrap().to_string();
+    assert!(
+        e.contains("drive.gate.diameter") && e.contains("faster than the DEM allows"),
+        "{e}"
+    );
+    let mut s = common::small(50, 0.01, 0.01);
+    s.drive.vibration = Some(Vibration {
+        direction: Direction::Vertical,
+        frequency: 20000.0,
+        amplitude: Schedule::Constant(1e-6),
+    });
+    let e = Simulation::new(s, 1).err().unwrap().to_string();
+    assert!(e.contains("drive.vibration.frequency"), "{e}");
+}
