@@ -8,7 +8,7 @@
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use silo::silo_dem::{Phase, Simulation};
+use silo::silo_dem::Simulation;
 use silo::silo_model::{Scenario, beverloo};
 
 #[derive(Parser)]
@@ -40,9 +40,7 @@ fn main() -> anyhow::Result<()> {
     scenario.dem.discharge_time = DISCHARGE;
     let d = scenario.grains.diameter;
     let mut sim = Simulation::new(scenario, args.threads).context("setting up the packing")?;
-    while sim.driver.phase.before_discharge() {
-        sim.step_once(&mut ())?;
-    }
+    sim.settle(&mut ())?;
     let rho_b = sim
         .settled_bulk_density()
         .context("the shutter never opened")?;

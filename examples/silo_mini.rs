@@ -87,9 +87,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut obs = Counter::default();
     let t_settle = Instant::now();
-    while sim.driver.phase.before_discharge() {
-        sim.step_once(&mut obs)?;
-    }
+    sim.settle(&mut obs)?;
     let settle_wall = t_settle.elapsed().as_secs_f64();
     if let Some(path) = &args.save_settled {
         sim.save_checkpoint(path)?;

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use silo_dem::vtk::SnapshotSeries;
 use silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
-use silo_model::beverloo;
+use silo_model::{Scenario, beverloo};
 
 use crate::output::Summary;
 use crate::plot::{Curve, Panel, stacked_png};
@@ -183,9 +183,12 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         summary
             .text("grains_removed", last.removed)
             .num("gravity_work_J", last.budget.gravity)
+            .num("piston_work_J", last.budget.piston)
+            .num("wall_work_J", last.budget.walls)
             .num(
-                "energy_residual_over_gravity_work",
-                last.budget.residual() / last.budget.gravity,
+                "energy_residual_over_work_in",
+                last.budget.residual()
+                    / (last.budget.gravity + last.budget.piston + last.budget.walls.abs()),
             );
     }
     if discharge_wall > 0.0 {
@@ -196,7 +199,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     }
     summary.num("discharge_wall_s", discharge_wall);
     summary.write(&dir.join("summary.txt"))?;
-    plot(&obs.samples, &dir.join("discharge.png"))?;
+    plot(&sim.scenario, &obs.samples, &dir.join("discharge.png"))?;
     Ok(DemReport {
         dir: dir.to_path_buf(),
         summary,
@@ -204,7 +207,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
 }
 
 /// Discharged mass, flow rate and the cumulative energy budget against time.
-fn plot(samples: &[DemSample], path: &Path) -> Result<()> {
+fn plot(scenario: &Scenario, samples: &[DemSample], path: &Path) -> Result<()> {
     let dis: Vec<&DemSample> = samples
         .iter()
         .filter(|s| !s.phase.before_discharge())
@@ -246,5 +249,8 @@ fn plot(samples: &[DemSample], path: &Path) -> Result<()> {
             legend: plotters::prelude::SeriesLabelPosition::UpperLeft,
         },
     ];
+    let mut panels = panels.to_vec();
+    let times: Vec<f64> = dis.iter().map(|s| s.t).collect();
+    panels.extend(crate::plot::drive_panels(scenario, &times));
     stacked_png(path, "DEM discharge", "t [s]", &panels)
 }

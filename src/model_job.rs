@@ -13,7 +13,7 @@ use plotters::prelude::SeriesLabelPosition;
 use crate::plot::{Curve, Panel, stacked_png};
 
 /// Header of a model trace, every column with its unit.
-pub const TRACE_HEADER: [&str; 15] = [
+pub const TRACE_HEADER: [&str; 22] = [
     "t [s]",
     "mass [kg]",
     "discharged [kg]",
@@ -29,6 +29,13 @@ pub const TRACE_HEADER: [&str; 15] = [
     "W_out [W]",
     "W_D [W]",
     "residual [W]",
+    "W_p [W]",
+    "W_v [W]",
+    "surcharge [Pa]",
+    "piston_force [N]",
+    "orifice_diameter [m]",
+    "silo_acceleration [m/s^2]",
+    "gamma_vibration [-]",
 ];
 
 /// What a model job produced.
@@ -106,6 +113,17 @@ pub fn run(scenario: &Scenario, forms: &[OdeForm], dir: &Path) -> Result<ModelRe
                     s.powers.outflow,
                     s.powers.dissipation,
                     s.powers.residual(),
+                    s.powers.forcing,
+                    s.powers.vibration,
+                    s.actuation.surcharge,
+                    s.piston_force,
+                    s.actuation.orifice_diameter,
+                    s.actuation.silo_acceleration,
+                    scenario
+                        .drive
+                        .vibration
+                        .as_ref()
+                        .map_or(0.0, |v| v.gamma(s.t, scenario.gravity)),
                 ]
             })
             .collect();
@@ -114,7 +132,10 @@ pub fn run(scenario: &Scenario, forms: &[OdeForm], dir: &Path) -> Result<ModelRe
             .samples
             .iter()
             .filter(|s| s.powers.gravity > 0.0)
-            .map(|s| s.powers.residual().abs() / s.powers.gravity)
+            .map(|s| {
+                s.powers.residual().abs()
+                    / (s.powers.gravity + s.powers.forcing + s.powers.vibration.abs())
+            })
             .fold(0.0, f64::max);
         summary
             .text(&format!("{tag}_stop"), sol.stop.as_str())
@@ -146,22 +167,28 @@ pub fn run(scenario: &Scenario, forms: &[OdeForm], dir: &Path) -> Result<ModelRe
         points: vec![(0.0, q_bev), (t_max, q_bev)],
         dashed: true,
     });
+    let mut panels = vec![
+        Panel {
+            y_label: "mass in the silo M [kg]".into(),
+            curves: m_curves,
+            legend: SeriesLabelPosition::UpperRight,
+        },
+        Panel {
+            y_label: "flow rate Q [kg/s]".into(),
+            curves: q_curves,
+            legend: SeriesLabelPosition::LowerLeft,
+        },
+    ];
+    let times: Vec<f64> = solutions
+        .first()
+        .map(|s| s.samples.iter().map(|x| x.t).collect())
+        .unwrap_or_default();
+    panels.extend(crate::plot::drive_panels(scenario, &times));
     stacked_png(
         &dir.join("discharge.png"),
         &format!("silo discharge: {}", scenario.name),
         "t [s]",
-        &[
-            Panel {
-                y_label: "mass in the silo M [kg]".into(),
-                curves: m_curves,
-                legend: SeriesLabelPosition::UpperRight,
-            },
-            Panel {
-                y_label: "flow rate Q [kg/s]".into(),
-                curves: q_curves,
-                legend: SeriesLabelPosition::LowerLeft,
-            },
-        ],
+        &panels,
     )?;
     summary.write(&dir.join("summary.txt"))?;
     Ok(ModelReport {

@@ -134,3 +134,49 @@ pub fn stacked_png(path: &Path, title: &str, x_label: &str, panels: &[Panel]) ->
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// One panel per drive of the scenario, its schedule over `times` [s]: the surcharge [Pa] or
+/// the piston's speed [m/s], the vibration's Gamma [-], the gate's diameter [mm]. Empty for a
+/// free discharge.
+pub fn drive_panels(scenario: &silo_model::Scenario, times: &[f64]) -> Vec<Panel> {
+    use silo_model::Piston;
+    let d = &scenario.drive;
+    let series = |label: &str, f: &dyn Fn(f64) -> f64| Curve {
+        label: label.to_string(),
+        points: times.iter().map(|&t| (t, f(t))).collect(),
+        dashed: false,
+    };
+    let mut panels = Vec::new();
+    match &d.piston {
+        Some(Piston::Force { pressure, .. }) => panels.push(Panel {
+            y_label: "surcharge [Pa]".into(),
+            curves: vec![series("piston, force control", &|t| pressure.value(t))],
+            legend: SeriesLabelPosition::UpperRight,
+        }),
+        Some(Piston::Velocity { speed, .. }) => panels.push(Panel {
+            y_label: "piston speed [m/s]".into(),
+            curves: vec![series("piston, velocity control", &|t| speed.value(t))],
+            legend: SeriesLabelPosition::UpperRight,
+        }),
+        None => {}
+    }
+    if let Some(v) = &d.vibration {
+        let g = scenario.gravity;
+        panels.push(Panel {
+            y_label: "vibration Gamma [-]".into(),
+            curves: vec![series(
+                &format!("{:?}, {} Hz", v.direction, v.frequency).to_lowercase(),
+                &|t| v.gamma(t, g),
+            )],
+            legend: SeriesLabelPosition::UpperRight,
+        });
+    }
+    if let Some(gate) = &d.gate {
+        panels.push(Panel {
+            y_label: "gate D_o [mm]".into(),
+            curves: vec![series("gate", &|t| 1e3 * gate.diameter.value(t))],
+            legend: SeriesLabelPosition::UpperRight,
+        });
+    }
+    panels
+}

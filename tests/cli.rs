@@ -150,7 +150,7 @@ fn dem_writes_trace_summary_plot_snapshots_and_checkpoint() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("grains = 120") && text.contains("energy_residual_over_gravity_work"));
+    assert!(text.contains("grains = 120") && text.contains("energy_residual_over_work_in"));
     for f in [
         "trace.csv",
         "summary.txt",

@@ -59,6 +59,18 @@ impl Simulation {
     /// Resumes a run from a checkpoint, with `threads` workers (0: every core; results do not
     /// depend on it).
     pub fn resume(path: impl AsRef<Path>, threads: usize) -> Result<Simulation, DemError> {
+        Self::resume_with(path, threads, |_| {})
+    }
+
+    /// Resumes a run from a checkpoint with its scenario changed by `change` first (other
+    /// drives, another orifice, a longer discharge: repeated discharges from one settled
+    /// packing). The changed scenario is validated as a DEM scenario; the grains, their
+    /// material and the time step are the checkpoint's.
+    pub fn resume_with(
+        path: impl AsRef<Path>,
+        threads: usize,
+        change: impl FnOnce(&mut Scenario),
+    ) -> Result<Simulation, DemError> {
         let path = path.as_ref();
         let name = path.display().to_string();
         let bad = |message: String| DemError::Checkpoint {
@@ -83,7 +95,14 @@ impl Simulation {
         if used != bytes.len() - MAGIC.len() {
             return Err(bad("trailing bytes after the state".into()));
         }
-        let scenario = Scenario::from_toml_str(&body.scenario)?;
+        let mut scenario = Scenario::from_toml_str(&body.scenario)?;
+        let (grains, step) = (scenario.grains.clone(), scenario.dem.time_step);
+        change(&mut scenario);
+        if scenario.grains != grains || scenario.dem.time_step != step {
+            return Err(bad(
+                "the grains and the time step of a resumed run are the checkpoint's".into(),
+            ));
+        }
         scenario.validate_dem()?;
         let n = body.state.pos.len();
         let consistent = [

@@ -38,6 +38,9 @@ pub const RAYLEIGH_FRACTION: f64 = 0.2;
 pub enum Phase {
     /// shutter closed, grains settling
     Settling,
+    /// settling done: the next step puts the piston on the column, or opens the shutter (a
+    /// checkpoint taken here can start discharges under any drive)
+    Settled,
     /// shutter closed, the piston settling onto the column under its load
     Loading,
     /// shutter open
@@ -49,13 +52,14 @@ pub enum Phase {
 impl Phase {
     /// True before the shutter opens (settling or loading).
     pub fn before_discharge(&self) -> bool {
-        matches!(self, Phase::Settling | Phase::Loading)
+        matches!(self, Phase::Settling | Phase::Settled | Phase::Loading)
     }
 
     /// A short name for traces.
     pub fn name(&self) -> &'static str {
         match self {
             Phase::Settling => "settle",
+            Phase::Settled => "settled",
             Phase::Loading => "load",
             Phase::Discharging => "discharge",
             Phase::Done => "done",
@@ -438,7 +442,7 @@ impl Simulation {
     pub fn time(&self) -> f64 {
         let st = &self.engine.state;
         match self.driver.phase {
-            Phase::Settling => {
+            Phase::Settling | Phase::Settled => {
                 (st.step as f64 - (self.driver.phase_start + self.steps.settle) as f64)
                     * self.engine.setup.dt
             }
@@ -470,6 +474,13 @@ impl Simulation {
 
     /// One step with the phase logic and the measurements.
     pub fn step_once(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        if self.driver.phase == Phase::Settled {
+            if self.scenario.drive.piston.is_some() {
+                self.place_piston();
+            } else {
+                self.open_shutter();
+            }
+        }
         self.drive_before_step();
         let removed = self.engine.step();
         self.drive_after_step();
@@ -490,6 +501,7 @@ impl Simulation {
                     || (since >= self.steps.settle
                         && (threshold == 0.0 || (at_sample && self.calm(threshold))))
             }
+            Phase::Settled => false,
             Phase::Loading => since >= self.steps.preload,
             Phase::Discharging => since >= self.steps.discharge || self.grains_in_simulation() == 0,
             Phase::Done => false,
@@ -511,8 +523,11 @@ impl Simulation {
         }
         if ends {
             match self.driver.phase {
-                Phase::Settling if self.scenario.drive.piston.is_some() => self.place_piston(),
-                Phase::Settling | Phase::Loading => self.open_shutter(),
+                Phase::Settling => {
+                    self.record_settled();
+                    self.driver.phase = Phase::Settled;
+                }
+                Phase::Loading => self.open_shutter(),
                 _ => self.driver.phase = Phase::Done,
             }
         }
@@ -563,8 +578,16 @@ impl Simulation {
         Ok(())
     }
 
-    /// Opens the shutter: the discharge begins now.
-    pub fn open_shutter(&mut self) {
+    /// Runs the settling phase to its end (phase [`Phase::Settled`]: the shutter still closed).
+    pub fn settle(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        while self.driver.phase == Phase::Settling {
+            self.step_once(observer)?;
+        }
+        Ok(())
+    }
+
+    /// Records the packing's height and mass (for its bulk density).
+    fn record_settled(&mut self) {
         self.driver.settled_height = Some(self.column_height());
         let st = &self.engine.state;
         let bottom = self.engine.setup.bottom_z;
@@ -574,6 +597,11 @@ impl Simulation {
                 .map(|i| st.mass[i])
                 .sum(),
         );
+    }
+
+    /// Opens the shutter: the discharge begins now.
+    pub fn open_shutter(&mut self) {
+        self.record_settled();
         self.engine.set_wall(WALL_SHUTTER, false);
         self.driver.phase = Phase::Discharging;
         self.driver.phase_start = self.engine.state.step;
@@ -958,7 +986,8 @@ impl Simulation {
     }
 
     /// Bulk density of the settled packing M / (pi R_s^2 2 <z>) [kg/m^3] (SPEC's
-    /// N m_p / (pi R_s^2 H_fill), with the grains' own masses), once the shutter has opened.
+    /// N m_p / (pi R_s^2 H_fill), with the grains' own masses), once settling is done (under a
+    /// piston: as loaded, when the shutter opened).
     pub fn settled_bulk_density(&self) -> Option<f64> {
         let h = self.driver.settled_height?;
         let mass = self.driver.settled_mass?;

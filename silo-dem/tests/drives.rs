@@ -265,3 +265,39 @@ fn drives_too_fast_for_the_time_step_are_refused() {
     let e = Simulation::new(s, 1).err().unwrap().to_string();
     assert!(e.contains("drive.vibration.frequency"), "{e}");
 }
+
+#[test]
+fn a_driven_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
+    let mut s = common::small(200, 0.03, 0.04);
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Points(vec![[0.0, 100.0], [0.04, 300.0]]),
+        mass: 0.002,
+        preload_time: 0.01,
+    });
+    s.drive.vibration = Some(Vibration {
+        direction: Direction::Horizontal,
+        frequency: 50.0,
+        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, 2e-4]]),
+    });
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
+    });
+    let (straight, _) = run(s.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.bin");
+    let mut first = Simulation::new(s, 1).unwrap();
+    // stop while the piston loads, then again mid-discharge while the gate closes
+    first.run(&mut (), Some(3_500)).unwrap();
+    assert_eq!(first.driver.phase, Phase::Loading);
+    first.save_checkpoint(&path).unwrap();
+    let mut second = Simulation::resume(&path, 2).unwrap();
+    second.run(&mut (), Some(2_000)).unwrap();
+    assert_eq!(second.driver.phase, Phase::Discharging);
+    second.save_checkpoint(&path).unwrap();
+    let mut third = Simulation::resume(&path, 1).unwrap();
+    third.run(&mut (), None).unwrap();
+    assert_eq!(third.engine.state.pos, straight.engine.state.pos);
+    assert_eq!(third.engine.state.vel, straight.engine.state.vel);
+    assert_eq!(third.driver.piston, straight.driver.piston);
+    assert_eq!(third.engine.state.accounts, straight.engine.state.accounts);
+}

@@ -66,9 +66,7 @@ fn elastic_frictionless_grains_conserve_energy() {
     s.dem.sample_interval = 0.002;
     let mut sim = Simulation::new(s, 1).unwrap();
     let mut keep = Keep::default();
-    while sim.driver.phase.before_discharge() {
-        sim.step_once(&mut keep).unwrap();
-    }
+    sim.settle(&mut keep).unwrap();
     let worst = keep
         .0
         .iter()
@@ -194,7 +192,7 @@ fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     straight.run(&mut (), None).unwrap();
 
     let dir = tempdir();
-    let path = dir.join("ckpt.bin");
+    let path = dir.path().join("ckpt.bin");
     let mut first = Simulation::new(s, 2).unwrap();
     // stop inside the settling phase, then again inside the discharge
     first.run(&mut (), Some(2_500)).unwrap();
@@ -263,7 +261,7 @@ fn invalid_dem_fields_are_named_with_their_values() {
     }
     // a particle file with a grain outside the silo names the grain
     let dir = tempdir();
-    let path = dir.join("p.csv");
+    let path = dir.path().join("p.csv");
     std::fs::write(
         &path,
         "id,x,y,z,d\n1,0,0,0.01,0.002\n7,0.0058,0,0.01,0.002\n",
@@ -287,15 +285,10 @@ fn invalid_dem_fields_are_named_with_their_values() {
     );
 }
 
-fn tempdir() -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "silo-dem-test-{}-{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_nanos()
-    ));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A temporary folder, removed when the returned guard drops.
+fn tempdir() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("silo-dem-test-")
+        .tempdir()
+        .unwrap()
 }
