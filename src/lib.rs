@@ -4,6 +4,7 @@
 //! [`silo_model`], [`silo_dem`] and [`silo_control`] meet. Also the edges every job shares: output
 //! folders, CSV traces with units in the header, summaries and PNG plots.
 
+pub mod calibrate;
 pub mod dem_job;
 pub mod model_job;
 pub mod output;

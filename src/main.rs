@@ -106,6 +106,19 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Calibrate the model's drive terms (and alpha, rho_o / rho_b) on DEM traces and check it
+    /// on the others: every folder under DIR with a trace.csv (as `silo dem` or the
+    /// drive_sweep example write them; a `run.toml` with `role = "validate"` keeps a run out of
+    /// the fit). Prints the fitted values with standard errors and the validation table; writes
+    /// calibrated_model.toml and validation.csv.
+    Fit {
+        /// folder of run folders
+        #[arg(long)]
+        traces: PathBuf,
+        /// output folder (default: a fresh silo-out/fit-NNN)
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Print the built-in default scenario as TOML (a template to edit).
     Scenario,
 }
@@ -206,11 +219,81 @@ fn main() -> Result<()> {
             println!("output = {}", report.dir.display());
             Ok(())
         }
+        Command::Fit { traces, out } => fit(&traces, out.as_deref()),
         Command::Scenario => {
             print!("{}", Scenario::paper().to_toml_string());
             Ok(())
         }
     }
+}
+
+fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
+    use silo::calibrate::{self, Role, Trace};
+    let traces: Vec<Trace> = calibrate::run_dirs(traces_dir)?
+        .iter()
+        .map(|d| Trace::read(d))
+        .collect::<Result<_>>()?;
+    let start = traces[0].scenario.model.clone();
+    let cal = calibrate::calibrate(&traces, &start)?;
+    let rows = calibrate::validate(&traces, &cal.model)?;
+    let dir = job_dir(out, "fit")?;
+    let mut summary = Summary::default();
+    for f in &cal.fitted {
+        summary
+            .num(f.name, f.value)
+            .num(&format!("{}_stderr", f.name), f.stderr)
+            .text(&format!("{}_runs", f.name), f.runs);
+    }
+    let val: Vec<_> = rows.iter().filter(|r| r.role == Role::Validate).collect();
+    summary
+        .text("calibration_runs", rows.len() - val.len())
+        .text("validation_runs", val.len())
+        .num(
+            "max_validation_rms_error",
+            val.iter().map(|r| r.rms_error).fold(0.0, f64::max),
+        );
+    std::fs::write(
+        dir.join("calibrated_model.toml"),
+        toml::to_string_pretty(&cal.model)?,
+    )?;
+    let csv_rows: Vec<Vec<f64>> = rows
+        .iter()
+        .map(|r| {
+            vec![
+                if r.role == Role::Validate { 1.0 } else { 0.0 },
+                r.q_dem,
+                r.q_ode,
+                r.rms_error,
+                r.early_dem,
+                r.early_ode,
+                r.late_dem,
+                r.late_ode,
+            ]
+        })
+        .collect();
+    let mut w = csv::Writer::from_path(dir.join("validation.csv"))?;
+    w.write_record([
+        "run",
+        "validation [-]",
+        "Q_dem [kg/s]",
+        "Q_ode [kg/s]",
+        "rms_rel_error [-]",
+        "Q_early_dem [kg/s]",
+        "Q_early_ode [kg/s]",
+        "Q_late_dem [kg/s]",
+        "Q_late_ode [kg/s]",
+    ])?;
+    for (r, v) in rows.iter().zip(&csv_rows) {
+        let mut rec = vec![r.name.clone()];
+        rec.extend(v.iter().map(|x| format!("{x:.9e}")));
+        w.write_record(rec)?;
+    }
+    w.flush()?;
+    summary.write(&dir.join("summary.txt"))?;
+    print!("{}", calibrate::table(&rows, &traces));
+    print!("{}", summary.render());
+    println!("output = {}", dir.display());
+    Ok(())
 }
 
 fn load(path: Option<&Path>) -> Result<Scenario> {

@@ -51,6 +51,8 @@ use crate::pressure::{PressureContext, PressureLaw, janssen_mean_pressure};
 use crate::rheology::{Rheology, inertial_number};
 use crate::scenario::{DriveCoefficients, OdeForm, Scenario, SolverSettings};
 
+pub mod jacobian;
+
 /// The paper's radicand `gamma = (D_o - k d)^5 / D_o^4` [m], for which the quasi-static ODE gives
 /// Beverloo's rule (9.2e-3 m for D_o = 15 mm, d = 1 mm, k = 1.4).
 pub fn paper_gamma(orifice_diameter: f64, grain_diameter: f64, k: f64) -> f64 {
@@ -539,9 +541,19 @@ impl FlowModel {
         self.inertial_dq_dt_under(mass, q, &self.at_rest())
     }
 
-    /// dQ/dt of the inertial form at (M, Q) under `act` [kg/s^2]; a closed gate stops the flow
-    /// at once.
+    /// dQ/dt of the inertial form at (M, Q) under `act` [kg/s^2]. A closed gate stops the flow
+    /// within [`CLOSED_GATE_TIME`]; an arrested flow does not run backwards (grains do not climb
+    /// back into the silo): at Q <= 0, dQ/dt >= 0.
     pub fn inertial_dq_dt_under(&self, mass: f64, q: f64, act: &Actuation) -> f64 {
+        if self.gate_closed(act) {
+            return -q / CLOSED_GATE_TIME;
+        }
+        let rate = self.inertial_rate(mass, q, act);
+        if q <= 0.0 { rate.max(0.0) } else { rate }
+    }
+
+    /// The inertial balance's dQ/dt without the guards of [`Self::inertial_dq_dt_under`].
+    fn inertial_rate(&self, mass: f64, q: f64, act: &Actuation) -> f64 {
         let m = mass.max(1e-6 * self.empty_mass);
         let rho_a = self.bulk_density * self.section_area;
         let c = self.outflow_coefficient_for(act.orifice_diameter);
@@ -660,12 +672,7 @@ impl FlowModel {
             }
             OdeForm::Inertial => {
                 dy[0] = -y[1].max(0.0);
-                dy[1] = if self.gate_closed(&act) {
-                    // a closed gate stops the outflow within CLOSED_GATE_TIME
-                    -y[1] / CLOSED_GATE_TIME
-                } else {
-                    self.inertial_dq_dt_under(y[0], y[1], &act)
-                };
+                dy[1] = self.inertial_dq_dt_under(y[0], y[1], &act);
             }
         }
     }
@@ -893,7 +900,7 @@ impl FlowModel {
 }
 
 /// How fast a closed gate stops the flow in the inertial form [s].
-const CLOSED_GATE_TIME: f64 = 1e-3;
+pub const CLOSED_GATE_TIME: f64 = 1e-3;
 
 /// The root of a strictly falling `f` on `[0, q_hi]` with `f(0) = f0 > 0`: Illinois-modified
 /// regula falsi, bracket kept at every step.

@@ -150,6 +150,103 @@ pub fn janssen_mean_pressure(
     (1.0 + 2.0 * k) / 3.0 * mean_sigma_v
 }
 
+/// The partial derivatives of a mean column pressure P with respect to what it depends on, at
+/// fixed everything else (the radius, rho_b and alpha of the [`PressureContext`] are constants of
+/// a silo).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PressureGradient {
+    /// dP/dh, with respect to the column height [Pa/m]
+    pub height: f64,
+    /// dP/dg, with respect to the (silo frame's) gravity [Pa s^2/m]
+    pub gravity: f64,
+    /// dP/dsigma_0, with respect to the surcharge on the free surface [-]
+    pub surcharge: f64,
+    /// dP/dgamma, with respect to the paper's radicand gamma [Pa/m]
+    pub gamma: f64,
+}
+
+/// The partial derivatives of [`paper_pressure`] at height `h` [m] (the law takes no
+/// surcharge: `surcharge` is 0):
+/// * `dP/dh = rho_b g (2 gamma / R_s + alpha) / (mu (2 h / R_s + alpha)^2)`,
+/// * `dP/dg = rho_b (h - gamma) / (mu (2 h / R_s + alpha))` (= P / g),
+/// * `dP/dgamma = -rho_b g / (mu (2 h / R_s + alpha))`,
+///
+/// for h > gamma, and all 0 for h <= gamma, where P is 0 (at h = gamma, the left derivative: P
+/// has a kink there).
+pub fn paper_pressure_gradient(ctx: &PressureContext, mu: f64, h: f64) -> PressureGradient {
+    if h <= ctx.gamma {
+        return PressureGradient::default();
+    }
+    let denominator = mu * (2.0 * h / ctx.radius + ctx.alpha);
+    PressureGradient {
+        height: ctx.bulk_density * ctx.gravity * (2.0 * ctx.gamma / ctx.radius + ctx.alpha)
+            / (denominator * (2.0 * h / ctx.radius + ctx.alpha)),
+        gravity: ctx.bulk_density * (h - ctx.gamma) / denominator,
+        surcharge: 0.0,
+        gamma: -ctx.bulk_density * ctx.gravity / denominator,
+    }
+}
+
+/// Janssen's depth-averaging shape `(1 - exp(-x)) / x` at x = h / lambda >= 0 and its slope
+/// `d/dx = (exp(-x) (1 + x) - 1) / x^2` [-] (a series below x = 1/2, where the closed form
+/// cancels; -1/2 at x = 0).
+fn janssen_shape_and_slope(x: f64) -> (f64, f64) {
+    let shape = if x > 1e-12 {
+        -(-x).exp_m1() / x
+    } else {
+        1.0 - 0.5 * x
+    };
+    let slope = if x < 0.5 {
+        janssen_slope_series(x)
+    } else {
+        janssen_slope_closed(x)
+    };
+    (shape, slope)
+}
+
+/// `phi'(x)` as its series, the sum over n >= 1 of `(-1)^n n x^(n-1) / (n+1)!` (for x < 1/2
+/// the 20th term is below 1e-24).
+fn janssen_slope_series(x: f64) -> f64 {
+    let (mut sum, mut power, mut factorial, mut sign) = (0.0, 1.0, 2.0, -1.0);
+    for n in 1..=20 {
+        sum += sign * n as f64 * power / factorial;
+        power *= x;
+        factorial *= (n + 2) as f64;
+        sign = -sign;
+    }
+    sum
+}
+
+/// `phi'(x)` in closed form, `(exp(-x) (1 + x) - 1) / x^2` (cancels as x -> 0).
+fn janssen_slope_closed(x: f64) -> f64 {
+    ((-x).exp() * (1.0 + x) - 1.0) / (x * x)
+}
+
+/// The partial derivatives of [`janssen_mean_pressure`] at depth `h` >= 0 [m], arguments as
+/// there; with `k3 = (1 + 2K) / 3`, `S = rho_b g lambda`, `x = h / lambda` and
+/// `phi(x) = (1 - e^-x) / x`:
+/// * `dP/dh = k3 (sigma_0 - S) phi'(x) / lambda`,
+/// * `dP/dg = k3 rho_b lambda (1 - phi(x))`,
+/// * `dP/dsigma_0 = k3 phi(x)`,
+/// * `dP/dgamma = 0` (Janssen's law does not know the orifice).
+pub fn janssen_mean_pressure_gradient(
+    ctx: &PressureContext,
+    k: f64,
+    wall_friction: f64,
+    surcharge: f64,
+    h: f64,
+) -> PressureGradient {
+    let (lambda, saturated) = janssen_scales(ctx, k, wall_friction);
+    let (shape, slope) = janssen_shape_and_slope(h / lambda);
+    let k3 = (1.0 + 2.0 * k) / 3.0;
+    PressureGradient {
+        height: k3 * (surcharge - saturated) * slope / lambda,
+        gravity: k3 * ctx.bulk_density * lambda * (1.0 - shape),
+        surcharge: k3 * shape,
+        gamma: 0.0,
+    }
+}
+
 /// Janssen's vertical stress at depth `z` below the free surface [Pa].
 pub fn janssen_vertical_stress(
     ctx: &PressureContext,
@@ -236,5 +333,92 @@ mod tests {
         assert_eq!(law.mean_pressure(&c, 0.0), 0.0);
         let plateau = c.bulk_density * c.gravity * c.radius / (2.0 * 0.26);
         assert!((law.mean_pressure(&c, 1e6) / plateau - 1.0).abs() < 1e-6);
+    }
+    /// Richardson-extrapolated central difference of `f` at `x` with step `h`.
+    fn slope(f: impl Fn(f64) -> f64, x: f64, h: f64) -> f64 {
+        let d = |h: f64| (f(x + h) - f(x - h)) / (2.0 * h);
+        (4.0 * d(0.5 * h) - d(h)) / 3.0
+    }
+
+    fn close(a: f64, b: f64, scale: f64) -> bool {
+        (a - b).abs() <= 1e-8 * a.abs().max(b.abs()).max(scale)
+    }
+
+    #[test]
+    fn paper_pressure_gradient_matches_differences() {
+        let c = ctx();
+        let mu = 0.26;
+        for &h in &[0.0095, 0.02, 0.1, 0.5] {
+            let g = paper_pressure_gradient(&c, mu, h);
+            let dh = slope(|x| paper_pressure(&c, mu, x), h, 1e-4 * h);
+            let dg = slope(
+                |x| paper_pressure(&PressureContext { gravity: x, ..c }, mu, h),
+                c.gravity,
+                1e-3,
+            );
+            let dgamma = slope(
+                |x| paper_pressure(&PressureContext { gamma: x, ..c }, mu, h),
+                c.gamma,
+                1e-7,
+            );
+            assert!(close(g.height, dh, 1.0), "h = {h}: {} vs {dh}", g.height);
+            assert!(close(g.gravity, dg, 1.0), "h = {h}: {} vs {dg}", g.gravity);
+            assert!(
+                close(g.gamma, dgamma, 1.0),
+                "h = {h}: {} vs {dgamma}",
+                g.gamma
+            );
+            assert_eq!(g.surcharge, 0.0);
+        }
+        // below gamma nothing moves P
+        assert_eq!(
+            paper_pressure_gradient(&c, mu, 0.5 * c.gamma),
+            PressureGradient::default()
+        );
+    }
+
+    #[test]
+    fn janssen_gradient_matches_differences() {
+        let c = ctx();
+        for &(k, mw, s0) in &[(0.5, 0.55, 0.0), (0.4, 0.3, 500.0), (0.6, 0.8, 2000.0)] {
+            let lambda = janssen_scales(&c, k, mw).0;
+            // both sides of the series' switch at x = 1/2, and far down the column
+            for &h in &[1e-5, 0.01, 0.49 * lambda, 0.51 * lambda, 0.05, 0.3] {
+                let g = janssen_mean_pressure_gradient(&c, k, mw, s0, h);
+                let dh = slope(|x| janssen_mean_pressure(&c, k, mw, s0, x), h, 1e-3 * h);
+                let dg = slope(
+                    |x| {
+                        let cx = PressureContext { gravity: x, ..c };
+                        janssen_mean_pressure(&cx, k, mw, s0, h)
+                    },
+                    c.gravity,
+                    1e-3,
+                );
+                let ds = slope(|x| janssen_mean_pressure(&c, k, mw, x, h), s0, 1.0);
+                // P changes by about rho_b g (or sigma_0) over lambda
+                let scale_h = (c.bulk_density * c.gravity * lambda).max(s0) / lambda;
+                assert!(
+                    close(g.height, dh, scale_h),
+                    "h = {h}: {} vs {dh}",
+                    g.height
+                );
+                assert!(close(g.gravity, dg, 1.0), "h = {h}: {} vs {dg}", g.gravity);
+                assert!(
+                    close(g.surcharge, ds, 1.0),
+                    "h = {h}: {} vs {ds}",
+                    g.surcharge
+                );
+                assert_eq!(g.gamma, 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn janssen_slope_series_and_closed_form_agree_where_they_meet() {
+        for &x in &[0.3, 0.5, 0.7] {
+            let (a, b) = (janssen_slope_series(x), janssen_slope_closed(x));
+            assert!((a - b).abs() < 1e-14, "x = {x}: {a} vs {b}");
+        }
+        assert_eq!(janssen_shape_and_slope(0.0), (1.0, -0.5));
     }
 }

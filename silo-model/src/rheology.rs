@@ -62,6 +62,44 @@ impl Rheology {
         }
     }
 
+    /// The slope dmu/dI at inertial number `i` [-]: 0 for a constant mu;
+    /// `(mu_2 - mu_s) I_0 / (I + I_0)^2` for Jop's law, with `i` <= 0 read as the quasi-static
+    /// limit I -> 0+ (the right derivative, `(mu_2 - mu_s) / I_0`) and 0 at I = +infinity.
+    pub fn dmu_di(&self, i: f64) -> f64 {
+        match *self {
+            Rheology::Constant { .. } => 0.0,
+            Rheology::Jop { mu_s, mu_2, i0 } => {
+                if i == f64::INFINITY {
+                    0.0
+                } else {
+                    let i = i.max(0.0);
+                    (mu_2 - mu_s) * i0 / ((i + i0) * (i + i0))
+                }
+            }
+        }
+    }
+
+    /// The logarithmic slope `I dmu/dI = dmu / d(ln I)` at inertial number `i` [-]:
+    /// 0 for a constant mu; `(mu_2 - mu_s) I I_0 / (I + I_0)^2` for Jop's law, which vanishes
+    /// at both ends (`i` <= 0 and I = +infinity). Since I is proportional to Q and to
+    /// P^(-1/2), `dmu/dQ = dmu_dln_i / Q` and `dmu/dP = -dmu_dln_i / (2 P)`, finite products
+    /// even where P -> 0 and I -> infinity.
+    pub fn dmu_dln_i(&self, i: f64) -> f64 {
+        match *self {
+            Rheology::Constant { .. } => 0.0,
+            Rheology::Jop { mu_s, mu_2, i0 } => {
+                if i == f64::INFINITY || i <= 0.0 {
+                    0.0
+                } else {
+                    // I I0 / (I + I0)^2 written as (I0 / (I + I0)) (I / (I + I0)) to stay
+                    // finite for huge I
+                    let s = i + i0;
+                    (mu_2 - mu_s) * (i0 / s) * (i / s)
+                }
+            }
+        }
+    }
+
     /// True when mu does not depend on I (the balance is then exactly homogeneous in Q).
     pub fn is_constant(&self) -> bool {
         matches!(self, Rheology::Constant { .. })
@@ -108,6 +146,34 @@ pub fn inertial_number(v: f64, radius: f64, diameter: f64, pressure: f64, densit
     shear * diameter / (pressure / density).sqrt()
 }
 
+/// The partial derivatives of [`inertial_number`] with respect to the column velocity and to
+/// the pressure, `(dI/dv [s/m], dI/dP [1/Pa])`, arguments as there.
+///
+/// * `dI/dv = sign(v) d / (R_s sqrt(P / rho))`; at v = 0 the right derivative (v -> 0+);
+/// * `dI/dP = -I / (2 P)`.
+///
+/// Where P <= 0, I is +infinity for every v != 0: both are 0 for v != 0, and dI/dv is
+/// +infinity at v = 0 (I jumps from 0 to infinity).
+pub fn inertial_number_gradient(
+    v: f64,
+    radius: f64,
+    diameter: f64,
+    pressure: f64,
+    density: f64,
+) -> (f64, f64) {
+    if pressure <= 0.0 {
+        return if v == 0.0 {
+            (f64::INFINITY, 0.0)
+        } else {
+            (0.0, 0.0)
+        };
+    }
+    let di_dv = diameter / (radius * (pressure / density).sqrt());
+    let sign = if v < 0.0 { -1.0 } else { 1.0 };
+    let i = inertial_number(v, radius, diameter, pressure, density);
+    (sign * di_dv, -0.5 * i / pressure)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -135,5 +201,51 @@ mod tests {
         assert!((inertial_number(0.02, 0.015, 0.001, 100.0, 2000.0) / i - 2.0).abs() < 1e-14);
         assert!((inertial_number(0.01, 0.015, 0.001, 400.0, 2000.0) / i - 0.5).abs() < 1e-14);
         assert_eq!(inertial_number(0.0, 0.015, 0.001, 100.0, 2000.0), 0.0);
+    }
+    #[test]
+    fn jop_slopes_match_central_differences() {
+        let r = Rheology::glass_beads();
+        for &i in &[1e-4f64, 1e-2, 0.279, 3.0, 400.0] {
+            // Richardson-extrapolated central difference, step well inside (0, I) and I_0
+            let h = 0.5 * i.min(1e-3 * (i + 0.279));
+            let d = |h: f64| (r.mu(i + h) - r.mu(i - h)) / (2.0 * h);
+            let fd = (4.0 * d(0.5 * h) - d(h)) / 3.0;
+            let exact = r.dmu_di(i);
+            assert!((fd / exact - 1.0).abs() < 1e-8, "I = {i}: {fd} vs {exact}");
+            assert!((r.dmu_dln_i(i) / (i * exact) - 1.0).abs() < 1e-14);
+        }
+        // the ends: right derivative at 0, flat at infinity, and no NaN anywhere
+        assert!((r.dmu_di(0.0) - (0.643 - 0.383) / 0.279).abs() < 1e-14);
+        assert_eq!(r.dmu_di(f64::INFINITY), 0.0);
+        assert_eq!(r.dmu_dln_i(0.0), 0.0);
+        assert_eq!(r.dmu_dln_i(f64::INFINITY), 0.0);
+        assert!(r.dmu_dln_i(1e300).is_finite());
+        let c = Rheology::Constant { mu: 0.26 };
+        assert_eq!(c.dmu_di(0.1), 0.0);
+        assert_eq!(c.dmu_dln_i(0.1), 0.0);
+    }
+
+    #[test]
+    fn inertial_number_gradient_matches_central_differences() {
+        let (r, d, rho) = (0.015, 0.001, 2000.0);
+        for &(v, p) in &[(0.01, 100.0), (-0.02, 40.0), (0.003, 900.0)] {
+            let (dv, dp) = inertial_number_gradient(v, r, d, p, rho);
+            let hv = 1e-6 * v.abs();
+            let fdv = (inertial_number(v + hv, r, d, p, rho)
+                - inertial_number(v - hv, r, d, p, rho))
+                / (2.0 * hv);
+            let hp = 1e-6 * p;
+            let fdp = (inertial_number(v, r, d, p + hp, rho)
+                - inertial_number(v, r, d, p - hp, rho))
+                / (2.0 * hp);
+            assert!((fdv / dv - 1.0).abs() < 1e-8, "{fdv} vs {dv}");
+            assert!((fdp / dp - 1.0).abs() < 1e-8, "{fdp} vs {dp}");
+        }
+        // right derivative at rest: I(v) / v for small v > 0
+        let (dv0, dp0) = inertial_number_gradient(0.0, r, d, 100.0, rho);
+        let slope = inertial_number(1e-9, r, d, 100.0, rho) / 1e-9;
+        assert!((dv0 / slope - 1.0).abs() < 1e-12);
+        assert_eq!(dp0, 0.0);
+        assert_eq!(inertial_number_gradient(0.01, r, d, 0.0, rho), (0.0, 0.0));
     }
 }

@@ -325,3 +325,19 @@ fn drives_round_trip_through_toml() {
     let e = Scenario::from_toml_str(&bad).unwrap_err().to_string();
     assert!(e.contains("drive.vibration.frequency"), "{e}");
 }
+
+#[test]
+fn inertial_form_under_strong_vibration_stays_arrested_without_backflow() {
+    // Gamma = 2: the silo frame's gravity is negative part of each period; the flow stops
+    // there and restarts, never running backwards, and the balance still closes
+    let w = std::f64::consts::TAU * 50.0;
+    let mut s = vibrated(2.0 * 9.81 / (w * w), Direction::Vertical);
+    s.model.form = OdeForm::Inertial;
+    s.solver.t_end = 0.2;
+    let sol = FlowModel::new(&s)
+        .unwrap()
+        .solve(OdeForm::Inertial, &s.solver)
+        .unwrap();
+    assert!(sol.samples.iter().all(|x| x.q >= 0.0));
+    assert!(sol.samples.last().unwrap().discharged > 0.0);
+}

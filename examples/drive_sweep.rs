@@ -1,0 +1,392 @@
+//! Validation of the driven model against the DEM: silo-mini discharged from one settled
+//! packing under each drive (surcharge, vertical and horizontal vibration, a gate opened and
+//! closed in steps, and surcharged discharges through other orifices), the model calibrated on
+//! part of the runs (`silo::calibrate`) and checked on the others.
+//!
+//! ```text
+//! cargo run --release --example drive_sweep -- --jobs 2
+//! ```
+//!
+//! Prints the calibrated parameters, a table (run, drive, Q from the DEM and the ODE, the RMS
+//! relative error of Q(t), the drive's effect on Q early and late in the discharge from both),
+//! the exponents of the late flow rate against surcharge and orifice diameter, and ends with
+//! `name = value` lines. The traces are left in `--out` (default `target/drive_sweep`), where
+//! `silo fit --traces` reads them again.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use silo::calibrate::{self, Role, RunMeta, Trace};
+use silo::silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
+use silo::silo_model::drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};
+use silo::silo_model::{ModelParams, Scenario};
+
+#[derive(Parser, Debug)]
+#[command(about = "Driven discharges of silo-mini: DEM against the calibrated model")]
+struct Args {
+    /// runs at once (each on one thread)
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// further realisations on seeded lattice packings (base, surcharge and gentle vibration
+    /// again), for effects smaller than the run-to-run spread
+    #[arg(long, default_value_t = 0)]
+    seeds: usize,
+    /// the silo-mini particle file (default: the shared reference case; without it a seeded
+    /// lattice)
+    #[arg(long)]
+    particles: Option<PathBuf>,
+    /// where the traces go
+    #[arg(long, default_value = "target/drive_sweep")]
+    out: PathBuf,
+    /// longest discharge [s]; a run also stops when 5% of its grains are left
+    #[arg(long, default_value_t = 2.5)]
+    t_max: f64,
+    /// re-use the traces already in --out instead of running the DEM again
+    #[arg(long)]
+    reuse: bool,
+}
+
+/// One discharge of the sweep.
+#[derive(Debug, Clone)]
+struct Spec {
+    name: String,
+    role: Role,
+    reference: String,
+    realisation: usize,
+    drive: Drives,
+    orifice: f64,
+}
+
+const FREQ: f64 = 50.0;
+
+fn amplitude_for(gamma: f64, g: f64) -> f64 {
+    gamma * g / (std::f64::consts::TAU * FREQ).powi(2)
+}
+
+/// A vibration ramped up over 20 ms (no velocity jump at the start).
+fn vibration(direction: Direction, gamma: f64, g: f64) -> Drives {
+    Drives {
+        vibration: Some(Vibration {
+            direction,
+            frequency: FREQ,
+            amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, amplitude_for(gamma, g)]]),
+        }),
+        ..Drives::default()
+    }
+}
+
+fn surcharge(pressure: f64) -> Drives {
+    Drives {
+        piston: Some(Piston::Force {
+            pressure: Schedule::Constant(pressure),
+            mass: 0.005,
+            preload_time: 0.05,
+        }),
+        ..Drives::default()
+    }
+}
+
+/// The gate opened and closed in steps (10 ms ramps).
+fn gate_steps() -> Drives {
+    let pts = [
+        (0.0, 0.015),
+        (0.25, 0.015),
+        (0.26, 0.011),
+        (0.5, 0.011),
+        (0.51, 0.015),
+        (0.75, 0.015),
+        (0.76, 0.012),
+    ];
+    Drives {
+        gate: Some(Gate {
+            diameter: Schedule::Points(pts.iter().map(|&(t, d)| [t, d]).collect()),
+        }),
+        ..Drives::default()
+    }
+}
+
+fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
+    let mut v = Vec::new();
+    let mut add = |name: String, role, r: usize, drive: Drives, orifice: f64, reference: &str| {
+        v.push(Spec {
+            name,
+            role,
+            reference: reference.to_string(),
+            realisation: r,
+            drive,
+            orifice,
+        })
+    };
+    for r in 0..=seeds {
+        let p = |n: &str| format!("s{r}-{n}");
+        let base = p("base");
+        let cal = if r == 0 {
+            Role::Calibrate
+        } else {
+            Role::Validate
+        };
+        add(base.clone(), cal, r, Drives::default(), 0.015, &base);
+        for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, Role::Validate)] {
+            if r > 0 && k != 1.0 {
+                continue;
+            }
+            add(
+                p(&format!("surcharge-{k}")),
+                role,
+                r,
+                surcharge(k * unit_pressure),
+                0.015,
+                &base,
+            );
+        }
+        for (gamma, role) in [
+            (0.5, Role::Validate),
+            (1.0, Role::Validate),
+            (2.0, cal),
+            (4.0, Role::Validate),
+        ] {
+            if r > 0 && gamma > 1.0 {
+                continue;
+            }
+            add(
+                p(&format!("vert-{gamma}")),
+                role,
+                r,
+                vibration(Direction::Vertical, gamma, g),
+                0.015,
+                &base,
+            );
+        }
+        if r == 0 {
+            for (gamma, role) in [(1.0, Role::Validate), (4.0, Role::Calibrate)] {
+                add(
+                    p(&format!("horiz-{gamma}")),
+                    role,
+                    r,
+                    vibration(Direction::Horizontal, gamma, g),
+                    0.015,
+                    &base,
+                );
+            }
+            add(
+                p("gate-steps"),
+                Role::Validate,
+                r,
+                gate_steps(),
+                0.015,
+                &base,
+            );
+            for d in [0.012, 0.018] {
+                let b = p(&format!("base-do{:.0}", d * 1e3));
+                add(b.clone(), Role::Validate, r, Drives::default(), d, &b);
+                add(
+                    p(&format!("surcharge-2-do{:.0}", d * 1e3)),
+                    Role::Validate,
+                    r,
+                    surcharge(2.0 * unit_pressure),
+                    d,
+                    &b,
+                );
+            }
+        }
+    }
+    v
+}
+
+/// Keeps the samples; asks for a stop once 5% of the initial mass is left.
+#[derive(Default)]
+struct Keep {
+    samples: Vec<DemSample>,
+    m0: Option<f64>,
+}
+
+impl Observer for Keep {
+    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
+        if s.phase == Phase::Discharging && self.m0.is_none() {
+            self.m0 = Some(s.mass_silo);
+        }
+        self.samples.push(*s);
+        Ok(())
+    }
+}
+
+impl Keep {
+    fn nearly_empty(&self) -> bool {
+        match (self.m0, self.samples.last()) {
+            (Some(m0), Some(s)) => s.phase == Phase::Discharging && s.mass_silo < 0.05 * m0,
+            _ => false,
+        }
+    }
+}
+
+fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
+    let mut s = base.clone();
+    if r > 0 {
+        s.dem.particle_file = None;
+        s.dem.seed = base.dem.seed + r as u64;
+    }
+    let mut sim = Simulation::new(s, 1).context("setting up silo-mini")?;
+    sim.settle(&mut ())?;
+    sim.save_checkpoint(path)?;
+    // the packing's bulk density, as `open_shutter` records it
+    sim.step_once(&mut ())?;
+    sim.settled_bulk_density().context("no settled packing")
+}
+
+fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace, Vec<DemSample>)> {
+    let mut sim = Simulation::resume_with(settled, 1, |s| {
+        s.name = spec.name.clone();
+        s.drive = spec.drive.clone();
+        s.silo.orifice_diameter = spec.orifice;
+        s.dem.discharge_time = t_max;
+        s.dem.sample_interval = 0.01;
+    })
+    .with_context(|| format!("run {}", spec.name))?;
+    let mut keep = Keep::default();
+    while sim.driver.phase != Phase::Done && !keep.nearly_empty() {
+        sim.step_once(&mut keep)?;
+    }
+    let meta = RunMeta {
+        role: spec.role,
+        reference: Some(spec.reference.clone()),
+    };
+    let trace = Trace::from_samples(&spec.name, meta, &sim.scenario, rho_b, &keep.samples)?;
+    Ok((trace, keep.samples))
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let started = Instant::now();
+    let mut base = Scenario::silo_mini();
+    let shared =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/bench/silo-mini/init_particles.csv");
+    base.dem.particle_file = args
+        .particles
+        .clone()
+        .or_else(|| shared.is_file().then_some(shared));
+    let g = base.gravity;
+    std::fs::create_dir_all(&args.out)?;
+
+    let mut traces: Vec<Trace> = Vec::new();
+    if args.reuse {
+        for dir in calibrate::run_dirs(&args.out)? {
+            traces.push(Trace::read(&dir)?);
+        }
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(args.jobs.max(1))
+            .build()?;
+        // settle each realisation once
+        let settled: Vec<(PathBuf, f64)> = pool.install(|| {
+            (0..=args.seeds)
+                .into_par_iter()
+                .map(|r| {
+                    let path = args.out.join(format!("settled-s{r}.ckpt"));
+                    let rho_b = settle(&base, r, &path)?;
+                    eprintln!("realisation {r}: settled, rho_b = {rho_b:.2} kg/m^3");
+                    Ok((path, rho_b))
+                })
+                .collect::<Result<Vec<_>>>()
+        })?;
+        let unit = settled[0].1 * g * 2.0 * base.silo.radius; // rho_b g D_s
+        let all = specs(args.seeds, unit, g);
+        let bar = ProgressBar::new(all.len() as u64);
+        bar.set_style(ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} runs, {elapsed} {msg}",
+        )?);
+        let done = Mutex::new(Vec::new());
+        pool.install(|| {
+            all.par_iter().try_for_each(|spec| -> Result<()> {
+                let (path, rho_b) = &settled[spec.realisation];
+                let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
+                trace.write(&args.out.join(&spec.name), &samples)?;
+                bar.set_message(spec.name.clone());
+                bar.inc(1);
+                done.lock().unwrap().push(trace);
+                Ok(())
+            })
+        })?;
+        bar.finish_and_clear();
+        traces = done.into_inner().unwrap();
+        traces.sort_by(|a, b| a.name.cmp(&b.name));
+    }
+    let dem_wall = started.elapsed().as_secs_f64();
+
+    let cal = calibrate::calibrate(&traces, &ModelParams::default())?;
+    println!(
+        "calibrated on {} runs:",
+        traces
+            .iter()
+            .filter(|t| t.meta.role == Role::Calibrate)
+            .count()
+    );
+    for f in &cal.fitted {
+        println!(
+            "  {:<36} = {:>10.4} +- {:.4}  ({} runs, rms {:.3e})",
+            f.name, f.value, f.stderr, f.runs, f.rms
+        );
+    }
+    let rows = calibrate::validate(&traces, &cal.model)?;
+    println!();
+    print!("{}", calibrate::table(&rows, &traces));
+    std::fs::write(
+        args.out.join("calibrated_model.toml"),
+        toml::to_string_pretty(&cal.model)?,
+    )?;
+
+    // exponents of the late flow rate against surcharge and orifice diameter
+    let row = |n: &str| rows.iter().find(|r| r.name == n);
+    let slope = |pts: &[(f64, f64, f64)]| -> (f64, f64) {
+        let xs: Vec<f64> = pts.iter().map(|p| p.0.ln()).collect();
+        let dem: Vec<f64> = pts.iter().map(|p| p.1.ln()).collect();
+        let ode: Vec<f64> = pts.iter().map(|p| p.2.ln()).collect();
+        let f = |ys: &[f64]| {
+            silo::silo_model::fit::linear_regression(&xs, ys).map_or(f64::NAN, |(_, b)| b)
+        };
+        (f(&dem), f(&ode))
+    };
+    let p_pts: Vec<(f64, f64, f64)> = [0.5, 1.0, 2.0]
+        .iter()
+        .filter_map(|k| row(&format!("s0-surcharge-{k}")).map(|r| (*k, r.late_dem, r.late_ode)))
+        .collect();
+    let d_pts: Vec<(f64, f64, f64)> = [
+        ("s0-surcharge-2-do12", 0.012),
+        ("s0-surcharge-2.0", 0.015),
+        ("s0-surcharge-2", 0.015),
+        ("s0-surcharge-2-do18", 0.018),
+    ]
+    .iter()
+    .filter_map(|(n, d)| row(n).map(|r| (*d, r.late_dem, r.late_ode)))
+    .collect();
+    let (ep_dem, ep_ode) = slope(&p_pts);
+    let (ed_dem, ed_ode) = slope(&d_pts);
+    println!();
+    println!("late flow rate (30% to 10% of the mass left) against the surcharge: Q ~ P^n");
+    println!(
+        "  DEM n = {ep_dem:.3}   ODE n = {ep_ode:.3}   ({} points)",
+        p_pts.len()
+    );
+    println!("late flow rate under a surcharge of 2 rho_b g D_s against the orifice: Q ~ D_o^m");
+    println!(
+        "  DEM m = {ed_dem:.3}   ODE m = {ed_ode:.3}   ({} points)",
+        d_pts.len()
+    );
+    let val: Vec<&calibrate::Validation> =
+        rows.iter().filter(|r| r.role == Role::Validate).collect();
+    let worst = val.iter().map(|r| r.rms_error).fold(0.0, f64::max);
+    println!();
+    println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
+    println!("dem_wall_s = {dem_wall:.1}");
+    println!("max_validation_rms_error = {worst:.4}");
+    println!("validation_runs = {}", val.len());
+    println!("exponent_P_dem = {ep_dem:.4}");
+    println!("exponent_P_ode = {ep_ode:.4}");
+    println!("exponent_Do_dem = {ed_dem:.4}");
+    println!("exponent_Do_ode = {ed_ode:.4}");
+    Ok(())
+}

@@ -1,0 +1,644 @@
+//! Calibration of the model's drive terms against DEM traces, and validation of the calibrated
+//! model on runs it was not fitted to (`silo fit`, and the `drive_sweep` example).
+//!
+//! A [`Trace`] is one DEM discharge: its scenario (drives included, the fill set to what the DEM
+//! measured: the settled bulk density and the mass in the silo when the orifice opened), and the
+//! mass in the silo and the column pressure at every sample. The ODE is solved for the same
+//! scenario and compared with it through the **windowed flow rate** `Q(t) = (M(t - w) - M(t)) / w`,
+//! computed the same way from both (w = 0.05 s, 2.5 periods of a 50 Hz vibration, so both see the
+//! cycle-averaged flow).
+//!
+//! The comparison runs over the discharge proper: from 0.1 s (after the start-up transient the
+//! quasi-static ODE does not model) until 10% of the initial mass is left (the last grains leave
+//! in bursts). "Early" is while 90% to 70% of the mass is left, "late" while 30% to 10% is.
+//!
+//! Calibration fits, in order, each on the calibration runs that carry the term, by
+//! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian):
+//! 1. alpha, to the DEM's column pressure of the undriven runs (the paper's procedure: with the
+//!    paper's pressure law alpha cancels from Q, so only P can fix it);
+//! 2. rho_o / rho_b, to the undriven runs' Q(t);
+//! 3. kappa_s and lambda_s / D_s, to the surcharged runs;
+//! 4. c_v and c_h, to the vertically and horizontally vibrated runs.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use silo_dem::{DemSample, Phase};
+use silo_model::fit::{fit_paper_alpha, levenberg_marquardt};
+use silo_model::{Direction, FlowModel, ModelParams, OdeForm, Piston, PressureLaw, Scenario};
+
+/// Window of the flow rate [s].
+pub const FLOW_WINDOW: f64 = 0.05;
+/// The comparison starts here [s].
+pub const COMPARE_FROM: f64 = 0.1;
+/// ... and ends when this share of the initial mass is left [-].
+pub const COMPARE_DOWN_TO: f64 = 0.1;
+/// Mass shares that bound the early window [-].
+pub const EARLY: (f64, f64) = (0.7, 0.9);
+/// Mass shares that bound the late window [-].
+pub const LATE: (f64, f64) = (0.1, 0.3);
+
+/// What a run is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Role {
+    /// fitted to
+    Calibrate,
+    /// predicted, never fitted to
+    Validate,
+}
+
+/// The run's metadata, `run.toml` beside its `trace.csv` and `scenario.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunMeta {
+    /// calibrate or validate
+    pub role: Role,
+    /// name of the undriven run from the same start, for the drive's effect
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<String>,
+}
+
+/// One DEM discharge, as the calibration sees it.
+#[derive(Debug, Clone)]
+pub struct Trace {
+    /// the run's name (its folder's)
+    pub name: String,
+    /// its metadata
+    pub meta: RunMeta,
+    /// the scenario, its fill set to the DEM's packing
+    pub scenario: Scenario,
+    /// sample times since the orifice opened [s]
+    pub t: Vec<f64>,
+    /// mass in the silo [kg]
+    pub mass: Vec<f64>,
+    /// column pressure Tr(sigma)/3 [Pa]
+    pub pressure: Vec<f64>,
+}
+
+/// Sets the scenario's fill to the DEM's packing: bulk density `rho_b`, initial mass `m0`.
+pub fn fill_from_dem(scenario: &mut Scenario, rho_b: f64, m0: f64) {
+    scenario.fill.bulk_density = rho_b;
+    scenario.fill.height = m0 / (rho_b * scenario.silo.section_area());
+}
+
+impl Trace {
+    /// A trace from the samples of a DEM run (the discharge's only), with the packing's bulk
+    /// density `rho_b` [kg/m^3].
+    pub fn from_samples(
+        name: &str,
+        meta: RunMeta,
+        scenario: &Scenario,
+        rho_b: f64,
+        samples: &[DemSample],
+    ) -> Result<Trace> {
+        let dis: Vec<&DemSample> = samples
+            .iter()
+            .filter(|s| !s.phase.before_discharge() && s.t >= -1e-12)
+            .collect();
+        let (t, mass, pressure) = (
+            dis.iter().map(|s| s.t.max(0.0)).collect(),
+            dis.iter().map(|s| s.mass_silo).collect(),
+            dis.iter().map(|s| s.pressure).collect(),
+        );
+        Self::new(name, meta, scenario, rho_b, t, mass, pressure)
+    }
+
+    fn new(
+        name: &str,
+        meta: RunMeta,
+        scenario: &Scenario,
+        rho_b: f64,
+        t: Vec<f64>,
+        mass: Vec<f64>,
+        pressure: Vec<f64>,
+    ) -> Result<Trace> {
+        if t.len() < 10 {
+            bail!("run `{name}`: {} discharge samples are too few", t.len());
+        }
+        let mut scenario = scenario.clone();
+        fill_from_dem(&mut scenario, rho_b, mass[0]);
+        scenario.validate()?;
+        Ok(Trace {
+            name: name.to_string(),
+            meta,
+            scenario,
+            t,
+            mass,
+            pressure,
+        })
+    }
+
+    /// Writes `trace.csv` (the DEM samples), `scenario.toml` (the fill as measured) and
+    /// `run.toml` into `dir`.
+    pub fn write(&self, dir: &Path, samples: &[DemSample]) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut w = csv::Writer::from_path(dir.join("trace.csv"))?;
+        w.write_record(DemSample::CSV_HEADER)?;
+        for s in samples {
+            w.write_record(s.csv_record())?;
+        }
+        w.flush()?;
+        std::fs::write(dir.join("scenario.toml"), self.scenario.to_toml_string())?;
+        std::fs::write(dir.join("run.toml"), toml::to_string(&self.meta)?)?;
+        Ok(())
+    }
+
+    /// Reads a run folder: `trace.csv` as `silo dem` writes it, `scenario.toml`, and `run.toml`
+    /// (optional: without it the run calibrates). The bulk density is the one in `summary.txt`
+    /// (`rho_b_kg_m3`) when present, else the scenario's.
+    pub fn read(dir: &Path) -> Result<Trace> {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let scenario = Scenario::from_file(dir.join("scenario.toml"))
+            .with_context(|| format!("run `{name}`"))?;
+        let meta = match std::fs::read_to_string(dir.join("run.toml")) {
+            Ok(text) => {
+                toml::from_str(&text).with_context(|| format!("{}/run.toml", dir.display()))?
+            }
+            Err(_) => RunMeta {
+                role: Role::Calibrate,
+                reference: None,
+            },
+        };
+        let rho_b = std::fs::read_to_string(dir.join("summary.txt"))
+            .ok()
+            .and_then(|s| {
+                s.lines().find_map(|l| {
+                    let (k, v) = l.split_once('=')?;
+                    (k.trim() == "rho_b_kg_m3").then(|| v.trim().parse::<f64>().ok())?
+                })
+            })
+            .unwrap_or(scenario.fill.bulk_density);
+        let path = dir.join("trace.csv");
+        let mut r = csv::Reader::from_path(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let header = r.headers()?.clone();
+        let col = |n: &str| {
+            header
+                .iter()
+                .position(|h| h == n)
+                .with_context(|| format!("{}: no column `{n}`", path.display()))
+        };
+        let (ct, cp, cm, cpr) = (
+            col("t [s]")?,
+            col("phase")?,
+            col("mass_silo [kg]")?,
+            col("P [Pa]")?,
+        );
+        let (mut t, mut mass, mut pressure) = (Vec::new(), Vec::new(), Vec::new());
+        for (line, rec) in r.records().enumerate() {
+            let rec = rec.with_context(|| format!("{}: record {}", path.display(), line + 2))?;
+            let num = |c: usize| -> Result<f64> {
+                let v = rec.get(c).unwrap_or("");
+                v.trim().parse::<f64>().with_context(|| {
+                    format!(
+                        "{}: line {}: `{v}` is not a number",
+                        path.display(),
+                        line + 2
+                    )
+                })
+            };
+            let phase = rec.get(cp).unwrap_or("");
+            let time = num(ct)?;
+            if (phase == Phase::Discharging.name() || phase == Phase::Done.name()) && time >= -1e-12
+            {
+                t.push(time.max(0.0));
+                mass.push(num(cm)?);
+                pressure.push(num(cpr)?);
+            }
+        }
+        Self::new(&name, meta, &scenario, rho_b, t, mass, pressure)
+    }
+
+    /// Indices of the samples compared: t >= 0.1 s and at least 10% of the mass left.
+    pub fn compared(&self) -> Vec<usize> {
+        let m0 = self.mass[0];
+        (0..self.t.len())
+            .filter(|&k| {
+                self.t[k] >= COMPARE_FROM.max(FLOW_WINDOW) - 1e-9
+                    && self.mass[k] >= COMPARE_DOWN_TO * m0
+            })
+            .collect()
+    }
+
+    /// The DEM's windowed flow rate at each sample (NaN before one window has passed) [kg/s].
+    pub fn flow(&self) -> Vec<f64> {
+        windowed_flow(&self.t, &self.mass)
+    }
+
+    /// The ODE's mass in the silo at this trace's sample times, for model parameters `model`.
+    pub fn predict_mass(&self, model: &ModelParams) -> Result<Vec<f64>> {
+        let mut s = self.scenario.clone();
+        s.model = model.clone();
+        s.model.form = OdeForm::QuasiStatic;
+        let dt = self.t[1] - self.t[0];
+        s.solver.output_interval = dt;
+        s.solver.t_end = self.t[self.t.len() - 1] + dt;
+        let sol = FlowModel::new(&s)?.solve(OdeForm::QuasiStatic, &s.solver)?;
+        let last = sol.samples.last().map_or(0.0, |x| x.mass);
+        Ok(self
+            .t
+            .iter()
+            .map(|&t| {
+                let k = (t / dt).round() as usize;
+                sol.samples.get(k).map_or(last, |x| x.mass)
+            })
+            .collect())
+    }
+
+    /// The ODE's windowed flow rate at the sample times [kg/s].
+    pub fn predict_flow(&self, model: &ModelParams) -> Result<Vec<f64>> {
+        Ok(windowed_flow(&self.t, &self.predict_mass(model)?))
+    }
+
+    /// Mean of `q` over the samples whose DEM mass share lies in `window`.
+    pub fn window_mean(&self, q: &[f64], window: (f64, f64)) -> f64 {
+        let m0 = self.mass[0];
+        let v: Vec<f64> = (0..self.t.len())
+            .filter(|&k| {
+                let share = self.mass[k] / m0;
+                share >= window.0 && share <= window.1 && q[k].is_finite()
+            })
+            .map(|k| q[k])
+            .collect();
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    }
+}
+
+/// `(M(t - w) - M(t)) / w` at each sample, NaN before a window has passed [kg/s].
+pub fn windowed_flow(t: &[f64], mass: &[f64]) -> Vec<f64> {
+    if t.len() < 2 {
+        return vec![f64::NAN; t.len()];
+    }
+    let dt = t[1] - t[0];
+    let lag = ((FLOW_WINDOW / dt).round() as usize).max(1);
+    (0..t.len())
+        .map(|k| {
+            if k < lag {
+                f64::NAN
+            } else {
+                (mass[k - lag] - mass[k]) / (t[k] - t[k - lag])
+            }
+        })
+        .collect()
+}
+
+/// What kind of drive a run carries (for the calibration step that uses it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveKind {
+    /// no drive
+    Free,
+    /// force-controlled piston
+    Surcharge,
+    /// vertical vibration
+    Vertical,
+    /// horizontal vibration
+    Horizontal,
+    /// a gate or anything else (not fitted to)
+    Other,
+}
+
+/// The single drive a run carries.
+pub fn drive_kind(s: &Scenario) -> DriveKind {
+    let d = &s.drive;
+    match (&d.piston, &d.vibration, &d.gate) {
+        (None, None, None) => DriveKind::Free,
+        (Some(Piston::Force { .. }), None, None) => DriveKind::Surcharge,
+        (None, Some(v), None) => match v.direction {
+            Direction::Vertical => DriveKind::Vertical,
+            Direction::Horizontal => DriveKind::Horizontal,
+        },
+        _ => DriveKind::Other,
+    }
+}
+
+/// One fitted parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fitted {
+    /// dotted scenario name of the parameter
+    pub name: &'static str,
+    /// best fit
+    pub value: f64,
+    /// standard error
+    pub stderr: f64,
+    /// runs it was fitted to
+    pub runs: usize,
+    /// RMS residual of that fit (relative error of Q; Pa for alpha)
+    pub rms: f64,
+}
+
+/// The calibrated parameters and how each was fitted.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    /// the model parameters with the fitted values in place
+    pub model: ModelParams,
+    /// one entry per fitted parameter
+    pub fitted: Vec<Fitted>,
+}
+
+/// Relative errors of Q(t) over the compared samples of `runs`, under `model`.
+fn residuals(runs: &[&Trace], model: &ModelParams, out: &mut [f64]) {
+    let mut k = 0;
+    for tr in runs {
+        let q_dem = tr.flow();
+        let q_ode = tr.predict_flow(model);
+        for i in tr.compared() {
+            out[k] = match &q_ode {
+                Ok(q) => q[i] / q_dem[i] - 1.0,
+                Err(_) => 1e3,
+            };
+            k += 1;
+        }
+    }
+}
+
+/// Fits the parameters `set` writes (from `p0`) to the relative errors of Q(t) of `runs`.
+fn fit_params(
+    runs: &[&Trace],
+    model: &ModelParams,
+    p0: &[f64],
+    set: &dyn Fn(&mut ModelParams, &[f64]),
+) -> Result<silo_model::fit::LeastSquares> {
+    let n: usize = runs.iter().map(|t| t.compared().len()).sum();
+    levenberg_marquardt(n, p0, |p, r| {
+        let mut m = model.clone();
+        set(&mut m, p);
+        residuals(runs, &m, r);
+    })
+    .map_err(Into::into)
+}
+
+/// Calibrates `start` on the traces whose role is [`Role::Calibrate`].
+pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
+    let cal: Vec<&Trace> = traces
+        .iter()
+        .filter(|t| t.meta.role == Role::Calibrate)
+        .collect();
+    let of = |k: DriveKind| -> Vec<&Trace> {
+        cal.iter()
+            .copied()
+            .filter(|t| drive_kind(&t.scenario) == k)
+            .collect()
+    };
+    let mut model = start.clone();
+    let mut fitted = Vec::new();
+    let free = of(DriveKind::Free);
+    if free.is_empty() {
+        bail!("calibration needs at least one undriven calibration run");
+    }
+    // 1. alpha from the column pressure (paper's law)
+    if let PressureLaw::Paper { mu } = model.pressure {
+        let mut alphas = Vec::new();
+        for tr in &free {
+            let fm = FlowModel::new(&tr.scenario)?;
+            let pts: Vec<(f64, f64)> = tr
+                .compared()
+                .iter()
+                .map(|&k| (tr.mass[k], tr.pressure[k]))
+                .collect();
+            let f = fit_paper_alpha(&pts, fm.pressure_context(), mu, model.alpha)?;
+            alphas.push(f);
+        }
+        let n = alphas.len() as f64;
+        let value = alphas.iter().map(|f| f.value).sum::<f64>() / n;
+        let stderr = (alphas.iter().map(|f| f.stderr.powi(2)).sum::<f64>()).sqrt() / n;
+        model.alpha = value;
+        fitted.push(Fitted {
+            name: "model.alpha",
+            value,
+            stderr,
+            runs: free.len(),
+            rms: alphas.iter().map(|f| f.rms_residual).sum::<f64>() / n,
+        });
+    }
+    // 2. rho_o / rho_b from the undriven flow
+    let lsq = fit_params(&free, &model, &[model.orifice_density_ratio], &|m, p| {
+        m.orifice_density_ratio = p[0]
+    })?;
+    model.orifice_density_ratio = lsq.params[0];
+    fitted.push(Fitted {
+        name: "model.orifice_density_ratio",
+        value: lsq.params[0],
+        stderr: lsq.stderr[0],
+        runs: free.len(),
+        rms: lsq.rms_residual,
+    });
+    // 3. the surcharge's transmission (log-parameters: both are positive)
+    let sur = of(DriveKind::Surcharge);
+    if !sur.is_empty() {
+        let c = &model.drive;
+        let p0 = [
+            c.surcharge_efficiency.max(1e-3).ln(),
+            c.screening_length.ln(),
+        ];
+        let lsq = fit_params(&sur, &model, &p0, &|m, p| {
+            m.drive.surcharge_efficiency = p[0].exp();
+            m.drive.screening_length = p[1].exp();
+        })?;
+        let (k, l) = (lsq.params[0].exp(), lsq.params[1].exp());
+        model.drive.surcharge_efficiency = k;
+        model.drive.screening_length = l;
+        for (name, v, se) in [
+            ("model.drive.surcharge_efficiency", k, k * lsq.stderr[0]),
+            ("model.drive.screening_length", l, l * lsq.stderr[1]),
+        ] {
+            fitted.push(Fitted {
+                name,
+                value: v,
+                stderr: se,
+                runs: sur.len(),
+                rms: lsq.rms_residual,
+            });
+        }
+    }
+    // 4. vibration
+    for (kind, name) in [
+        (DriveKind::Vertical, "model.drive.vertical_vibration"),
+        (DriveKind::Horizontal, "model.drive.horizontal_vibration"),
+    ] {
+        let runs = of(kind);
+        if runs.is_empty() {
+            continue;
+        }
+        let set = move |m: &mut ModelParams, p: &[f64]| match kind {
+            DriveKind::Vertical => m.drive.vertical_vibration = p[0],
+            _ => m.drive.horizontal_vibration = p[0],
+        };
+        let lsq = fit_params(&runs, &model, &[0.0], &set)?;
+        set(&mut model, &lsq.params);
+        fitted.push(Fitted {
+            name,
+            value: lsq.params[0],
+            stderr: lsq.stderr[0],
+            runs: runs.len(),
+            rms: lsq.rms_residual,
+        });
+    }
+    Ok(Calibration { model, fitted })
+}
+
+/// How well the model predicts one run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Validation {
+    /// the run
+    pub name: String,
+    /// its role
+    pub role: Role,
+    /// a short description of its drive
+    pub drive: String,
+    /// mean Q over the compared samples, DEM and ODE [kg/s]
+    pub q_dem: f64,
+    /// see `q_dem`
+    pub q_ode: f64,
+    /// RMS relative error of Q(t) over the compared samples [-]
+    pub rms_error: f64,
+    /// mean Q early and late, DEM and ODE [kg/s]
+    pub early_dem: f64,
+    /// see `early_dem`
+    pub early_ode: f64,
+    /// see `early_dem`
+    pub late_dem: f64,
+    /// see `early_dem`
+    pub late_ode: f64,
+}
+
+/// A short description of a scenario's drives.
+pub fn describe(s: &Scenario) -> String {
+    let d = &s.drive;
+    let mut parts = Vec::new();
+    match &d.piston {
+        Some(Piston::Force { pressure, .. }) => {
+            parts.push(format!("surcharge {:.0} Pa", pressure.range().1))
+        }
+        Some(Piston::Velocity { speed, .. }) => {
+            parts.push(format!("piston {:.3} m/s", speed.range().1))
+        }
+        None => {}
+    }
+    if let Some(v) = &d.vibration {
+        let g = v.amplitude.range().1 * v.omega().powi(2) / s.gravity;
+        parts.push(format!(
+            "{} {} Hz Gamma {:.2}",
+            match v.direction {
+                Direction::Vertical => "vert",
+                Direction::Horizontal => "horiz",
+            },
+            v.frequency,
+            g
+        ));
+    }
+    if let Some(g) = &d.gate {
+        let (lo, hi) = g.diameter.range();
+        parts.push(format!("gate {:.0}-{:.0} mm", lo * 1e3, hi * 1e3));
+    }
+    if parts.is_empty() {
+        format!("none, D_o {:.0} mm", s.silo.orifice_diameter * 1e3)
+    } else {
+        if d.gate.is_none() && s.silo.orifice_diameter != 0.015 {
+            parts.push(format!("D_o {:.0} mm", s.silo.orifice_diameter * 1e3));
+        }
+        parts.join(", ")
+    }
+}
+
+/// Compares the model `model` with every trace.
+pub fn validate(traces: &[Trace], model: &ModelParams) -> Result<Vec<Validation>> {
+    traces
+        .iter()
+        .map(|tr| {
+            let q_dem = tr.flow();
+            let q_ode = tr.predict_flow(model)?;
+            let idx = tr.compared();
+            let n = idx.len().max(1) as f64;
+            let mean = |q: &[f64]| idx.iter().map(|&k| q[k]).sum::<f64>() / n;
+            let rms = (idx
+                .iter()
+                .map(|&k| (q_ode[k] / q_dem[k] - 1.0).powi(2))
+                .sum::<f64>()
+                / n)
+                .sqrt();
+            Ok(Validation {
+                name: tr.name.clone(),
+                role: tr.meta.role,
+                drive: describe(&tr.scenario),
+                q_dem: mean(&q_dem),
+                q_ode: mean(&q_ode),
+                rms_error: rms,
+                early_dem: tr.window_mean(&q_dem, EARLY),
+                early_ode: tr.window_mean(&q_ode, EARLY),
+                late_dem: tr.window_mean(&q_dem, LATE),
+                late_ode: tr.window_mean(&q_ode, LATE),
+            })
+        })
+        .collect()
+}
+
+/// The run folders under `dir` (each holding a `trace.csv`), sorted by name.
+pub fn run_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("trace.csv").is_file())
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        bail!("no run folder with a trace.csv under {}", dir.display());
+    }
+    Ok(v)
+}
+
+/// The table of [`validate`]'s results, with each drive's effect against its reference run.
+pub fn table(rows: &[Validation], traces: &[Trace]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<22} {:<9} {:<34} {:>9} {:>9} {:>7} {:>15} {:>15}",
+        "run", "role", "drive", "Q_dem", "Q_ode", "rms", "early dem/ode", "late dem/ode"
+    );
+    let by_name = |n: &str| rows.iter().find(|r| r.name == n);
+    for (r, tr) in rows.iter().zip(traces) {
+        let effect =
+            |dem: f64, ode: f64, base: Option<&Validation>, pick: fn(&Validation) -> (f64, f64)| {
+                match base {
+                    Some(b) if b.name != r.name => {
+                        let (bd, bo) = pick(b);
+                        format!(
+                            "{:+.1}%/{:+.1}%",
+                            100.0 * (dem / bd - 1.0),
+                            100.0 * (ode / bo - 1.0)
+                        )
+                    }
+                    _ => "ref".to_string(),
+                }
+            };
+        let base = tr.meta.reference.as_deref().and_then(by_name);
+        let _ = writeln!(
+            s,
+            "{:<22} {:<9} {:<34} {:>9.5} {:>9.5} {:>6.1}% {:>15} {:>15}",
+            r.name,
+            match r.role {
+                Role::Calibrate => "calibr.",
+                Role::Validate => "valid.",
+            },
+            r.drive,
+            r.q_dem,
+            r.q_ode,
+            100.0 * r.rms_error,
+            effect(r.early_dem, r.early_ode, base, |b| (
+                b.early_dem,
+                b.early_ode
+            )),
+            effect(r.late_dem, r.late_ode, base, |b| (b.late_dem, b.late_ode)),
+        );
+    }
+    s
+}
