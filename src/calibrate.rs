@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use silo_dem::{DemSample, Phase};
-use silo_model::fit::{fit_paper_alpha, levenberg_marquardt};
+use silo_model::fit::{fit_paper_alpha, levenberg_marquardt_with_step};
 use silo_model::{Direction, FlowModel, ModelParams, OdeForm, Piston, PressureLaw, Scenario};
 
 /// Window of the flow rate [s].
@@ -102,10 +102,12 @@ impl Trace {
             dis.iter().map(|s| s.mass_silo).collect(),
             dis.iter().map(|s| s.pressure).collect(),
         );
-        Self::new(name, meta, scenario, rho_b, t, mass, pressure)
+        Self::from_series(name, meta, scenario, rho_b, t, mass, pressure)
     }
 
-    fn new(
+    /// A trace from series sampled at equal intervals from t = 0 (the orifice's opening): times
+    /// [s], mass in the silo [kg], column pressure [Pa].
+    pub fn from_series(
         name: &str,
         meta: RunMeta,
         scenario: &Scenario,
@@ -211,7 +213,7 @@ impl Trace {
                 pressure.push(num(cpr)?);
             }
         }
-        Self::new(&name, meta, &scenario, rho_b, t, mass, pressure)
+        Self::from_series(&name, meta, &scenario, rho_b, t, mass, pressure)
     }
 
     /// Indices of the samples compared: t >= 0.1 s and at least 10% of the mass left.
@@ -368,7 +370,7 @@ fn fit_params(
     set: &dyn Fn(&mut ModelParams, &[f64]),
 ) -> Result<silo_model::fit::LeastSquares> {
     let n: usize = runs.iter().map(|t| t.compared().len()).sum();
-    levenberg_marquardt(n, p0, |p, r| {
+    levenberg_marquardt_with_step(n, p0, 1e-3, 1.0, |p, r| {
         let mut m = model.clone();
         set(&mut m, p);
         residuals(runs, &m, r);

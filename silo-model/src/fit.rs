@@ -33,6 +33,22 @@ pub fn levenberg_marquardt<F>(n: usize, p0: &[f64], residuals: F) -> Result<Leas
 where
     F: Fn(&[f64], &mut [f64]),
 {
+    levenberg_marquardt_with_step(n, p0, 1e-6, 1e-8, residuals)
+}
+
+/// [`levenberg_marquardt`] with the difference quotients' step `rel_step * max(|p|, floor)`:
+/// residuals computed by an adaptive integrator need a step well above its tolerance (1e-3
+/// for an ODE solved to 1e-10).
+pub fn levenberg_marquardt_with_step<F>(
+    n: usize,
+    p0: &[f64],
+    rel_step: f64,
+    floor: f64,
+    residuals: F,
+) -> Result<LeastSquares>
+where
+    F: Fn(&[f64], &mut [f64]),
+{
     let np = p0.len();
     if n <= np {
         return Err(ModelError::Fit(format!(
@@ -48,7 +64,7 @@ where
         let mut j = DMatrix::zeros(n, np);
         let mut pp = p.to_vec();
         for k in 0..np {
-            let h = 1e-6 * p[k].abs().max(1e-8);
+            let h = rel_step * p[k].abs().max(floor);
             pp[k] = p[k] + h;
             let rp = eval(&pp);
             pp[k] = p[k] - h;

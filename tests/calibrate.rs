@@ -1,0 +1,125 @@
+//! The calibration recovers known parameters: traces made by the model itself with chosen
+//! coefficients (standing in for the DEM) are fitted from the default parameters, and the
+//! fitted model then predicts a run it was not fitted to.
+
+use silo::calibrate::{self, Role, RunMeta, Trace};
+use silo::silo_model::drive::{Direction, Drives, Piston, Schedule, Vibration};
+use silo::silo_model::{FlowModel, ModelParams, OdeForm, Scenario};
+
+fn truth() -> ModelParams {
+    let mut m = ModelParams {
+        alpha: 3.0,
+        orifice_density_ratio: 0.46,
+        ..ModelParams::default()
+    };
+    m.drive.surcharge_efficiency = 2.0;
+    m.drive.screening_length = 0.6;
+    m.drive.vertical_vibration = 0.8;
+    m.drive.horizontal_vibration = -0.4;
+    m
+}
+
+fn trace(name: &str, role: Role, drive: Drives) -> Trace {
+    let mut s = Scenario::silo_mini();
+    s.drive = drive;
+    s.model = truth();
+    s.solver.output_interval = 0.01;
+    s.solver.t_end = 1.2;
+    let model = FlowModel::new(&s).unwrap();
+    let sol = model.solve(OdeForm::QuasiStatic, &s.solver).unwrap();
+    let t: Vec<f64> = sol.samples.iter().map(|x| x.t).take(120).collect();
+    let mass: Vec<f64> = sol.samples.iter().map(|x| x.mass).take(120).collect();
+    let pressure: Vec<f64> = sol.samples.iter().map(|x| x.pressure).take(120).collect();
+    let meta = RunMeta {
+        role,
+        reference: Some("base".into()),
+    };
+    Trace::from_series(name, meta, &s, s.fill.bulk_density, t, mass, pressure).unwrap()
+}
+
+fn vib(direction: Direction, gamma: f64) -> Drives {
+    let w = std::f64::consts::TAU * 50.0;
+    Drives {
+        vibration: Some(Vibration {
+            direction,
+            frequency: 50.0,
+            amplitude: Schedule::Constant(gamma * 9.81 / (w * w)),
+        }),
+        ..Drives::default()
+    }
+}
+
+fn load(p: f64) -> Drives {
+    Drives {
+        piston: Some(Piston::Force {
+            pressure: Schedule::Constant(p),
+            mass: 0.005,
+            preload_time: 0.05,
+        }),
+        ..Drives::default()
+    }
+}
+
+#[test]
+fn calibration_recovers_the_parameters_that_made_the_traces() {
+    let traces = vec![
+        trace("base", Role::Calibrate, Drives::default()),
+        trace("load-1", Role::Calibrate, load(330.0)),
+        trace("load-2", Role::Calibrate, load(1300.0)),
+        trace("vert", Role::Calibrate, vib(Direction::Vertical, 2.0)),
+        trace("horiz", Role::Calibrate, vib(Direction::Horizontal, 3.0)),
+        trace("load-val", Role::Validate, load(700.0)),
+    ];
+    let cal = calibrate::calibrate(&traces, &ModelParams::default()).unwrap();
+    let t = truth();
+    let got = |name: &str| cal.fitted.iter().find(|f| f.name == name).unwrap().value;
+    for (name, want) in [
+        ("model.alpha", t.alpha),
+        ("model.orifice_density_ratio", t.orifice_density_ratio),
+        (
+            "model.drive.surcharge_efficiency",
+            t.drive.surcharge_efficiency,
+        ),
+        ("model.drive.screening_length", t.drive.screening_length),
+        ("model.drive.vertical_vibration", t.drive.vertical_vibration),
+        (
+            "model.drive.horizontal_vibration",
+            t.drive.horizontal_vibration,
+        ),
+    ] {
+        let v = got(name);
+        assert!(
+            (v / want - 1.0).abs() < 1e-3,
+            "{name}: fitted {v}, made with {want}"
+        );
+    }
+    // the run kept out of the fit is predicted
+    let rows = calibrate::validate(&traces, &cal.model).unwrap();
+    let val = rows.iter().find(|r| r.name == "load-val").unwrap();
+    assert!(val.rms_error < 1e-4, "{val:?}");
+    // and the table shows each drive's effect against the base run
+    let table = calibrate::table(&rows, &traces);
+    assert!(
+        table.contains("load-val") && table.contains("ref"),
+        "{table}"
+    );
+}
+
+#[test]
+fn traces_round_trip_through_their_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let tr = trace("base", Role::Validate, Drives::default());
+    // write the series as a DEM trace would hold them
+    let samples: Vec<silo::silo_dem::DemSample> = Vec::new();
+    tr.write(&dir.path().join("base"), &samples).unwrap();
+    // an empty trace is refused with its name
+    let e = Trace::read(&dir.path().join("base"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("base") && e.contains("too few"), "{e}");
+    // a folder without traces is an error, not an empty fit
+    let e = calibrate::run_dirs(&dir.path().join("base"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no run folder"), "{e}");
+}
