@@ -24,7 +24,7 @@ use rayon::prelude::*;
 use silo::calibrate::{self, Role, RunMeta, Trace};
 use silo::silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
 use silo::silo_model::drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};
-use silo::silo_model::{ModelParams, Scenario};
+use silo::silo_model::{ModelParams, OdeForm, Scenario};
 
 #[derive(Parser, Debug)]
 #[command(about = "Driven discharges of silo-mini: DEM against the calibrated model")]
@@ -43,12 +43,15 @@ struct Args {
     /// where the traces go
     #[arg(long, default_value = "target/drive_sweep")]
     out: PathBuf,
-    /// longest discharge [s]; a run also stops when 5% of its grains are left
+    /// longest discharge [s]; a run also stops when 15% of its grains are left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
     /// re-use the traces already in --out instead of running the DEM again
     #[arg(long)]
     reuse: bool,
+    /// compare with the inertial ODE (dK_in/dt kept) instead of the quasi-static one
+    #[arg(long)]
+    inertial: bool,
 }
 
 /// One discharge of the sweep.
@@ -131,7 +134,7 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
             Role::Validate
         };
         add(base.clone(), cal, r, Drives::default(), 0.015, &base);
-        for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, Role::Validate)] {
+        for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, cal)] {
             if r > 0 && k != 1.0 {
                 continue;
             }
@@ -146,9 +149,9 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
         }
         for (gamma, role) in [
             (0.5, Role::Validate),
-            (1.0, Role::Validate),
-            (2.0, cal),
-            (4.0, Role::Validate),
+            (1.0, cal),
+            (2.0, Role::Validate),
+            (4.0, cal),
         ] {
             if r > 0 && gamma > 1.0 {
                 continue;
@@ -183,7 +186,7 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
             );
             for d in [0.012, 0.018] {
                 let b = p(&format!("base-do{:.0}", d * 1e3));
-                add(b.clone(), Role::Validate, r, Drives::default(), d, &b);
+                add(b.clone(), Role::Calibrate, r, Drives::default(), d, &b);
                 add(
                     p(&format!("surcharge-2-do{:.0}", d * 1e3)),
                     Role::Validate,
@@ -198,7 +201,8 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
     v
 }
 
-/// Keeps the samples; asks for a stop once 5% of the initial mass is left.
+/// Keeps the samples; asks for a stop once 15% of the initial mass is left (the comparison
+/// ends at 20%).
 #[derive(Default)]
 struct Keep {
     samples: Vec<DemSample>,
@@ -218,7 +222,7 @@ impl Observer for Keep {
 impl Keep {
     fn nearly_empty(&self) -> bool {
         match (self.m0, self.samples.last()) {
-            (Some(m0), Some(s)) => s.phase == Phase::Discharging && s.mass_silo < 0.05 * m0,
+            (Some(m0), Some(s)) => s.phase == Phase::Discharging && s.mass_silo < 0.15 * m0,
             _ => false,
         }
     }
@@ -255,6 +259,8 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
         role: spec.role,
         reference: Some(spec.reference.clone()),
     };
+    // the packing that discharges: under a piston, as its load left it
+    let rho_b = sim.settled_bulk_density().unwrap_or(rho_b);
     let trace = Trace::from_samples(&spec.name, meta, &sim.scenario, rho_b, &keep.samples)?;
     Ok((trace, keep.samples))
 }
@@ -274,8 +280,17 @@ fn main() -> Result<()> {
 
     let mut traces: Vec<Trace> = Vec::new();
     if args.reuse {
+        // the roles and references are this program's, not the ones stored with the runs
+        let roles = specs(args.seeds, 0.0, g);
         for dir in calibrate::run_dirs(&args.out)? {
-            traces.push(Trace::read(&dir)?);
+            let mut tr = Trace::read(&dir)?;
+            if let Some(spec) = roles.iter().find(|s| s.name == tr.name) {
+                tr.meta = RunMeta {
+                    role: spec.role,
+                    reference: Some(spec.reference.clone()),
+                };
+            }
+            traces.push(tr);
         }
     } else {
         let pool = rayon::ThreadPoolBuilder::new()
@@ -317,7 +332,15 @@ fn main() -> Result<()> {
     }
     let dem_wall = started.elapsed().as_secs_f64();
 
-    let cal = calibrate::calibrate(&traces, &ModelParams::default())?;
+    let start = ModelParams {
+        form: if args.inertial {
+            OdeForm::Inertial
+        } else {
+            OdeForm::QuasiStatic
+        },
+        ..ModelParams::default()
+    };
+    let cal = calibrate::calibrate(&traces, &start)?;
     println!(
         "calibrated on {} runs:",
         traces
@@ -346,7 +369,7 @@ fn main() -> Result<()> {
         let dem: Vec<f64> = pts.iter().map(|p| p.1.ln()).collect();
         let ode: Vec<f64> = pts.iter().map(|p| p.2.ln()).collect();
         let f = |ys: &[f64]| {
-            silo::silo_model::fit::linear_regression(&xs, ys).map_or(f64::NAN, |(_, b)| b)
+            silo::silo_model::fit::linear_regression(&xs, ys).map_or(f64::NAN, |(slope, _)| slope)
         };
         (f(&dem), f(&ode))
     };
@@ -366,7 +389,7 @@ fn main() -> Result<()> {
     let (ep_dem, ep_ode) = slope(&p_pts);
     let (ed_dem, ed_ode) = slope(&d_pts);
     println!();
-    println!("late flow rate (30% to 10% of the mass left) against the surcharge: Q ~ P^n");
+    println!("late flow rate (40% to 20% of the mass left) against the surcharge: Q ~ P^n");
     println!(
         "  DEM n = {ep_dem:.3}   ODE n = {ep_ode:.3}   ({} points)",
         p_pts.len()

@@ -5,20 +5,23 @@
 //! measured: the settled bulk density and the mass in the silo when the orifice opened), and the
 //! mass in the silo and the column pressure at every sample. The ODE is solved for the same
 //! scenario and compared with it through the **windowed flow rate** `Q(t) = (M(t - w) - M(t)) / w`,
-//! computed the same way from both (w = 0.05 s, 2.5 periods of a 50 Hz vibration, so both see the
+//! computed the same way from both (w = 0.1 s, five periods of a 50 Hz vibration, so both see the
 //! cycle-averaged flow).
 //!
 //! The comparison runs over the discharge proper: from 0.1 s (after the start-up transient the
-//! quasi-static ODE does not model) until 10% of the initial mass is left (the last grains leave
-//! in bursts). "Early" is while 90% to 70% of the mass is left, "late" while 30% to 10% is.
+//! quasi-static ODE does not model) until 20% of the initial mass is left (below it the free
+//! surface is a crater down to the orifice and the DEM's flow dies away). "Early" is while 90%
+//! to 70% of the mass is left, "late" while 40% to 20% is.
 //!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
 //! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian):
 //! 1. alpha, to the DEM's column pressure of the undriven runs (the paper's procedure: with the
 //!    paper's pressure law alpha cancels from Q, so only P can fix it);
-//! 2. rho_o / rho_b, to the undriven runs' Q(t);
-//! 3. kappa_s and lambda_s / D_s, to the surcharged runs;
-//! 4. c_v and c_h, to the vertically and horizontally vibrated runs.
+//! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
+//!    runs span two or more orifices;
+//! 3. kappa_s, to the surcharged runs (lambda_s / D_s stays Janssen's);
+//! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them), and
+//!    c_h to the horizontally vibrated ones.
 
 use std::path::{Path, PathBuf};
 
@@ -26,18 +29,22 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use silo_dem::{DemSample, Phase};
 use silo_model::fit::{fit_paper_alpha, levenberg_marquardt_with_step};
-use silo_model::{Direction, FlowModel, ModelParams, OdeForm, Piston, PressureLaw, Scenario};
+use silo_model::{Direction, FlowModel, ModelParams, Piston, PressureLaw, Scenario};
 
-/// Window of the flow rate [s].
-pub const FLOW_WINDOW: f64 = 0.05;
+/// Window of the flow rate [s] (0.1 s: five periods of a 50 Hz vibration, and about 350 grains
+/// of silo-mini, so that the DEM's own fluctuations stay near 2-3%).
+pub const FLOW_WINDOW: f64 = 0.1;
 /// The comparison starts here [s].
 pub const COMPARE_FROM: f64 = 0.1;
-/// ... and ends when this share of the initial mass is left [-].
-pub const COMPARE_DOWN_TO: f64 = 0.1;
+/// ... and ends when this share of the initial mass is left [-] (below it the free surface
+/// is a crater reaching the orifice and the flow dies away in the DEM: no column is left for
+/// the balance to describe).
+pub const COMPARE_DOWN_TO: f64 = 0.2;
 /// Mass shares that bound the early window [-].
 pub const EARLY: (f64, f64) = (0.7, 0.9);
-/// Mass shares that bound the late window [-].
-pub const LATE: (f64, f64) = (0.1, 0.3);
+/// Mass shares that bound the late window [-] (the column then shorter than the silo's
+/// diameter).
+pub const LATE: (f64, f64) = (0.2, 0.4);
 
 /// What a run is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -219,12 +226,16 @@ impl Trace {
     /// Indices of the samples compared: t >= 0.1 s and at least 10% of the mass left.
     pub fn compared(&self) -> Vec<usize> {
         let m0 = self.mass[0];
-        (0..self.t.len())
-            .filter(|&k| {
-                self.t[k] >= COMPARE_FROM.max(FLOW_WINDOW) - 1e-9
-                    && self.mass[k] >= COMPARE_DOWN_TO * m0
-            })
+        let lag = flow_lag(&self.t);
+        (lag..self.t.len())
+            .filter(|&k| self.t[k] >= COMPARE_FROM - 1e-9 && self.mass[k] >= COMPARE_DOWN_TO * m0)
             .collect()
+    }
+
+    /// Mean of `q` over the compared samples [kg/s].
+    pub fn mean_flow(&self, q: &[f64]) -> f64 {
+        let idx = self.compared();
+        idx.iter().map(|&k| q[k]).sum::<f64>() / idx.len().max(1) as f64
     }
 
     /// The DEM's windowed flow rate at each sample (NaN before one window has passed) [kg/s].
@@ -232,15 +243,16 @@ impl Trace {
         windowed_flow(&self.t, &self.mass)
     }
 
-    /// The ODE's mass in the silo at this trace's sample times, for model parameters `model`.
+    /// The ODE's mass in the silo at this trace's sample times, for model parameters `model`
+    /// (in its form: the inertial form starts from rest, as the DEM does, and filters a
+    /// vibration faster than the column's response time).
     pub fn predict_mass(&self, model: &ModelParams) -> Result<Vec<f64>> {
         let mut s = self.scenario.clone();
         s.model = model.clone();
-        s.model.form = OdeForm::QuasiStatic;
         let dt = self.t[1] - self.t[0];
         s.solver.output_interval = dt;
         s.solver.t_end = self.t[self.t.len() - 1] + dt;
-        let sol = FlowModel::new(&s)?.solve(OdeForm::QuasiStatic, &s.solver)?;
+        let sol = FlowModel::new(&s)?.solve(s.model.form, &s.solver)?;
         let last = sol.samples.last().map_or(0.0, |x| x.mass);
         Ok(self
             .t
@@ -275,13 +287,20 @@ impl Trace {
     }
 }
 
+/// The flow window in samples.
+fn flow_lag(t: &[f64]) -> usize {
+    if t.len() < 2 {
+        return 1;
+    }
+    ((FLOW_WINDOW / (t[1] - t[0])).round() as usize).max(1)
+}
+
 /// `(M(t - w) - M(t)) / w` at each sample, NaN before a window has passed [kg/s].
 pub fn windowed_flow(t: &[f64], mass: &[f64]) -> Vec<f64> {
     if t.len() < 2 {
         return vec![f64::NAN; t.len()];
     }
-    let dt = t[1] - t[0];
-    let lag = ((FLOW_WINDOW / dt).round() as usize).max(1);
+    let lag = flow_lag(t);
     (0..t.len())
         .map(|k| {
             if k < lag {
@@ -346,15 +365,18 @@ pub struct Calibration {
     pub fitted: Vec<Fitted>,
 }
 
-/// Relative errors of Q(t) over the compared samples of `runs`, under `model`.
+/// Relative errors of Q(t) over the compared samples of `runs`, under `model`: the
+/// difference over the run's mean DEM flow (a window in which a narrow orifice clogged for a
+/// moment does not divide by zero).
 fn residuals(runs: &[&Trace], model: &ModelParams, out: &mut [f64]) {
     let mut k = 0;
     for tr in runs {
         let q_dem = tr.flow();
+        let scale = tr.mean_flow(&q_dem);
         let q_ode = tr.predict_flow(model);
         for i in tr.compared() {
             out[k] = match &q_ode {
-                Ok(q) => q[i] / q_dem[i] - 1.0,
+                Ok(q) => (q[i] - q_dem[i]) / scale,
                 Err(_) => 1e3,
             };
             k += 1;
@@ -421,66 +443,122 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             rms: alphas.iter().map(|f| f.rms_residual).sum::<f64>() / n,
         });
     }
-    // 2. rho_o / rho_b from the undriven flow
-    let lsq = fit_params(&free, &model, &[model.orifice_density_ratio], &|m, p| {
-        m.orifice_density_ratio = p[0]
-    })?;
-    model.orifice_density_ratio = lsq.params[0];
-    fitted.push(Fitted {
-        name: "model.orifice_density_ratio",
-        value: lsq.params[0],
-        stderr: lsq.stderr[0],
-        runs: free.len(),
-        rms: lsq.rms_residual,
-    });
-    // 3. the surcharge's transmission (log-parameters: both are positive)
+    // 2. rho_o / rho_b from the undriven flow, and k when two orifices can separate them
+    let orifices = {
+        let mut d: Vec<f64> = free
+            .iter()
+            .map(|t| t.scenario.silo.orifice_diameter)
+            .collect();
+        d.sort_by(f64::total_cmp);
+        d.dedup();
+        d.len()
+    };
+    if orifices >= 2 {
+        let p0 = [model.orifice_density_ratio, model.beverloo_k];
+        let lsq = fit_params(&free, &model, &p0, &|m, p| {
+            m.orifice_density_ratio = p[0];
+            m.beverloo_k = p[1];
+        })?;
+        model.orifice_density_ratio = lsq.params[0];
+        model.beverloo_k = lsq.params[1];
+        for (k, name) in ["model.orifice_density_ratio", "model.beverloo_k"]
+            .iter()
+            .enumerate()
+        {
+            fitted.push(Fitted {
+                name,
+                value: lsq.params[k],
+                stderr: lsq.stderr[k],
+                runs: free.len(),
+                rms: lsq.rms_residual,
+            });
+        }
+    } else {
+        let lsq = fit_params(&free, &model, &[model.orifice_density_ratio], &|m, p| {
+            m.orifice_density_ratio = p[0]
+        })?;
+        model.orifice_density_ratio = lsq.params[0];
+        fitted.push(Fitted {
+            name: "model.orifice_density_ratio",
+            value: lsq.params[0],
+            stderr: lsq.stderr[0],
+            runs: free.len(),
+            rms: lsq.rms_residual,
+        });
+    }
+    // 3. the surcharge's transmission kappa_s (lambda_s kept at Janssen's: within the compared
+    //    part of a discharge the DEM's flow cannot tell the two apart; log-parameter, kappa_s > 0)
     let sur = of(DriveKind::Surcharge);
     if !sur.is_empty() {
-        let c = &model.drive;
-        let p0 = [
-            c.surcharge_efficiency.max(1e-3).ln(),
-            c.screening_length.ln(),
-        ];
+        let p0 = [model.drive.surcharge_efficiency.max(1e-3).ln()];
         let lsq = fit_params(&sur, &model, &p0, &|m, p| {
-            m.drive.surcharge_efficiency = p[0].exp();
-            m.drive.screening_length = p[1].exp();
+            m.drive.surcharge_efficiency = p[0].exp()
         })?;
-        let (k, l) = (lsq.params[0].exp(), lsq.params[1].exp());
+        let k = lsq.params[0].exp();
         model.drive.surcharge_efficiency = k;
-        model.drive.screening_length = l;
+        fitted.push(Fitted {
+            name: "model.drive.surcharge_efficiency",
+            value: k,
+            stderr: k * lsq.stderr[0],
+            runs: sur.len(),
+            rms: lsq.rms_residual,
+        });
+    }
+    // 4. vibration: vertical (c_v, and tau_v when two or more runs can separate them)
+    let vert = of(DriveKind::Vertical);
+    if vert.len() >= 2 {
+        let p0 = [0.0, model.drive.vibration_response_time.max(0.02).ln()];
+        let lsq = fit_params(&vert, &model, &p0, &|m, p| {
+            m.drive.vertical_vibration = p[0];
+            m.drive.vibration_response_time = p[1].exp();
+        })?;
+        let tau = lsq.params[1].exp();
+        model.drive.vertical_vibration = lsq.params[0];
+        model.drive.vibration_response_time = tau;
         for (name, v, se) in [
-            ("model.drive.surcharge_efficiency", k, k * lsq.stderr[0]),
-            ("model.drive.screening_length", l, l * lsq.stderr[1]),
+            (
+                "model.drive.vertical_vibration",
+                lsq.params[0],
+                lsq.stderr[0],
+            ),
+            (
+                "model.drive.vibration_response_time",
+                tau,
+                tau * lsq.stderr[1],
+            ),
         ] {
             fitted.push(Fitted {
                 name,
                 value: v,
                 stderr: se,
-                runs: sur.len(),
+                runs: vert.len(),
                 rms: lsq.rms_residual,
             });
         }
-    }
-    // 4. vibration
-    for (kind, name) in [
-        (DriveKind::Vertical, "model.drive.vertical_vibration"),
-        (DriveKind::Horizontal, "model.drive.horizontal_vibration"),
-    ] {
-        let runs = of(kind);
-        if runs.is_empty() {
-            continue;
-        }
-        let set = move |m: &mut ModelParams, p: &[f64]| match kind {
-            DriveKind::Vertical => m.drive.vertical_vibration = p[0],
-            _ => m.drive.horizontal_vibration = p[0],
-        };
-        let lsq = fit_params(&runs, &model, &[0.0], &set)?;
-        set(&mut model, &lsq.params);
+    } else if !vert.is_empty() {
+        let lsq = fit_params(&vert, &model, &[0.0], &|m, p| {
+            m.drive.vertical_vibration = p[0]
+        })?;
+        model.drive.vertical_vibration = lsq.params[0];
         fitted.push(Fitted {
-            name,
+            name: "model.drive.vertical_vibration",
             value: lsq.params[0],
             stderr: lsq.stderr[0],
-            runs: runs.len(),
+            runs: vert.len(),
+            rms: lsq.rms_residual,
+        });
+    }
+    let horiz = of(DriveKind::Horizontal);
+    if !horiz.is_empty() {
+        let lsq = fit_params(&horiz, &model, &[0.0], &|m, p| {
+            m.drive.horizontal_vibration = p[0]
+        })?;
+        model.drive.horizontal_vibration = lsq.params[0];
+        fitted.push(Fitted {
+            name: "model.drive.horizontal_vibration",
+            value: lsq.params[0],
+            stderr: lsq.stderr[0],
+            runs: horiz.len(),
             rms: lsq.rms_residual,
         });
     }
@@ -500,7 +578,7 @@ pub struct Validation {
     pub q_dem: f64,
     /// see `q_dem`
     pub q_ode: f64,
-    /// RMS relative error of Q(t) over the compared samples [-]
+    /// RMS error of Q(t) over the compared samples, relative to the run's mean DEM flow [-]
     pub rms_error: f64,
     /// mean Q early and late, DEM and ODE [kg/s]
     pub early_dem: f64,
@@ -561,9 +639,10 @@ pub fn validate(traces: &[Trace], model: &ModelParams) -> Result<Vec<Validation>
             let idx = tr.compared();
             let n = idx.len().max(1) as f64;
             let mean = |q: &[f64]| idx.iter().map(|&k| q[k]).sum::<f64>() / n;
+            let scale = tr.mean_flow(&q_dem);
             let rms = (idx
                 .iter()
-                .map(|&k| (q_ode[k] / q_dem[k] - 1.0).powi(2))
+                .map(|&k| ((q_ode[k] - q_dem[k]) / scale).powi(2))
                 .sum::<f64>()
                 / n)
                 .sqrt();

@@ -13,7 +13,6 @@ fn truth() -> ModelParams {
         ..ModelParams::default()
     };
     m.drive.surcharge_efficiency = 2.0;
-    m.drive.screening_length = 0.6;
     m.drive.vertical_vibration = 0.8;
     m.drive.horizontal_vibration = -0.4;
     m
@@ -80,7 +79,6 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
             "model.drive.surcharge_efficiency",
             t.drive.surcharge_efficiency,
         ),
-        ("model.drive.screening_length", t.drive.screening_length),
         ("model.drive.vertical_vibration", t.drive.vertical_vibration),
         (
             "model.drive.horizontal_vibration",

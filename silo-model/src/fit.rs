@@ -137,13 +137,14 @@ fn finish(
 ) -> Result<LeastSquares> {
     let np = p.len();
     let j = jacobian(&p);
-    let cov = (j.transpose() * &j)
-        .try_inverse()
-        .ok_or_else(|| ModelError::Fit("singular normal equations at the optimum".into()))?;
+    // a parameter the data cannot fix (singular normal equations) gets an infinite error
     let s2 = ssr / (n - np) as f64;
-    let stderr = (0..np)
-        .map(|k| (s2 * cov[(k, k)]).max(0.0).sqrt())
-        .collect();
+    let stderr = match (j.transpose() * &j).try_inverse() {
+        Some(cov) => (0..np)
+            .map(|k| (s2 * cov[(k, k)]).max(0.0).sqrt())
+            .collect(),
+        None => vec![f64::INFINITY; np],
+    };
     Ok(LeastSquares {
         params: p,
         stderr,

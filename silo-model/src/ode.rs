@@ -32,8 +32,11 @@
 //!   2025). A velocity-controlled piston sets `Q >= rho_b A_s v_p` and the model returns the
 //!   force that needs ([`FlowModel::piston_force`]).
 //! * *vertical vibration* `s(t)`: in the silo's frame gravity is `g' = g + s''(t)` exactly; it
-//!   replaces g in W_g and in the pressure closure (`W_v = M s'' v` in the balance). Beyond
-//!   that, the fluidisation the shaking causes injects `c_v (A w)^2` per unit mass (calibrated).
+//!   replaces g in W_g and in the pressure closure (`W_v = M s'' v` in the balance). The flow
+//!   follows it through a first-order lag of response time tau_v (calibrated; 0 is the
+//!   instantaneous response): at 50 Hz the grains above the orifice cannot follow each period,
+//!   so only `s'' / sqrt(1 + (w tau_v)^2)` reaches the flow. Beyond that, the fluidisation the
+//!   shaking causes injects `c_v (A w)^2` per unit mass (calibrated; either sign).
 //! * *horizontal vibration*: the shearing walls inject `c_h (A w)^2` per unit mass (calibrated).
 //! * *gate*: D_o(t) sets A_o, hence the outflow coefficient c, and gamma of the paper's law; a
 //!   gate narrower than k d stops the flow.
@@ -298,13 +301,22 @@ impl FlowModel {
             let w2 = v.peak_velocity(t).powi(2);
             match v.direction {
                 Direction::Vertical => {
-                    a.silo_acceleration = v.motion(t).2;
+                    a.silo_acceleration = self.vibration_gain(v.frequency) * v.motion(t).2;
                     a.vertical_vibration = w2;
                 }
                 Direction::Horizontal => a.horizontal_vibration = w2,
             }
         }
         a
+    }
+
+    /// How much of the silo frame's acceleration s'' a vibration at `frequency` [Hz] passes to
+    /// the flow: `1 / sqrt(1 + (w tau_v)^2)`, the gain of a first-order lag with the response
+    /// time tau_v of [`DriveCoefficients::vibration_response_time`] (1 for tau_v = 0: the exact
+    /// silo-frame gravity g + s''(t)) [-].
+    pub fn vibration_gain(&self, frequency: f64) -> f64 {
+        let wt = std::f64::consts::TAU * frequency * self.coefficients.vibration_response_time;
+        1.0 / (1.0 + wt * wt).sqrt()
     }
 
     /// Column height for a mass in the silo, h = M / (rho_b A_s) [m] (0 for M <= 0).

@@ -224,6 +224,11 @@ pub struct DriveCoefficients {
     /// c_h: the same for horizontal vibration, whose shearing walls inject it [-]
     #[serde(default)]
     pub horizontal_vibration: f64,
+    /// tau_v: the response time of the flow to the silo frame's gravity g + s''(t) [s]; a
+    /// vibration at w passes `1 / sqrt(1 + (w tau_v)^2)` of s'' (0: the exact, instantaneous
+    /// response)
+    #[serde(default)]
+    pub vibration_response_time: f64,
 }
 
 impl DriveCoefficients {
@@ -241,6 +246,10 @@ impl DriveCoefficients {
             self.surcharge_efficiency,
         )?;
         require_positive("model.drive.screening_length", self.screening_length)?;
+        require_non_negative(
+            "model.drive.vibration_response_time",
+            self.vibration_response_time,
+        )?;
         for (f, v) in [
             ("model.drive.vertical_vibration", self.vertical_vibration),
             (
@@ -263,6 +272,7 @@ impl Default for DriveCoefficients {
             screening_length: Self::default_screening_length(),
             vertical_vibration: 0.0,
             horizontal_vibration: 0.0,
+            vibration_response_time: 0.0,
         }
     }
 }

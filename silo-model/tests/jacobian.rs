@@ -700,7 +700,8 @@ fn inputs_give_back_the_scenarios_own_actuation() {
             axis,
             VibrationAxis {
                 direction,
-                frequency: 37.0
+                frequency: 37.0,
+                gain: 1.0,
             }
         );
         for t in [0.0, 0.0123, 0.31, 0.77] {

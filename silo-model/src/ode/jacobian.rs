@@ -95,7 +95,11 @@ impl Input {
         let w = axis.omega();
         let peak2 = (self.amplitude * w).powi(2);
         let (silo_acceleration, vertical_vibration, horizontal_vibration) = match axis.direction {
-            Direction::Vertical => (-self.amplitude * w * w * theta.sin(), peak2, 0.0),
+            Direction::Vertical => (
+                -axis.gain * self.amplitude * w * w * theta.sin(),
+                peak2,
+                0.0,
+            ),
             Direction::Horizontal => (0.0, 0.0, peak2),
         };
         Actuation {
@@ -113,7 +117,11 @@ impl Input {
     fn actuation_slopes(&self, axis: &VibrationAxis, theta: f64) -> (f64, f64, f64) {
         let w2 = axis.omega().powi(2);
         match axis.direction {
-            Direction::Vertical => (-w2 * theta.sin(), 2.0 * self.amplitude * w2, 0.0),
+            Direction::Vertical => (
+                -axis.gain * w2 * theta.sin(),
+                2.0 * self.amplitude * w2,
+                0.0,
+            ),
             Direction::Horizontal => (0.0, 0.0, 2.0 * self.amplitude * w2),
         }
     }
@@ -126,6 +134,9 @@ pub struct VibrationAxis {
     pub direction: Direction,
     /// frequency f [Hz]
     pub frequency: f64,
+    /// how much of the silo frame's acceleration s'' the flow follows [-] (1: all of it; see
+    /// [`FlowModel::vibration_gain`])
+    pub gain: f64,
 }
 
 impl VibrationAxis {
@@ -141,6 +152,7 @@ impl VibrationAxis {
             .map_or_else(Self::default, |v| Self {
                 direction: v.direction,
                 frequency: v.frequency,
+                gain: 1.0,
             })
     }
 
@@ -161,6 +173,7 @@ impl Default for VibrationAxis {
         Self {
             direction: Direction::Vertical,
             frequency: Self::DEFAULT_FREQUENCY,
+            gain: 1.0,
         }
     }
 }
@@ -285,7 +298,9 @@ impl FlowModel {
     /// The vibration axis of the scenario (see [`VibrationAxis::from_drives`]); the Jacobians
     /// read the amplitude as a vibration along it.
     pub fn vibration_axis(&self) -> VibrationAxis {
-        VibrationAxis::from_drives(&self.drives)
+        let mut axis = VibrationAxis::from_drives(&self.drives);
+        axis.gain = self.vibration_gain(axis.frequency);
+        axis
     }
 
     /// The scenario's actuators at time `t` [s]: the force-controlled piston's surcharge (0
