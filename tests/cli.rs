@@ -206,3 +206,60 @@ fn dem_writes_trace_summary_plot_snapshots_and_checkpoint() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("dem.skin"));
 }
+
+#[test]
+fn fit_calibrates_on_dem_runs_and_validates_on_the_others() {
+    // two small DEM discharges through different orifices, a driven one kept for validation
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    std::fs::create_dir_all(&runs).unwrap();
+    let mut s = silo::silo_model::Scenario::silo_mini();
+    s.silo.radius = 0.008;
+    s.dem.grains = Some(500);
+    s.dem.settle_time = 0.08;
+    s.dem.discharge_time = 0.3;
+    s.dem.sample_interval = 0.01;
+    for (name, d_o, gate) in [("a", 0.012, false), ("b", 0.014, false), ("c", 0.014, true)] {
+        let mut r = s.clone();
+        r.name = name.into();
+        r.silo.orifice_diameter = d_o;
+        if gate {
+            r.drive.gate = Some(silo::silo_model::Gate {
+                diameter: silo::silo_model::Schedule::Points(vec![
+                    [0.0, 0.014],
+                    [0.15, 0.014],
+                    [0.16, 0.012],
+                ]),
+            });
+        }
+        let file = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&file, r.to_toml_string()).unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_silo"))
+            .args(["dem", "--quiet", "--threads", "1", "--scenario"])
+            .arg(&file)
+            .arg("--out")
+            .arg(runs.join(name))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    std::fs::write(runs.join("c/run.toml"), "role = \"validate\"\n").unwrap();
+    let (ok, out, err) = silo(&["fit", "--traces", "runs", "--out", "fitted"], dir.path());
+    assert!(ok, "{err}");
+    // rho_o / rho_b and k come out of two orifices, in physical ranges
+    let ratio = value(&out, "model.orifice_density_ratio");
+    assert!(ratio > 0.2 && ratio < 1.0, "{out}");
+    assert!(value(&out, "validation_runs") == 1.0 && value(&out, "calibration_runs") == 2.0);
+    assert!(value(&out, "max_validation_rms_error").is_finite());
+    let fitted = dir.path().join("fitted");
+    for f in ["calibrated_model.toml", "validation.csv", "summary.txt"] {
+        assert!(fitted.join(f).is_file(), "{f} missing");
+    }
+    // the calibrated model reads back as the [model] of a scenario
+    let text = std::fs::read_to_string(fitted.join("calibrated_model.toml")).unwrap();
+    let m: silo::silo_model::ModelParams = toml::from_str(&text).unwrap();
+    assert!((m.orifice_density_ratio / ratio - 1.0).abs() < 1e-5);
+    // a folder without runs is refused
+    let (ok, _, err) = silo(&["fit", "--traces", "fitted"], dir.path());
+    assert!(!ok && err.contains("no run folder"), "{err}");
+}
