@@ -1,8 +1,123 @@
 //! # silo-control
 //!
-//! Model-predictive control of the silo outlet flow rate: the plant trait, the estimator, the MPC
-//! on clarabel QPs and the PID baseline. This crate is being built; so far it holds the
-//! closed-loop error metrics every controller is scored with.
+//! Control of the silo outlet flow rate: the [`Plant`] a controller acts on (the energy-balance
+//! model as [`OdePlant`]; the DEM and a rig over TCP later, in the root package), the
+//! extended Kalman filter that estimates mass and flow from a load cell ([`Ekf`]), the
+//! model-predictive controller on clarabel QPs ([`Mpc`], [`MpcController`]), a PID baseline
+//! with anti-windup and a tuning search ([`pid`]), closed-loop runs ([`closed_loop`]) and their
+//! metrics ([`metrics`]).
+//!
+//! Every controller is a [`Controller`]: one call per sample, from a load-cell reading and the
+//! reference flow rates over its horizon to a [`StepResult`] holding the input to apply. The
+//! actuators are the three inputs of [`silo_model::ode::jacobian::Input`]: the surcharge
+//! sigma_0 [Pa], the vibration amplitude A [m] and the gate diameter D_o [m], configured by
+//! [`Actuators`].
+//!
+//! SI units everywhere.
 #![warn(missing_docs)]
 
+use std::time::Duration;
+
+use serde::Serialize;
+pub use silo_model::ode::jacobian::Input;
+
+pub mod actuators;
+pub mod closed_loop;
+pub mod error;
+pub mod estimator;
 pub mod metrics;
+mod model;
+pub mod mpc;
+pub mod pid;
+pub mod plant;
+
+pub use actuators::{Actuator, ActuatorSet, Actuators, Channel, Limits, Violations};
+pub use closed_loop::{LoopTrace, run_loop};
+pub use error::{ControlError, Result};
+pub use estimator::{Disturbance, Ekf, Estimate, EstimatorConfig, FlowCorrection};
+pub use mpc::{Authority, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction};
+pub use pid::{Pid, PidConfig, PidController, PidGains};
+pub use plant::{LoadCell, Measurement, OdePlant, Plant, PlantTruth, Sensor};
+
+/// What a controller decided at one sample.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepResult {
+    /// the input to apply over the next sample (it meets every bound and rate limit)
+    #[serde(serialize_with = "wire::input")]
+    pub input: Input,
+    /// true when the safe action replaced the QP's solution
+    pub safe: bool,
+    /// how the sample's QP ended ([`QpStatus::NotUsed`] for a PID)
+    pub qp_status: QpStatus,
+    /// interior-point iterations [-]
+    pub iterations: u32,
+    /// the flow rates predicted over the horizon [kg/s] (empty after a safe action and for a
+    /// PID)
+    pub predicted_flow: Vec<f64>,
+    /// the masses predicted at the end of each sample of the horizon [kg] (as above)
+    pub predicted_mass: Vec<f64>,
+    /// the state estimate the decision was made on
+    pub estimate: Estimate,
+    /// each actuator's steady-state gain dQ/du at the current state, as the model sees it
+    pub authority: Authority,
+    /// active actuators frozen for this sample for want of authority
+    pub frozen: Vec<Channel>,
+    /// time spent linearising [s]
+    pub linearise_time: Duration,
+    /// time spent building, updating and solving the QP [s]
+    pub solve_time: Duration,
+    /// time of the whole step, estimation included [s]
+    pub step_time: Duration,
+}
+
+/// Serialisation of [`Input`] (which silo-model does not derive) as
+/// `{surcharge [Pa], amplitude [m], orifice_diameter [m]}`.
+pub(crate) mod wire {
+    use serde::Serialize;
+    use serde::ser::{SerializeSeq, Serializer};
+
+    use super::Input;
+
+    #[derive(Serialize)]
+    struct Fields {
+        surcharge: f64,
+        amplitude: f64,
+        orifice_diameter: f64,
+    }
+
+    fn fields(u: &Input) -> Fields {
+        Fields {
+            surcharge: u.surcharge,
+            amplitude: u.amplitude,
+            orifice_diameter: u.orifice_diameter,
+        }
+    }
+
+    pub fn input<S: Serializer>(u: &Input, s: S) -> Result<S::Ok, S::Error> {
+        fields(u).serialize(s)
+    }
+
+    pub fn inputs<S: Serializer>(us: &[Input], s: S) -> Result<S::Ok, S::Error> {
+        let mut seq = s.serialize_seq(Some(us.len()))?;
+        for u in us {
+            seq.serialize_element(&fields(u))?;
+        }
+        seq.end()
+    }
+}
+
+/// A controller driven one sample at a time.
+pub trait Controller {
+    /// The sample period dt it was designed for [s].
+    fn sample_period(&self) -> f64;
+
+    /// How many reference values it reads ahead (1: none beyond the present sample).
+    fn horizon(&self) -> usize;
+
+    /// One sample: a load-cell reading and the flow rates wanted over the next samples
+    /// (`reference[k]` for the sample starting k dt from now, [kg/s]; held at its last value
+    /// beyond its end) give the input to apply now. Bad input (an empty or non-finite
+    /// reference, a non-finite reading) is an error; a failed optimisation is not (see
+    /// [`StepResult::safe`]).
+    fn step(&mut self, measurement: &Measurement, reference: &[f64]) -> Result<StepResult>;
+}

@@ -1,0 +1,65 @@
+//! Errors of the controller crate. Bad input (a configuration out of range, an empty reference, a
+//! non-finite measurement) is an error; how a sample's QP ended is not (see
+//! [`crate::mpc::QpStatus`]): an infeasible QP is an outcome with a documented safe action.
+
+use thiserror::Error;
+
+/// Everything that can be refused by the controller crate.
+#[derive(Debug, Error)]
+pub enum ControlError {
+    /// A configuration value is out of its range. `field` is the dotted path of the key.
+    #[error("invalid `{field}` = {value}: {reason}")]
+    Invalid {
+        /// dotted configuration path, e.g. `actuators.gate.max`
+        field: String,
+        /// the offending value
+        value: f64,
+        /// what the value must satisfy
+        reason: String,
+    },
+    /// The model the controller was built on refused its scenario.
+    #[error("model: {0}")]
+    Model(#[from] silo_model::ModelError),
+    /// A plant could not advance (bad time step, lost connection, ...).
+    #[error("plant: {0}")]
+    Plant(String),
+}
+
+/// Shorthand result type of this crate.
+pub type Result<T, E = ControlError> = std::result::Result<T, E>;
+
+/// Builds [`ControlError::Invalid`].
+pub(crate) fn invalid(field: &str, value: f64, reason: impl Into<String>) -> ControlError {
+    ControlError::Invalid {
+        field: field.to_string(),
+        value,
+        reason: reason.into(),
+    }
+}
+
+/// Requires `value` to be finite and strictly positive.
+pub(crate) fn require_positive(field: &str, value: f64) -> Result<()> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, value, "must be a finite number > 0"))
+    }
+}
+
+/// Requires `value` to be finite and non-negative.
+pub(crate) fn require_non_negative(field: &str, value: f64) -> Result<()> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, value, "must be a finite number >= 0"))
+    }
+}
+
+/// Requires `value` to be finite.
+pub(crate) fn require_finite(field: &str, value: f64) -> Result<()> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(field, value, "must be a finite number"))
+    }
+}

@@ -1,0 +1,52 @@
+//! The cycle-averaged quasi-static flow the controllers predict with and the ODE plant
+//! integrates.
+
+use std::f64::consts::TAU;
+
+use silo_model::FlowModel;
+use silo_model::ode::jacobian::{FlowJacobian, Input};
+
+/// A [`FlowModel`] read as the controller reads it: the quasi-static flow rate averaged over a
+/// vibration cycle (`nodes` phases, midpoint rule), which is the exact flow when no vibration
+/// acts (then one phase is used).
+#[derive(Debug, Clone)]
+pub(crate) struct CycleModel {
+    /// the energy-balance model
+    pub model: FlowModel,
+    /// phases per vibration cycle when the amplitude is not zero
+    pub nodes: usize,
+}
+
+impl CycleModel {
+    pub fn new(model: FlowModel, nodes: usize) -> Self {
+        Self {
+            model,
+            nodes: nodes.max(1),
+        }
+    }
+
+    fn nodes_for(&self, u: &Input) -> usize {
+        if u.amplitude != 0.0 { self.nodes } else { 1 }
+    }
+
+    /// The cycle-averaged flow rate and its derivatives at mass `mass` [kg] under `u`.
+    pub fn jacobian(&self, mass: f64, u: &Input) -> FlowJacobian {
+        self.model
+            .mean_flow_jacobian(mass.max(0.0), u, self.nodes_for(u))
+    }
+
+    /// The cycle-averaged quasi-static flow rate [kg/s] at mass `mass` [kg] under `u`.
+    pub fn flow(&self, mass: f64, u: &Input) -> f64 {
+        let n = self.nodes_for(u);
+        let axis = self.model.vibration_axis();
+        let mass = mass.max(0.0);
+        let step = TAU / n as f64;
+        (0..n)
+            .map(|k| {
+                let act = u.actuation(&axis, (k as f64 + 0.5) * step);
+                self.model.free_flow_under(mass, &act).max(0.0)
+            })
+            .sum::<f64>()
+            / n as f64
+    }
+}
