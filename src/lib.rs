@@ -6,6 +6,7 @@
 
 pub mod calibrate;
 pub mod dem_job;
+pub mod dem_plant;
 pub mod model_job;
 pub mod output;
 pub mod plot;

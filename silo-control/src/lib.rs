@@ -37,7 +37,7 @@ pub use error::{ControlError, Result};
 pub use estimator::{Disturbance, Ekf, Estimate, EstimatorConfig, FlowCorrection};
 pub use mpc::{Authority, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction};
 pub use pid::{Pid, PidConfig, PidController, PidGains};
-pub use plant::{LoadCell, Measurement, OdePlant, Plant, PlantTruth, Sensor};
+pub use plant::{LoadCell, LoadCellLine, Measurement, OdePlant, Plant, PlantTruth, Sensor};
 
 /// What a controller decided at one sample.
 #[derive(Debug, Clone, PartialEq, Serialize)]

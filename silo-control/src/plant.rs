@@ -85,6 +85,70 @@ impl Sensor {
     }
 }
 
+/// A simulated load cell's signal path: the true readings go into a delay line of
+/// `sensor.delay` samples; what comes out gets the seeded Gaussian noise and is rounded to the
+/// resolution. Shared by every simulated plant.
+#[derive(Debug, Clone)]
+pub struct LoadCellLine {
+    sensor: Sensor,
+    rng: ChaCha8Rng,
+    noise: Option<Normal<f64>>,
+    line: VecDeque<f64>,
+}
+
+impl LoadCellLine {
+    /// A line for `sensor`, filled with the reading `initial` [kg].
+    pub fn new(sensor: Sensor, initial: f64) -> Result<Self> {
+        sensor.validate()?;
+        let noise = if sensor.noise_std > 0.0 {
+            Some(
+                Normal::new(0.0, sensor.noise_std)
+                    .map_err(|e| invalid("sensor.noise_std", sensor.noise_std, e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        let line = std::iter::repeat_n(initial, sensor.delay + 1).collect();
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(sensor.seed),
+            sensor,
+            noise,
+            line,
+        })
+    }
+
+    /// The sensor.
+    pub fn sensor(&self) -> &Sensor {
+        &self.sensor
+    }
+
+    /// Refills the line with the reading `reading` [kg] (a plant that starts elsewhere).
+    pub fn reset(&mut self, reading: f64) {
+        self.line.iter_mut().for_each(|r| *r = reading);
+    }
+
+    /// A new true reading [kg], sampled at the end of a sample.
+    pub fn push(&mut self, reading: f64) {
+        self.line.push_back(reading);
+        while self.line.len() > self.sensor.delay + 1 {
+            self.line.pop_front();
+        }
+    }
+
+    /// The reading delivered now, at time `time` [s]: the delayed one, with noise and rounding.
+    pub fn deliver(&mut self, time: f64) -> Measurement {
+        let mut y = self.line.front().copied().unwrap_or(0.0);
+        if let Some(n) = &self.noise {
+            y += n.sample(&mut self.rng);
+        }
+        let r = self.sensor.resolution;
+        if r > 0.0 {
+            y = (y / r).round() * r;
+        }
+        Measurement { time, mass: y }
+    }
+}
+
 /// What a simulated plant knows about itself and a rig does not: for scoring a run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PlantTruth {
@@ -127,16 +191,13 @@ pub trait Plant {
 pub struct OdePlant {
     model: CycleModel,
     actuators: ActuatorSet,
-    sensor: Sensor,
-    rng: ChaCha8Rng,
-    noise: Option<Normal<f64>>,
+    cell: LoadCellLine,
     time: f64,
     mass: f64,
     initial_mass: f64,
     input: Input,
     in_force: Input,
     interval_flow: f64,
-    line: VecDeque<f64>,
     violations: Violations,
     substeps: usize,
 }
@@ -156,35 +217,24 @@ impl OdePlant {
         sensor: Sensor,
         initial: Input,
     ) -> Result<Self> {
-        sensor.validate()?;
-        let noise = if sensor.noise_std > 0.0 {
-            Some(
-                Normal::new(0.0, sensor.noise_std)
-                    .map_err(|e| invalid("sensor.noise_std", sensor.noise_std, e.to_string()))?,
-            )
-        } else {
-            None
-        };
         let mass = model.initial_mass;
-        let mut plant = Self {
+        let first = match sensor.load_cell {
+            LoadCell::Silo => mass,
+            LoadCell::Scale => 0.0,
+        };
+        Ok(Self {
             model: CycleModel::new(model, Self::DEFAULT_CYCLE_NODES),
             actuators,
-            rng: ChaCha8Rng::seed_from_u64(sensor.seed),
-            noise,
+            cell: LoadCellLine::new(sensor, first)?,
             time: 0.0,
             mass,
             initial_mass: mass,
             input: initial,
             in_force: initial,
             interval_flow: 0.0,
-            line: VecDeque::new(),
             violations: Violations::default(),
             substeps: Self::DEFAULT_SUBSTEPS,
-            sensor,
-        };
-        let reading = plant.true_reading();
-        plant.line = std::iter::repeat_n(reading, plant.sensor.delay + 1).collect();
-        Ok(plant)
+        })
     }
 
     /// The same plant with `n` (at least 1) RK4 steps per sample.
@@ -199,7 +249,7 @@ impl OdePlant {
     pub fn with_mass(mut self, mass: f64) -> Self {
         self.mass = mass.max(0.0);
         let reading = self.true_reading();
-        self.line.iter_mut().for_each(|r| *r = reading);
+        self.cell.reset(reading);
         self
     }
 
@@ -234,25 +284,14 @@ impl OdePlant {
     }
 
     fn true_reading(&self) -> f64 {
-        match self.sensor.load_cell {
+        match self.cell.sensor().load_cell {
             LoadCell::Silo => self.mass,
             LoadCell::Scale => self.initial_mass - self.mass,
         }
     }
 
     fn deliver(&mut self) -> Measurement {
-        let mut y = self.line.front().copied().unwrap_or(0.0);
-        if let Some(n) = &self.noise {
-            y += n.sample(&mut self.rng);
-        }
-        let r = self.sensor.resolution;
-        if r > 0.0 {
-            y = (y / r).round() * r;
-        }
-        Measurement {
-            time: self.time,
-            mass: y,
-        }
+        self.cell.deliver(self.time)
     }
 
     /// ds/dt for s = sqrt(M) under the applied input.
@@ -296,10 +335,7 @@ impl Plant for OdePlant {
         self.interval_flow = (before - self.mass) / dt;
         self.time += dt;
         let reading = self.true_reading();
-        self.line.push_back(reading);
-        while self.line.len() > self.sensor.delay + 1 {
-            self.line.pop_front();
-        }
+        self.cell.push(reading);
         Ok(self.deliver())
     }
 

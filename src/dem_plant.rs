@@ -1,0 +1,227 @@
+//! The DEM as a plant for the controller: [`DemPlant`] implements `silo_control::Plant` over a
+//! `silo_dem::Simulation`, so the same MPC that runs against the ODE runs against the ground
+//! truth.
+//!
+//! Each sample, the actuators move from the input of the previous sample to the new one along
+//! a ramp over the sample (the drives' schedules are rewritten ahead of the run: the DEM's walls
+//! move at a finite speed, and a ramp that the DEM cannot follow is an error, not a clamp). The
+//! load cell reads the mass of the grains in the silo (or the discharged mass), through the same
+//! simulated signal path (delay, noise, resolution) as the ODE plant.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use silo_control::{
+    ActuatorSet, Channel, ControlError, Input, LoadCell, LoadCellLine, Measurement, Plant,
+    PlantTruth, Sensor, Violations,
+};
+use silo_dem::{Phase, Simulation};
+use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
+
+/// The vibration the amplitude actuator drives when the scenario names none: vertical, 50 Hz.
+pub const DEFAULT_VIBRATION_FREQUENCY: f64 = 50.0;
+
+/// A DEM discharge driven sample by sample.
+pub struct DemPlant {
+    sim: Simulation,
+    actuators: ActuatorSet,
+    cell: LoadCellLine,
+    input: Input,
+    in_force: Input,
+    initial_mass: f64,
+    mass: f64,
+    interval_flow: f64,
+    violations: Violations,
+}
+
+/// The mass of the grains in the silo (centre at or above the bottom) [kg].
+fn silo_mass(sim: &Simulation) -> f64 {
+    let st = &sim.engine.state;
+    let bottom = sim.engine.setup.bottom_z;
+    (0..st.pos.len())
+        .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
+        .map(|i| st.mass[i])
+        .sum()
+}
+
+impl DemPlant {
+    /// A plant from a settled checkpoint (written after `Simulation::settle`), with `threads`
+    /// workers: the scenario gains the drives the active actuators need, held at `initial`
+    /// (the piston is put on the column and loaded before the orifice opens), then the run is
+    /// stepped to the opening. `discharge_time` bounds the run [s].
+    pub fn from_settled(
+        checkpoint: &Path,
+        threads: usize,
+        actuators: ActuatorSet,
+        sensor: Sensor,
+        initial: Input,
+        discharge_time: f64,
+    ) -> Result<Self> {
+        let active = actuators.active();
+        let mut sim = Simulation::resume_with(checkpoint, threads, |s| {
+            s.dem.discharge_time = discharge_time;
+            if active.contains(&Channel::Gate) {
+                s.drive.gate = Some(Gate {
+                    diameter: Schedule::Constant(initial.orifice_diameter),
+                });
+            }
+            if active.contains(&Channel::Surcharge) {
+                s.drive.piston = Some(Piston::Force {
+                    pressure: Schedule::Constant(initial.surcharge),
+                    mass: 0.005,
+                    preload_time: 0.05,
+                });
+            }
+            if active.contains(&Channel::Amplitude) {
+                let (direction, frequency) = s
+                    .drive
+                    .vibration
+                    .as_ref()
+                    .map_or((Direction::Vertical, DEFAULT_VIBRATION_FREQUENCY), |v| {
+                        (v.direction, v.frequency)
+                    });
+                s.drive.vibration = Some(Vibration {
+                    direction,
+                    frequency,
+                    amplitude: Schedule::Constant(initial.amplitude),
+                });
+            }
+        })
+        .with_context(|| format!("the DEM plant from {}", checkpoint.display()))?;
+        if sim.driver.phase != Phase::Settled {
+            bail!(
+                "{}: the checkpoint must be taken when settling ends (Simulation::settle), not in phase `{}`",
+                checkpoint.display(),
+                sim.driver.phase.name()
+            );
+        }
+        while sim.driver.phase.before_discharge() {
+            sim.step_once(&mut ())?;
+        }
+        let mass = silo_mass(&sim);
+        let first = match sensor.load_cell {
+            LoadCell::Silo => mass,
+            LoadCell::Scale => 0.0,
+        };
+        Ok(Self {
+            sim,
+            actuators,
+            cell: LoadCellLine::new(sensor, first)?,
+            input: initial,
+            in_force: initial,
+            initial_mass: mass,
+            mass,
+            interval_flow: 0.0,
+            violations: Violations::default(),
+        })
+    }
+
+    /// The simulation (for snapshots, measurements, the budget).
+    pub fn simulation(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// Time since the orifice opened [s].
+    pub fn time(&self) -> f64 {
+        self.sim.time()
+    }
+
+    /// Mass in the silo when the orifice opened [kg].
+    pub fn initial_mass(&self) -> f64 {
+        self.initial_mass
+    }
+
+    /// True once the run has ended (its discharge time, or no grain left).
+    pub fn done(&self) -> bool {
+        self.sim.driver.phase == Phase::Done
+    }
+
+    /// Rewrites the drives so that each active actuator ramps from the input in force to the
+    /// new one over [t0, t1].
+    fn schedule(&mut self, t0: f64, t1: f64) {
+        let ramp = |a: f64, b: f64| Schedule::Points(vec![[t0, a], [t1, b]]);
+        let (from, to) = (self.in_force, self.input);
+        let d = &mut self.sim.scenario.drive;
+        for ch in self.actuators.active() {
+            match ch {
+                Channel::Gate => {
+                    d.gate = Some(Gate {
+                        diameter: ramp(from.orifice_diameter, to.orifice_diameter),
+                    })
+                }
+                Channel::Surcharge => {
+                    if let Some(Piston::Force { pressure, .. }) = &mut d.piston {
+                        *pressure = ramp(from.surcharge, to.surcharge);
+                    }
+                }
+                Channel::Amplitude => {
+                    if let Some(v) = &mut d.vibration {
+                        v.amplitude = ramp(from.amplitude, to.amplitude);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Refuses a ramp the DEM's walls cannot follow (the scenario's DEM checks of the drives).
+    fn check_ramp(&self) -> Result<(), ControlError> {
+        self.sim
+            .scenario
+            .validate_dem()
+            .map_err(|e| ControlError::Plant(format!("the DEM cannot follow this input: {e}")))
+    }
+}
+
+impl Plant for DemPlant {
+    fn apply(&mut self, input: Input) {
+        self.input = input;
+    }
+
+    fn advance(&mut self, dt: f64) -> silo_control::Result<Measurement> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(ControlError::Plant(format!(
+                "a sample must last a finite time > 0, not dt = {dt} s"
+            )));
+        }
+        self.violations += self.actuators.check(&self.in_force, &self.input, dt);
+        let t0 = self.sim.time();
+        let t1 = t0 + dt;
+        self.schedule(t0, t1);
+        self.check_ramp()?;
+        self.in_force = self.input;
+        let before = self.mass;
+        let steps = (dt / self.sim.engine.setup.dt).round() as u64;
+        for _ in 0..steps {
+            if self.sim.driver.phase == Phase::Done {
+                break;
+            }
+            self.sim
+                .step_once(&mut ())
+                .map_err(|e| ControlError::Plant(e.to_string()))?;
+        }
+        self.mass = silo_mass(&self.sim);
+        self.interval_flow = (before - self.mass) / dt;
+        let reading = match self.cell.sensor().load_cell {
+            LoadCell::Silo => self.mass,
+            LoadCell::Scale => self.initial_mass - self.mass,
+        };
+        self.cell.push(reading);
+        Ok(self.cell.deliver(self.sim.time()))
+    }
+
+    fn read(&mut self) -> silo_control::Result<Measurement> {
+        Ok(self.cell.deliver(self.sim.time()))
+    }
+
+    fn violations(&self) -> Violations {
+        self.violations
+    }
+
+    fn truth(&self) -> Option<PlantTruth> {
+        Some(PlantTruth {
+            time: self.sim.time(),
+            mass: self.mass,
+            interval_flow: self.interval_flow,
+        })
+    }
+}
