@@ -54,7 +54,8 @@ use crate::pressure::{
 use crate::rheology::inertial_number_gradient;
 
 /// The controller's three actuators.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Input {
     /// surcharge on the free surface sigma_0 [Pa]
     pub surcharge: f64,
