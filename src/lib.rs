@@ -5,11 +5,13 @@
 //! folders, CSV traces with units in the header, summaries and PNG plots.
 
 pub mod calibrate;
+pub mod control_job;
 pub mod dem_job;
 pub mod dem_plant;
 pub mod model_job;
 pub mod output;
 pub mod plot;
+pub mod serve_job;
 
 pub use silo_control;
 pub use silo_dem;

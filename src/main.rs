@@ -5,8 +5,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
+use silo::control_job::{self, ControlFile, ControlOptions};
 use silo::output::{Summary, job_dir};
-use silo::{dem_job, model_job, silo_dem, silo_model};
+use silo::silo_control::ControllerKind;
+use silo::{dem_job, model_job, serve_job, silo_dem, silo_model};
 use silo_model::{OdeForm, Scenario, beverloo};
 
 #[derive(Parser, Debug)]
@@ -119,8 +121,50 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// A controller in closed loop with a simulated plant (the ODE with its own parameters, or
+    /// the DEM): writes trace.csv, summary.txt (IAE, RMS error, overshoot, settling time,
+    /// violations, QP times, safe actions), control.png and control.toml into the output folder.
+    Control {
+        /// control scenario TOML: a scenario with a [control] section (default: the built-in
+        /// silo-mini one with a gate and +-20% steps; `--template` prints it)
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// output folder (default: a fresh silo-out/<name>-NNN)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// the controller (default: the scenario's control.controller)
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// pace the loop by the wall clock, one sample per sample period (default: as fast as
+        /// possible)
+        #[arg(long)]
+        realtime: bool,
+        /// DEM worker threads for `plant = "dem"`, 0 for every core
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// print the built-in control scenario (a template to edit) and stop
+        #[arg(long, conflicts_with_all = ["scenario", "out", "controller", "realtime"])]
+        template: bool,
+    },
+    /// The controller as a TCP service for a rig: newline-delimited JSON (configure, then a
+    /// measurement in, an actuation out, per sample). Prints `listen = ADDR` and serves until
+    /// stopped.
+    Serve {
+        /// address to listen on, e.g. 127.0.0.1:7000 (port 0: any free port, printed)
+        #[arg(long)]
+        listen: String,
+        /// readings that stop for this long [s] lead to the safe action
+        #[arg(long, default_value_t = 1.0)]
+        timeout_s: f64,
+    },
     /// Print the built-in default scenario as TOML (a template to edit).
     Scenario,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ControllerArg {
+    Mpc,
+    Pid,
 }
 
 fn main() -> Result<()> {
@@ -220,6 +264,37 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Fit { traces, out } => fit(&traces, out.as_deref()),
+        Command::Control {
+            scenario,
+            out,
+            controller,
+            realtime,
+            threads,
+            template,
+        } => {
+            if template {
+                print!("{}", control_job::DEFAULT_CONTROL_SCENARIO);
+                return Ok(());
+            }
+            let file = match &scenario {
+                Some(p) => ControlFile::from_file(p)?,
+                None => ControlFile::builtin()?,
+            };
+            let options = ControlOptions {
+                controller: controller.map(|c| match c {
+                    ControllerArg::Mpc => ControllerKind::Mpc,
+                    ControllerArg::Pid => ControllerKind::Pid,
+                }),
+                realtime,
+                threads,
+            };
+            let dir = job_dir(out.as_deref(), &file.scenario.name)?;
+            let report = control_job::run(&file, &options, &dir)?;
+            print!("{}", report.summary.render());
+            println!("output = {}", report.dir.display());
+            Ok(())
+        }
+        Command::Serve { listen, timeout_s } => serve_job::run(&listen, timeout_s),
         Command::Scenario => {
             print!("{}", Scenario::paper().to_toml_string());
             Ok(())

@@ -1,5 +1,6 @@
 //! A closed loop run sample by sample, as fast as the computer goes (the simulation loop; the
-//! asynchronous loop with a sample clock builds on the same [`Controller`] and [`Plant`]).
+//! asynchronous loop with a sample clock, [`crate::async_loop`], builds on the same
+//! [`Controller`] and [`Plant`] and records the same [`LoopTrace`]).
 //!
 //! At sample k (t_k = k dt) the controller gets the reading delivered at t_k and the reference
 //! over its horizon, `r_i = reference(t_k + (i + 1/2) dt)` (the midpoint of each sample, which
@@ -13,7 +14,7 @@ use silo_model::ode::jacobian::Input;
 use crate::actuators::Violations;
 use crate::error::Result;
 use crate::mpc::QpStatus;
-use crate::plant::Plant;
+use crate::plant::{Plant, PlantTruth};
 use crate::{Controller, StepResult};
 
 /// The record of a closed-loop run, one entry per sample.
@@ -36,10 +37,14 @@ pub struct LoopTrace {
     pub inputs: Vec<Input>,
     /// how each sample's QP ended
     pub qp_status: Vec<QpStatus>,
+    /// whether the safe action replaced the QP's solution, per sample
+    pub safe: Vec<bool>,
     /// samples on which the safe action was taken [-]
     pub safe_actions: usize,
     /// time of each controller step [s]
     pub step_times: Vec<Duration>,
+    /// time of each sample's QP (building, updating and solving it; zero for a PID) [s]
+    pub solve_times: Vec<Duration>,
     /// the violations the plant counted over the run
     pub violations: Violations,
     /// sample period [s]
@@ -76,18 +81,43 @@ where
         observe(k, &result);
         plant.apply(result.input);
         measurement = plant.advance(dt)?;
-        let truth = plant.truth();
-        trace.time.push(t);
-        trace.reference.push(window[0]);
-        trace.flow.push(truth.map_or(f64::NAN, |s| s.interval_flow));
-        trace.mass.push(truth.map_or(f64::NAN, |s| s.mass));
-        trace.estimated_flow.push(result.estimate.flow);
-        trace.disturbance.push(result.estimate.disturbance);
-        trace.inputs.push(result.input);
-        trace.qp_status.push(result.qp_status);
-        trace.safe_actions += usize::from(result.safe);
-        trace.step_times.push(result.step_time);
+        trace.record(t, window[0], &result, plant.truth());
     }
     trace.violations = plant.violations();
     Ok(trace)
+}
+
+impl LoopTrace {
+    /// Records sample `t` [s]: the reference `reference` [kg/s] it tracked, the controller's
+    /// `result` (whose input the plant held over the sample) and the plant's truth at its end.
+    pub(crate) fn record(
+        &mut self,
+        t: f64,
+        reference: f64,
+        result: &StepResult,
+        truth: Option<PlantTruth>,
+    ) {
+        self.time.push(t);
+        self.reference.push(reference);
+        self.flow.push(truth.map_or(f64::NAN, |s| s.interval_flow));
+        self.mass.push(truth.map_or(f64::NAN, |s| s.mass));
+        self.estimated_flow.push(result.estimate.flow);
+        self.disturbance.push(result.estimate.disturbance);
+        self.inputs.push(result.input);
+        self.qp_status.push(result.qp_status);
+        self.safe.push(result.safe);
+        self.safe_actions += usize::from(result.safe);
+        self.step_times.push(result.step_time);
+        self.solve_times.push(result.solve_time);
+    }
+
+    /// The number of samples recorded.
+    pub fn len(&self) -> usize {
+        self.time.len()
+    }
+
+    /// True when no sample was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.time.is_empty()
+    }
 }

@@ -23,6 +23,41 @@ pub enum ControlError {
     /// A plant could not advance (bad time step, lost connection, ...).
     #[error("plant: {0}")]
     Plant(String),
+    /// A configuration lacks a value it needs. `field` is the dotted path of the key.
+    #[error("missing `{field}`: {reason}")]
+    Missing {
+        /// dotted configuration path, e.g. `control.pid`
+        field: String,
+        /// why it is needed
+        reason: String,
+    },
+    /// A task of the asynchronous loop failed (it panicked or was cancelled).
+    #[error("closed loop: {0}")]
+    Loop(String),
+}
+
+impl ControlError {
+    /// The same error with its field path under `prefix` (`actuators.gate.max` becomes
+    /// `control.actuators.gate.max`); other errors are returned as they are.
+    #[must_use]
+    pub fn under(self, prefix: &str) -> Self {
+        match self {
+            ControlError::Invalid {
+                field,
+                value,
+                reason,
+            } => ControlError::Invalid {
+                field: format!("{prefix}.{field}"),
+                value,
+                reason,
+            },
+            ControlError::Missing { field, reason } => ControlError::Missing {
+                field: format!("{prefix}.{field}"),
+                reason,
+            },
+            other => other,
+        }
+    }
 }
 
 /// Shorthand result type of this crate.

@@ -1,11 +1,13 @@
 //! # silo-control
 //!
 //! Control of the silo outlet flow rate: the [`Plant`] a controller acts on (the energy-balance
-//! model as [`OdePlant`]; the DEM and a rig over TCP later, in the root package), the
+//! model as [`OdePlant`], a rig over TCP as [`TcpPlant`]; the DEM in the root package), the
 //! extended Kalman filter that estimates mass and flow from a load cell ([`Ekf`]), the
 //! model-predictive controller on clarabel QPs ([`Mpc`], [`MpcController`]), a PID baseline
-//! with anti-windup and a tuning search ([`pid`]), closed-loop runs ([`closed_loop`]) and their
-//! metrics ([`metrics`]).
+//! with anti-windup and a tuning search ([`pid`]), closed-loop runs, sample by sample
+//! ([`closed_loop`]) or as tokio tasks with a sample clock ([`async_loop`]), and their metrics
+//! ([`metrics`]); the `[control]` settings of a control scenario ([`config`]) and the
+//! controller as a TCP service for a rig ([`serve`]).
 //!
 //! Every controller is a [`Controller`]: one call per sample, from a load-cell reading and the
 //! reference flow rates over its horizon to a [`StepResult`] holding the input to apply. The
@@ -22,7 +24,9 @@ use serde::Serialize;
 pub use silo_model::ode::jacobian::Input;
 
 pub mod actuators;
+pub mod async_loop;
 pub mod closed_loop;
+pub mod config;
 pub mod error;
 pub mod estimator;
 pub mod metrics;
@@ -30,14 +34,20 @@ mod model;
 pub mod mpc;
 pub mod pid;
 pub mod plant;
+pub mod serve;
+pub mod tcp_plant;
 
 pub use actuators::{Actuator, ActuatorSet, Actuators, Channel, Limits, Violations};
+pub use async_loop::{AsyncRun, Pacing, run_async};
 pub use closed_loop::{LoopTrace, run_loop};
+pub use config::{ControlConfig, ControllerKind, PlantKind};
 pub use error::{ControlError, Result};
 pub use estimator::{Disturbance, Ekf, Estimate, EstimatorConfig, FlowCorrection};
 pub use mpc::{Authority, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction};
 pub use pid::{Pid, PidConfig, PidController, PidGains};
 pub use plant::{LoadCell, LoadCellLine, Measurement, OdePlant, Plant, PlantTruth, Sensor};
+pub use serve::{ServeOptions, Server, Sessions};
+pub use tcp_plant::TcpPlant;
 
 /// What a controller decided at one sample.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -120,4 +130,20 @@ pub trait Controller {
     /// reference, a non-finite reading) is an error; a failed optimisation is not (see
     /// [`StepResult::safe`]).
     fn step(&mut self, measurement: &Measurement, reference: &[f64]) -> Result<StepResult>;
+}
+
+/// A boxed controller is a controller (so that one chosen at run time, `Box<dyn Controller +
+/// Send>`, runs in [`run_loop`] and [`run_async`]).
+impl<C: Controller + ?Sized> Controller for Box<C> {
+    fn sample_period(&self) -> f64 {
+        (**self).sample_period()
+    }
+
+    fn horizon(&self) -> usize {
+        (**self).horizon()
+    }
+
+    fn step(&mut self, measurement: &Measurement, reference: &[f64]) -> Result<StepResult> {
+        (**self).step(measurement, reference)
+    }
 }

@@ -116,6 +116,42 @@ pub fn settling_time(
         .try_fold(0.0, |m: f64, s| s.settling_time.map(|t| m.max(t)))
 }
 
+/// The longest settling time within the relative `band` over the steps of `reference` [s], as
+/// [`settling_time`] but with the last `lead` samples before each following step left out of
+/// its segment: a controller with preview (the MPC) moves the output ahead of a step it sees
+/// coming, which is not a failure to settle on the level before it. None when some step never
+/// settles within what is left of its segment.
+pub fn settling_time_with_preview(
+    reference: &[f64],
+    output: &[f64],
+    dt: f64,
+    min_step: f64,
+    band: f64,
+    lead: usize,
+) -> Option<f64> {
+    let n = reference.len().min(output.len());
+    let starts: Vec<usize> = (1..n)
+        .filter(|&k| (reference[k] - reference[k - 1]).abs() > min_step)
+        .collect();
+    let mut worst: f64 = 0.0;
+    for (s, &k) in starts.iter().enumerate() {
+        let end = match starts.get(s + 1) {
+            Some(&next) => next.saturating_sub(lead).max(k + 1),
+            None => n,
+        };
+        let outside = (k..end)
+            .rev()
+            .find(|&i| (output[i] - reference[i]).abs() > band * reference[i].abs());
+        let settle = match outside {
+            None => 0.0,
+            Some(i) if i + 1 < end => (i + 1 - k) as f64 * dt,
+            Some(_) => return None,
+        };
+        worst = worst.max(settle);
+    }
+    Some(worst)
+}
+
 /// Median, 99th percentile (nearest rank), maximum and mean of a set of durations [s].
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct TimingStats {
@@ -188,6 +224,23 @@ mod tests {
         // never settles: the last sample is outside the band
         let y3 = [1.0, 1.0, 1.5, 2.3, 2.2, 2.04, 2.0, 1.5];
         assert_eq!(settling_time(&r, &y3, 0.1, 0.5, 0.05), None);
+    }
+
+    #[test]
+    fn settling_with_preview_ignores_the_lead_before_the_next_step() {
+        // up at sample 2, down at sample 8; the output leaves early, at sample 7
+        let r = [1.0, 1.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0];
+        let y = [1.0, 1.0, 1.5, 2.0, 2.0, 2.0, 2.0, 1.6, 1.2, 1.1, 1.0];
+        assert_eq!(settling_time(&r, &y, 0.1, 0.5, 0.05), None);
+        let t = settling_time_with_preview(&r, &y, 0.1, 0.5, 0.05, 1).unwrap();
+        // the up-step settles one sample after it, the down-step two
+        assert!((t - 0.2).abs() < 1e-12, "{t}");
+        // a step that settles only in the lead never settles
+        let late = [1.0, 1.0, 1.5, 1.5, 1.5, 1.5, 1.5, 2.0, 1.2, 1.0, 1.0];
+        assert_eq!(
+            settling_time_with_preview(&r, &late, 0.1, 0.5, 0.05, 1),
+            None
+        );
     }
 
     #[test]
