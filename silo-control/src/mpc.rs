@@ -1068,7 +1068,10 @@ impl Mpc {
                     layout.lengths[blk - 1] as f64
                 };
                 let step = if frozen.contains(ch) {
-                    0.0
+                    // a sliver rather than zero: a box of zero width has no interior for the
+                    // interior-point solver, which then loses accuracy on every other variable
+                    // (the applied input is held exactly after the solve)
+                    FROZEN_SLIVER
                 } else {
                     l.rate * dt * samples / s
                 };
@@ -1086,6 +1089,9 @@ impl Mpc {
         }
     }
 }
+
+/// Half-width of a frozen actuator's box in the QP, in its scaled units [-].
+const FROZEN_SLIVER: f64 = 1e-6;
 
 /// Refuses an empty or non-finite reference.
 pub(crate) fn check_reference(reference: &[f64]) -> Result<()> {

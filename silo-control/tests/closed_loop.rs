@@ -117,7 +117,7 @@ fn check_limits(rig: &Rig, trace: &LoopTrace, channels: &[Channel]) {
             // reached, to the QP's tolerance
             at_max[c] |= x[i] >= l.max - 1e-6 * l.range();
             at_min[c] |= x[i] <= l.min + 1e-6 * l.range();
-            full_rate[c] |= moved >= step * (1.0 - 1e-9);
+            full_rate[c] |= moved >= step * (1.0 - 1e-6);
         }
         previous = *u;
     }
