@@ -29,8 +29,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use silo::dem_plant::DemPlant;
 use silo::silo_control::{
-    Actuator, Actuators, Channel, Disturbance, EstimatorConfig, LoadCell, MpcConfig, MpcController,
-    Plant, Sensor, run_loop,
+    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, MpcConfig, MpcController, Plant,
+    Sensor, run_loop,
 };
 use silo::silo_dem::Simulation;
 use silo::silo_model::{FlowModel, Scenario, Schedule};
@@ -138,17 +138,7 @@ fn main() -> Result<()> {
         [STEPS[1], 1.25 * q0],
         [STEPS[1] + 1e-3, 0.75 * q0],
     ]);
-    let estimator = EstimatorConfig {
-        load_cell: LoadCell::Silo,
-        measurement_std: sensor.noise_std,
-        resolution: sensor.resolution,
-        delay: sensor.delay,
-        disturbance: Disturbance::FlowGain,
-        disturbance_walk: 0.05,
-        mass_walk: 0.0,
-        initial_mass_std: 1e-3,
-        initial_disturbance_std: 0.5,
-    };
+    let estimator = EstimatorConfig::for_sensor(&sensor);
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,

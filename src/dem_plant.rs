@@ -178,11 +178,7 @@ impl Plant for DemPlant {
     }
 
     fn advance(&mut self, dt: f64) -> silo_control::Result<Measurement> {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(ControlError::Plant(format!(
-                "a sample must last a finite time > 0, not dt = {dt} s"
-            )));
-        }
+        silo_control::plant::check_sample_period(dt)?;
         self.violations += self.actuators.check(&self.in_force, &self.input, dt);
         let t0 = self.sim.time();
         let t1 = t0 + dt;

@@ -40,7 +40,7 @@ use silo_model::{FlowModel, Schedule};
 
 use crate::actuators::{ActuatorSet, Actuators};
 use crate::error::{ControlError, Result, invalid, require_positive};
-use crate::estimator::{Disturbance, EstimatorConfig};
+use crate::estimator::EstimatorConfig;
 use crate::model::CycleModel;
 use crate::mpc::{MoveBlocking, MpcConfig, MpcController, SafeAction};
 use crate::pid::{PidConfig, PidController, PidGains, Split};
@@ -302,23 +302,12 @@ impl Resolved {
 }
 
 impl ControlConfig {
-    /// The estimator's settings: `estimator` if given, else these, from the sensor: its load
-    /// cell, delay and resolution, its noise as `measurement_std` (at least 1e-7 kg, so that
-    /// an exact cell still leaves the filter a noise to weigh), a flow-gain disturbance walking
-    /// at 0.05 /sqrt(s), no mass walk, an initial mass known to 1 g and an initial flow gain to
-    /// 50% (the settings of the `mpc_ode` example).
+    /// The estimator's settings: `estimator` if given, else those for the sensor
+    /// ([`EstimatorConfig::for_sensor`], the settings of the `mpc_ode` example).
     pub fn estimator_config(&self) -> EstimatorConfig {
-        self.estimator.clone().unwrap_or(EstimatorConfig {
-            load_cell: self.sensor.load_cell,
-            measurement_std: self.sensor.noise_std.max(1e-7),
-            resolution: self.sensor.resolution,
-            delay: self.sensor.delay,
-            disturbance: Disturbance::FlowGain,
-            disturbance_walk: 0.05,
-            mass_walk: 0.0,
-            initial_mass_std: 1e-3,
-            initial_disturbance_std: 0.5,
-        })
+        self.estimator
+            .clone()
+            .unwrap_or_else(|| EstimatorConfig::for_sensor(&self.sensor))
     }
 
     /// Checks every value against the controller's model and resolves the configuration with

@@ -99,6 +99,24 @@ pub struct EstimatorConfig {
 }
 
 impl EstimatorConfig {
+    /// The settings for a load cell `sensor`: its cell, delay and resolution, its noise as
+    /// `measurement_std` (at least 1e-7 kg, so that an exact cell still leaves the filter a
+    /// noise to weigh), a flow-gain disturbance walking at 0.05 /sqrt(s), no mass walk, an
+    /// initial mass known to 1 g and an initial flow gain to 50%.
+    pub fn for_sensor(sensor: &crate::plant::Sensor) -> Self {
+        Self {
+            load_cell: sensor.load_cell,
+            measurement_std: sensor.noise_std.max(1e-7),
+            resolution: sensor.resolution,
+            delay: sensor.delay,
+            disturbance: Disturbance::FlowGain,
+            disturbance_walk: 0.05,
+            mass_walk: 0.0,
+            initial_mass_std: 1e-3,
+            initial_disturbance_std: 0.5,
+        }
+    }
+
     /// Checks the ranges; fields are named under `estimator`.
     pub fn validate(&self) -> Result<()> {
         require_non_negative("estimator.measurement_std", self.measurement_std)?;

@@ -149,6 +149,17 @@ impl LoadCellLine {
     }
 }
 
+/// Refuses a sample period that is not a finite time > 0 (every plant's `advance` checks it).
+pub fn check_sample_period(dt: f64) -> Result<()> {
+    if dt.is_finite() && dt > 0.0 {
+        Ok(())
+    } else {
+        Err(ControlError::Plant(format!(
+            "a sample must last a finite time > 0, not dt = {dt} s"
+        )))
+    }
+}
+
 /// What a simulated plant knows about itself and a rig does not: for scoring a run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PlantTruth {
@@ -308,11 +319,7 @@ impl Plant for OdePlant {
     }
 
     fn advance(&mut self, dt: f64) -> Result<Measurement> {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(ControlError::Plant(format!(
-                "a sample must last a finite time > 0, not dt = {dt} s"
-            )));
-        }
+        check_sample_period(dt)?;
         self.violations += self.actuators.check(&self.in_force, &self.input, dt);
         self.in_force = self.input;
         let before = self.mass;

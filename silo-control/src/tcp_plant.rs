@@ -212,11 +212,7 @@ impl Plant for TcpPlant {
     }
 
     fn advance(&mut self, dt: f64) -> Result<Measurement> {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(ControlError::Plant(format!(
-                "a sample must last a finite time > 0, not dt = {dt} s"
-            )));
-        }
+        crate::plant::check_sample_period(dt)?;
         self.violations += self.actuators.check(&self.in_force, &self.input, dt);
         self.in_force = self.input;
         let u = self.input;
