@@ -1,7 +1,8 @@
 //! The MPC holding the flow rate of a DEM discharge on target: silo-mini (the reference particle
 //! file, settled once) is the plant, seen only through a silo load cell; the controller's model
 //! is the paper's energy balance with its default parameters (rho_o / rho_b = 0.5, k = 1.4:
-//! the DEM flows differently, and the estimator's flow-gain disturbance takes that up).
+//! the DEM flows differently, and the estimator's flow-gain disturbance takes that up) and the
+//! vibration terms drive_sweep calibrated (c_v = -0.41, tau_v = 2.15 s).
 //!
 //! ```sh
 //! cargo run --release --example mpc_dem -- --actuator gate
@@ -129,6 +130,11 @@ fn main() -> Result<()> {
         .context("no settled packing")?;
     let mut scenario = base.clone();
     silo::calibrate::fill_from_dem(&mut scenario, rho_b, plant.initial_mass());
+    // the vibration terms as drive_sweep calibrated them on silo-mini (README): without them
+    // the model's instantaneous silo-frame gravity predicts a vibration ten times stronger
+    // than the DEM's, and the MPC would lean on it
+    scenario.model.drive.vertical_vibration = -0.41;
+    scenario.model.drive.vibration_response_time = 2.15;
     let model = FlowModel::new(&scenario)?;
     let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
     let reference = Schedule::Points(vec![

@@ -15,6 +15,9 @@ pub(crate) struct CycleModel {
     pub model: FlowModel,
     /// phases per vibration cycle when the amplitude is not zero
     pub nodes: usize,
+    /// below this amplitude the gain on the amplitude is the secant to it [m] (0: the
+    /// tangent always; see [`CycleModel::with_amplitude_probe`])
+    pub amplitude_probe: f64,
 }
 
 impl CycleModel {
@@ -22,7 +25,18 @@ impl CycleModel {
         Self {
             model,
             nodes: nodes.max(1),
+            amplitude_probe: 0.0,
         }
+    }
+
+    /// The same model whose gain on the vibration amplitude, below `probe` [m], is the secant
+    /// from the amplitude in force to `probe`. A vibration acts on the mean flow through even
+    /// powers of its amplitude (the cycle average of g + s'' and of (A w)^2), so the tangent at
+    /// rest is zero and a linearisation there could never start the shaking; the secant is what
+    /// a move to `probe` would do.
+    pub fn with_amplitude_probe(mut self, probe: f64) -> Self {
+        self.amplitude_probe = probe.max(0.0);
+        self
     }
 
     fn nodes_for(&self, u: &Input) -> usize {
@@ -31,8 +45,19 @@ impl CycleModel {
 
     /// The cycle-averaged flow rate and its derivatives at mass `mass` [kg] under `u`.
     pub fn jacobian(&self, mass: f64, u: &Input) -> FlowJacobian {
-        self.model
-            .mean_flow_jacobian(mass.max(0.0), u, self.nodes_for(u))
+        let mut j = self
+            .model
+            .mean_flow_jacobian(mass.max(0.0), u, self.nodes_for(u));
+        let probe = self.amplitude_probe;
+        if probe > 0.0 && u.amplitude < probe {
+            let far = Input {
+                amplitude: probe,
+                ..*u
+            };
+            j.dq_du[Input::AMPLITUDE] =
+                (self.flow(mass, &far) - self.flow(mass, u)) / (probe - u.amplitude);
+        }
+        j
     }
 
     /// The cycle-averaged quasi-static flow rate [kg/s] at mass `mass` [kg] under `u`.

@@ -65,9 +65,12 @@
 //!
 //! **Weak actuators.** An active actuator whose steady-state authority over its whole range,
 //! `|dQ/du_j| R_j / Q_s`, is below `min_authority` at the current state (a surcharge on a tall,
-//! screening column; a vibration at zero amplitude, whose mean first-order effect vanishes) is
-//! frozen for that sample: its rate limit is set to zero in the QP, so the controller does not
-//! drive it against a gain it barely has. It is reported in [`StepResult::frozen`].
+//! screening column) is frozen for that sample: its rate limit is cut to a sliver in the QP
+//! and the input held exactly, so the controller does not drive it against a gain it barely
+//! has. It is reported in [`StepResult::frozen`]. A vibration acts on the mean flow through even
+//! powers of its amplitude, so its tangent at rest is zero: below a quarter of its largest
+//! amplitude its gain is the secant to that amplitude, which lets the MPC start it when it
+//! pays.
 //!
 //! **Safe action.** When the QP is not solved (infeasible, iteration or time limit, numerical
 //! failure, setup failure, non-finite data or solution), the input is the
@@ -826,7 +829,13 @@ impl Mpc {
         let blocks = layout.blocks();
         Ok(Self {
             qp: Qp::new(layout, weights, settings),
-            model: CycleModel::new(model.clone(), config.cycle_nodes),
+            model: CycleModel::new(model.clone(), config.cycle_nodes).with_amplitude_probe(
+                if active.contains(&Channel::Amplitude) {
+                    0.25 * actuators.limits(Channel::Amplitude).max
+                } else {
+                    0.0
+                },
+            ),
             plan: vec![initial; n],
             last: initial,
             jacobians: Vec::with_capacity(n),
