@@ -34,9 +34,9 @@ use anyhow::Result;
 use silo::silo_control::metrics::{self, TimingStats};
 use silo::silo_control::pid::{Split, TuningSpace, tune};
 use silo::silo_control::{
-    Actuator, ActuatorSet, Actuators, Channel, Controller, Disturbance, EstimatorConfig, Input,
-    LoadCell, LoopTrace, MpcConfig, MpcController, OdePlant, PidConfig, PidController, PidGains,
-    Plant, Sensor, run_loop,
+    Actuator, ActuatorSet, Actuators, Channel, Controller, EstimatorConfig, Input, LoadCell,
+    LoopTrace, MpcConfig, MpcController, OdePlant, PidConfig, PidController, PidGains, Plant,
+    Sensor, run_loop,
 };
 use silo::silo_model::{FlowModel, Scenario, Schedule};
 
@@ -82,17 +82,7 @@ fn setup() -> Result<Setup> {
         delay: 1,
         seed: 20261212,
     };
-    let estimator = EstimatorConfig {
-        load_cell: LoadCell::Silo,
-        measurement_std: sensor.noise_std,
-        resolution: sensor.resolution,
-        delay: sensor.delay,
-        disturbance: Disturbance::FlowGain,
-        disturbance_walk: 0.05,
-        mass_walk: 0.0,
-        initial_mass_std: 1e-3,
-        initial_disturbance_std: 0.5,
-    };
+    let estimator = EstimatorConfig::for_sensor(&sensor);
     let step = 1e-3;
     let reference = Schedule::Points(vec![
         [0.0, q0],

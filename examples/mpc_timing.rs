@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use silo::silo_control::metrics::TimingStats;
 use silo::silo_control::{
-    Actuator, Actuators, Disturbance, EstimatorConfig, LoadCell, LoopTrace, MpcConfig,
-    MpcController, OdePlant, Plant, Sensor, run_loop,
+    Actuator, Actuators, EstimatorConfig, LoadCell, LoopTrace, MpcConfig, MpcController, OdePlant,
+    Plant, Sensor, run_loop,
 };
 use silo::silo_model::{FlowModel, Scenario};
 
@@ -61,17 +61,7 @@ fn run(pace: f64) -> Result<Timed> {
         delay: 1,
         seed: 7,
     };
-    let estimator = EstimatorConfig {
-        load_cell: LoadCell::Silo,
-        measurement_std: sensor.noise_std,
-        resolution: sensor.resolution,
-        delay: sensor.delay,
-        disturbance: Disturbance::FlowGain,
-        disturbance_walk: 0.05,
-        mass_walk: 0.0,
-        initial_mass_std: 1e-3,
-        initial_disturbance_std: 0.5,
-    };
+    let estimator = EstimatorConfig::for_sensor(&sensor);
     let mut plant = OdePlant::new(plant_model, actuators, sensor, initial)?;
     let first = plant.read()?.mass;
     let config = MpcConfig {

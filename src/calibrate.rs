@@ -400,6 +400,68 @@ fn fit_params(
     .map_err(Into::into)
 }
 
+/// One parameter of a calibration step: its name, its starting value, and whether it is
+/// searched as its logarithm (a parameter that must stay positive).
+struct Param {
+    name: &'static str,
+    start: f64,
+    log: bool,
+}
+
+impl Param {
+    fn linear(name: &'static str, start: f64) -> Self {
+        Self {
+            name,
+            start,
+            log: false,
+        }
+    }
+    fn log(name: &'static str, start: f64) -> Self {
+        Self {
+            name,
+            start,
+            log: true,
+        }
+    }
+}
+
+/// One calibration step: fits `params` to the Q(t) of `runs` (`set` writes their values into
+/// a model), puts the best values into `model` and records each with its standard error.
+fn fit_step(
+    runs: &[&Trace],
+    model: &mut ModelParams,
+    params: &[Param],
+    set: &dyn Fn(&mut ModelParams, &[f64]),
+    fitted: &mut Vec<Fitted>,
+) -> Result<()> {
+    let values = |p: &[f64]| -> Vec<f64> {
+        params
+            .iter()
+            .zip(p)
+            .map(|(q, x)| if q.log { x.exp() } else { *x })
+            .collect()
+    };
+    let p0: Vec<f64> = params
+        .iter()
+        .map(|q| if q.log { q.start.ln() } else { q.start })
+        .collect();
+    let lsq = fit_params(runs, model, &p0, &|m, p| set(m, &values(p)))?;
+    let best = values(&lsq.params);
+    set(model, &best);
+    for (k, q) in params.iter().enumerate() {
+        // a log-parameter's error, to first order
+        let scale = if q.log { best[k] } else { 1.0 };
+        fitted.push(Fitted {
+            name: q.name,
+            value: best[k],
+            stderr: scale * lsq.stderr[k],
+            runs: runs.len(),
+            rms: lsq.rms_residual,
+        });
+    }
+    Ok(())
+}
+
 /// Calibrates `start` on the traces whose role is [`Role::Calibrate`].
 pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
     let cal: Vec<&Trace> = traces
@@ -454,113 +516,89 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         d.len()
     };
     if orifices >= 2 {
-        let p0 = [model.orifice_density_ratio, model.beverloo_k];
-        let lsq = fit_params(&free, &model, &p0, &|m, p| {
-            m.orifice_density_ratio = p[0];
-            m.beverloo_k = p[1];
-        })?;
-        model.orifice_density_ratio = lsq.params[0];
-        model.beverloo_k = lsq.params[1];
-        for (k, name) in ["model.orifice_density_ratio", "model.beverloo_k"]
-            .iter()
-            .enumerate()
-        {
-            fitted.push(Fitted {
-                name,
-                value: lsq.params[k],
-                stderr: lsq.stderr[k],
-                runs: free.len(),
-                rms: lsq.rms_residual,
-            });
-        }
+        let params = [
+            Param::linear("model.orifice_density_ratio", model.orifice_density_ratio),
+            Param::linear("model.beverloo_k", model.beverloo_k),
+        ];
+        fit_step(
+            &free,
+            &mut model,
+            &params,
+            &|m, v| {
+                m.orifice_density_ratio = v[0];
+                m.beverloo_k = v[1];
+            },
+            &mut fitted,
+        )?;
     } else {
-        let lsq = fit_params(&free, &model, &[model.orifice_density_ratio], &|m, p| {
-            m.orifice_density_ratio = p[0]
-        })?;
-        model.orifice_density_ratio = lsq.params[0];
-        fitted.push(Fitted {
-            name: "model.orifice_density_ratio",
-            value: lsq.params[0],
-            stderr: lsq.stderr[0],
-            runs: free.len(),
-            rms: lsq.rms_residual,
-        });
+        let params = [Param::linear(
+            "model.orifice_density_ratio",
+            model.orifice_density_ratio,
+        )];
+        fit_step(
+            &free,
+            &mut model,
+            &params,
+            &|m, v| m.orifice_density_ratio = v[0],
+            &mut fitted,
+        )?;
     }
     // 3. the surcharge's transmission kappa_s (lambda_s kept at Janssen's: within the compared
     //    part of a discharge the DEM's flow cannot tell the two apart; log-parameter, kappa_s > 0)
     let sur = of(DriveKind::Surcharge);
     if !sur.is_empty() {
-        let p0 = [model.drive.surcharge_efficiency.max(1e-3).ln()];
-        let lsq = fit_params(&sur, &model, &p0, &|m, p| {
-            m.drive.surcharge_efficiency = p[0].exp()
-        })?;
-        let k = lsq.params[0].exp();
-        model.drive.surcharge_efficiency = k;
-        fitted.push(Fitted {
-            name: "model.drive.surcharge_efficiency",
-            value: k,
-            stderr: k * lsq.stderr[0],
-            runs: sur.len(),
-            rms: lsq.rms_residual,
-        });
+        let params = [Param::log(
+            "model.drive.surcharge_efficiency",
+            model.drive.surcharge_efficiency.max(1e-3),
+        )];
+        fit_step(
+            &sur,
+            &mut model,
+            &params,
+            &|m, v| m.drive.surcharge_efficiency = v[0],
+            &mut fitted,
+        )?;
     }
     // 4. vibration: vertical (c_v, and tau_v when two or more runs can separate them)
     let vert = of(DriveKind::Vertical);
     if vert.len() >= 2 {
-        let p0 = [0.0, model.drive.vibration_response_time.max(0.02).ln()];
-        let lsq = fit_params(&vert, &model, &p0, &|m, p| {
-            m.drive.vertical_vibration = p[0];
-            m.drive.vibration_response_time = p[1].exp();
-        })?;
-        let tau = lsq.params[1].exp();
-        model.drive.vertical_vibration = lsq.params[0];
-        model.drive.vibration_response_time = tau;
-        for (name, v, se) in [
-            (
-                "model.drive.vertical_vibration",
-                lsq.params[0],
-                lsq.stderr[0],
-            ),
-            (
+        let params = [
+            Param::linear("model.drive.vertical_vibration", 0.0),
+            Param::log(
                 "model.drive.vibration_response_time",
-                tau,
-                tau * lsq.stderr[1],
+                model.drive.vibration_response_time.max(0.02),
             ),
-        ] {
-            fitted.push(Fitted {
-                name,
-                value: v,
-                stderr: se,
-                runs: vert.len(),
-                rms: lsq.rms_residual,
-            });
-        }
+        ];
+        fit_step(
+            &vert,
+            &mut model,
+            &params,
+            &|m, v| {
+                m.drive.vertical_vibration = v[0];
+                m.drive.vibration_response_time = v[1];
+            },
+            &mut fitted,
+        )?;
     } else if !vert.is_empty() {
-        let lsq = fit_params(&vert, &model, &[0.0], &|m, p| {
-            m.drive.vertical_vibration = p[0]
-        })?;
-        model.drive.vertical_vibration = lsq.params[0];
-        fitted.push(Fitted {
-            name: "model.drive.vertical_vibration",
-            value: lsq.params[0],
-            stderr: lsq.stderr[0],
-            runs: vert.len(),
-            rms: lsq.rms_residual,
-        });
+        let params = [Param::linear("model.drive.vertical_vibration", 0.0)];
+        fit_step(
+            &vert,
+            &mut model,
+            &params,
+            &|m, v| m.drive.vertical_vibration = v[0],
+            &mut fitted,
+        )?;
     }
     let horiz = of(DriveKind::Horizontal);
     if !horiz.is_empty() {
-        let lsq = fit_params(&horiz, &model, &[0.0], &|m, p| {
-            m.drive.horizontal_vibration = p[0]
-        })?;
-        model.drive.horizontal_vibration = lsq.params[0];
-        fitted.push(Fitted {
-            name: "model.drive.horizontal_vibration",
-            value: lsq.params[0],
-            stderr: lsq.stderr[0],
-            runs: horiz.len(),
-            rms: lsq.rms_residual,
-        });
+        let params = [Param::linear("model.drive.horizontal_vibration", 0.0)];
+        fit_step(
+            &horiz,
+            &mut model,
+            &params,
+            &|m, v| m.drive.horizontal_vibration = v[0],
+            &mut fitted,
+        )?;
     }
     Ok(Calibration { model, fitted })
 }

@@ -34,16 +34,6 @@ pub struct DemPlant {
     violations: Violations,
 }
 
-/// The mass of the grains in the silo (centre at or above the bottom) [kg].
-fn silo_mass(sim: &Simulation) -> f64 {
-    let st = &sim.engine.state;
-    let bottom = sim.engine.setup.bottom_z;
-    (0..st.pos.len())
-        .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
-        .map(|i| st.mass[i])
-        .sum()
-}
-
 impl DemPlant {
     /// A plant from a settled checkpoint (written after `Simulation::settle`), with `threads`
     /// workers: the scenario gains the drives the active actuators need, held at `initial`
@@ -98,7 +88,7 @@ impl DemPlant {
         while sim.driver.phase.before_discharge() {
             sim.step_once(&mut ())?;
         }
-        let mass = silo_mass(&sim);
+        let mass = sim.mass_in_silo();
         let first = match sensor.load_cell {
             LoadCell::Silo => mass,
             LoadCell::Scale => 0.0,
@@ -195,7 +185,7 @@ impl Plant for DemPlant {
                 .step_once(&mut ())
                 .map_err(|e| ControlError::Plant(e.to_string()))?;
         }
-        self.mass = silo_mass(&self.sim);
+        self.mass = self.sim.mass_in_silo();
         self.interval_flow = (before - self.mass) / dt;
         let reading = match self.cell.sensor().load_cell {
             LoadCell::Silo => self.mass,

@@ -4,9 +4,8 @@
 
 use silo_control::pid::Split;
 use silo_control::{
-    Actuator, ActuatorSet, Actuators, Channel, Controller, Disturbance, EstimatorConfig, LoadCell,
-    LoopTrace, MpcConfig, MpcController, OdePlant, PidConfig, PidController, PidGains, Sensor,
-    run_loop,
+    Actuator, ActuatorSet, Actuators, Channel, Controller, EstimatorConfig, LoadCell, LoopTrace,
+    MpcConfig, MpcController, OdePlant, PidConfig, PidController, PidGains, Sensor, run_loop,
 };
 use silo_model::{FlowModel, Scenario};
 
@@ -47,17 +46,7 @@ fn rig(with_surcharge: bool) -> Rig {
         delay: 1,
         seed: 3,
     };
-    let estimator = EstimatorConfig {
-        load_cell: LoadCell::Silo,
-        measurement_std: 2e-5,
-        resolution: 1e-5,
-        delay: 1,
-        disturbance: Disturbance::FlowGain,
-        disturbance_walk: 0.05,
-        mass_walk: 0.0,
-        initial_mass_std: 1e-3,
-        initial_disturbance_std: 0.5,
-    };
+    let estimator = EstimatorConfig::for_sensor(&sensor);
     let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
     Rig {
         model,

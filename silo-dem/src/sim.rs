@@ -589,14 +589,17 @@ impl Simulation {
     /// Records the packing's height and mass (for its bulk density).
     fn record_settled(&mut self) {
         self.driver.settled_height = Some(self.column_height());
+        self.driver.settled_mass = Some(self.mass_in_silo());
+    }
+
+    /// Mass of the grains in the silo (centre at or above the bottom) [kg].
+    pub fn mass_in_silo(&self) -> f64 {
         let st = &self.engine.state;
         let bottom = self.engine.setup.bottom_z;
-        self.driver.settled_mass = Some(
-            (0..st.pos.len())
-                .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
-                .map(|i| st.mass[i])
-                .sum(),
-        );
+        (0..st.pos.len())
+            .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
+            .map(|i| st.mass[i])
+            .sum()
     }
 
     /// Opens the shutter: the discharge begins now.

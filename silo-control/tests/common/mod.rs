@@ -5,8 +5,8 @@
 #![allow(dead_code)]
 
 use silo_control::{
-    Actuator, ActuatorSet, Actuators, Disturbance, EstimatorConfig, LoadCell, MpcConfig,
-    MpcController, OdePlant, Plant, Sensor,
+    Actuator, ActuatorSet, Actuators, EstimatorConfig, LoadCell, MpcConfig, MpcController,
+    OdePlant, Plant, Sensor,
 };
 use silo_model::{FlowModel, Scenario};
 
@@ -43,17 +43,7 @@ pub fn rig() -> Rig {
         delay: 1,
         seed: 7,
     };
-    let estimator = EstimatorConfig {
-        load_cell: LoadCell::Silo,
-        measurement_std: 2e-5,
-        resolution: 1e-5,
-        delay: 1,
-        disturbance: Disturbance::FlowGain,
-        disturbance_walk: 0.05,
-        mass_walk: 0.0,
-        initial_mass_std: 1e-3,
-        initial_disturbance_std: 0.5,
-    };
+    let estimator = EstimatorConfig::for_sensor(&sensor);
     let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
     Rig {
         model,
