@@ -26,7 +26,7 @@ use silo_control::config::{ControlConfig, ControllerKind, PlantKind, Resolved};
 use silo_control::metrics::{self, TimingStats};
 use silo_control::{
     Channel, ControlError, Disturbance, Input, LoopTrace, Measurement, OdePlant, Pacing, Plant,
-    PlantTruth, Violations, run_async,
+    PlantTruth, TcpPlant, Violations, run_async,
 };
 use silo_model::{FlowModel, Scenario};
 
@@ -181,6 +181,7 @@ pub struct ControlReport {
 enum SimPlant {
     Ode(Box<OdePlant>),
     Dem(Box<DemPlant>),
+    Tcp(Box<TcpPlant>),
 }
 
 impl Plant for SimPlant {
@@ -188,6 +189,7 @@ impl Plant for SimPlant {
         match self {
             SimPlant::Ode(p) => p.apply(input),
             SimPlant::Dem(p) => p.apply(input),
+            SimPlant::Tcp(p) => p.apply(input),
         }
     }
 
@@ -195,6 +197,7 @@ impl Plant for SimPlant {
         match self {
             SimPlant::Ode(p) => p.advance(dt),
             SimPlant::Dem(p) => p.advance(dt),
+            SimPlant::Tcp(p) => p.advance(dt),
         }
     }
 
@@ -202,6 +205,7 @@ impl Plant for SimPlant {
         match self {
             SimPlant::Ode(p) => p.read(),
             SimPlant::Dem(p) => p.read(),
+            SimPlant::Tcp(p) => p.read(),
         }
     }
 
@@ -209,6 +213,7 @@ impl Plant for SimPlant {
         match self {
             SimPlant::Ode(p) => p.violations(),
             SimPlant::Dem(p) => p.violations(),
+            SimPlant::Tcp(p) => p.violations(),
         }
     }
 
@@ -216,8 +221,64 @@ impl Plant for SimPlant {
         match self {
             SimPlant::Ode(p) => p.truth(),
             SimPlant::Dem(p) => p.truth(),
+            SimPlant::Tcp(p) => p.truth(),
         }
     }
+}
+
+/// The flow the metrics score: the plant's true flow where it has one (a simulated plant, a
+/// simulated rig), else the estimator's (a real rig reports only its load cell).
+struct ScoredFlow<'a> {
+    flow: &'a [f64],
+    name: &'static str,
+}
+
+impl<'a> ScoredFlow<'a> {
+    fn of(trace: &'a LoopTrace) -> Self {
+        if !trace.flow.is_empty() && trace.flow.iter().all(|q| q.is_finite()) {
+            Self {
+                flow: &trace.flow,
+                name: "truth",
+            }
+        } else {
+            Self {
+                flow: &trace.estimated_flow,
+                name: "estimate",
+            }
+        }
+    }
+}
+
+/// The rig at `control.rig`, checked against the resolved actuators.
+fn tcp_plant(file: &ControlFile, resolved: &Resolved) -> Result<TcpPlant> {
+    let c = &file.control;
+    if let Some(key) = [
+        ("plant_model", c.plant_model.is_some()),
+        ("plant_fill", c.plant_fill.is_some()),
+        ("settled", c.settled.is_some()),
+    ]
+    .iter()
+    .find_map(|(k, set)| set.then_some(*k))
+    {
+        bail!(
+            "`control.{key}` describes a simulated plant; with `plant = \"tcp\"` the rig is the plant"
+        );
+    }
+    let address = c.rig.as_deref().ok_or_else(|| ControlError::Missing {
+        field: "control.rig".into(),
+        reason: "the rig's address, host:port, for plant = \"tcp\"".into(),
+    })?;
+    let timeout = c.rig_timeout.unwrap_or(1.0);
+    if !(timeout.is_finite() && timeout > 0.0) {
+        bail!("invalid `control.rig_timeout` = {timeout}: must be a positive time [s]");
+    }
+    TcpPlant::connect(
+        address,
+        resolved.actuators,
+        resolved.initial,
+        std::time::Duration::from_secs_f64(timeout),
+    )
+    .with_context(|| format!("`control.rig` = {address}"))
 }
 
 /// `base` with the keys of `over` put over it, table by table (`field` names `over` in errors).
@@ -311,6 +372,94 @@ fn dem_plant(
     Ok((plant, model_scenario))
 }
 
+/// The plant of `kind` for the control scenario `file`, with the controller's model and
+/// settings (a DEM plant refits the model's fill to its packing).
+fn plant_for(
+    kind: PlantKind,
+    file: &ControlFile,
+    options: &ControlOptions,
+    duration: f64,
+    dir: &Path,
+    model: FlowModel,
+    resolved: Resolved,
+) -> Result<(SimPlant, FlowModel, Resolved)> {
+    let c = &file.control;
+    Ok(match kind {
+        PlantKind::Ode => {
+            let plant_model = FlowModel::new(&plant_scenario(file)?)?;
+            let plant = OdePlant::new(
+                plant_model,
+                resolved.actuators,
+                c.sensor.clone(),
+                resolved.initial,
+            )
+            .map_err(|e| e.under("control"))?;
+            (SimPlant::Ode(Box::new(plant)), model, resolved)
+        }
+        PlantKind::Dem => {
+            let (plant, scenario) = dem_plant(file, &resolved, options, duration, dir)?;
+            let model = FlowModel::new(&scenario)?;
+            let resolved = c.resolve(&model, options.controller)?;
+            (SimPlant::Dem(Box::new(plant)), model, resolved)
+        }
+        PlantKind::Tcp => {
+            let plant = tcp_plant(file, &resolved)?;
+            (SimPlant::Tcp(Box::new(plant)), model, resolved)
+        }
+    })
+}
+
+/// A simulated rig (`silo rig`): serves the control scenario's simulated plant (`control.plant`,
+/// the ODE or the DEM, with its load cell) over TCP on `listen`, to one controller at a time,
+/// each connection starting from a fresh plant; `TcpPlant` (`plant = "tcp"` in `silo control`)
+/// is the other end. Prints `listen = ADDR` (the bound address, so that port 0 can be used).
+/// Serves `connections` controllers (None: until stopped); `dir` takes a DEM plant's settled
+/// checkpoint.
+pub fn rig(
+    file: &ControlFile,
+    options: &ControlOptions,
+    listen: &str,
+    connections: Option<usize>,
+    dir: &Path,
+) -> Result<()> {
+    use std::io::Write;
+    let c = &file.control;
+    let kind = c.plant.unwrap_or_default();
+    if kind == PlantKind::Tcp {
+        bail!(
+            "`control.plant` = \"tcp\": a simulated rig needs a simulated plant (\"ode\" or \"dem\")"
+        );
+    }
+    let model = FlowModel::new(&file.scenario)?;
+    let resolved = c.resolve(&model, options.controller)?;
+    let duration = c.duration.unwrap_or(f64::INFINITY);
+    let listener = std::net::TcpListener::bind(listen)
+        .with_context(|| format!("cannot listen on {listen}"))?;
+    println!("listen = {}", listener.local_addr()?);
+    println!("plant = {}", kind.name());
+    std::io::stdout().flush()?;
+    let mut served = 0;
+    while connections.is_none_or(|n| served < n) {
+        let (stream, peer) = listener.accept().context("cannot accept a connection")?;
+        let (mut plant, _, _) = plant_for(
+            kind,
+            file,
+            options,
+            duration,
+            dir,
+            model.clone(),
+            resolved.clone(),
+        )?;
+        eprintln!("rig: controller {peer} connected");
+        match silo_control::tcp_plant::serve_rig(stream, &mut plant) {
+            Ok(n) => eprintln!("rig: controller {peer} left after {n} samples"),
+            Err(e) => eprintln!("rig: controller {peer} lost: {e}"),
+        }
+        served += 1;
+    }
+    Ok(())
+}
+
 /// Runs the control scenario `file` and writes into `dir`: `trace.csv`, `summary.txt`,
 /// `control.png` and `control.toml`.
 pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<ControlReport> {
@@ -318,7 +467,7 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
     std::fs::write(dir.join("control.toml"), &file.text)
         .with_context(|| format!("cannot write {}", dir.display()))?;
     let model = FlowModel::new(&file.scenario)?;
-    let mut resolved = c.resolve(&model, options.controller)?;
+    let resolved = c.resolve(&model, options.controller)?;
     let dt = resolved.sample_period();
     let duration = c.duration.ok_or_else(|| ControlError::Missing {
         field: "control.duration".into(),
@@ -329,26 +478,8 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
         bail!("invalid `control.duration` = {duration}: shorter than one sample (dt = {dt} s)");
     }
     let kind = c.plant.unwrap_or_default();
-    let (plant, model) = match kind {
-        PlantKind::Ode => {
-            let plant_model = FlowModel::new(&plant_scenario(file)?)?;
-            let plant = OdePlant::new(
-                plant_model,
-                resolved.actuators,
-                c.sensor.clone(),
-                resolved.initial,
-            )
-            .map_err(|e| e.under("control"))?;
-            (SimPlant::Ode(Box::new(plant)), model)
-        }
-        PlantKind::Dem => {
-            let (plant, scenario) = dem_plant(file, &resolved, options, duration, dir)?;
-            let model = FlowModel::new(&scenario)?;
-            resolved = c.resolve(&model, options.controller)?;
-            (SimPlant::Dem(Box::new(plant)), model)
-        }
-    };
-    let mut plant = plant;
+    let (mut plant, model, resolved) =
+        plant_for(kind, file, options, duration, dir, model, resolved)?;
     let first = plant.read()?;
     let initial_mass = resolved.initial_mass(c, &model, &first);
     let controller = resolved.build(&model, initial_mass, resolved.initial)?;
@@ -387,9 +518,10 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
     // the MPC's preview moves the flow ahead of a step: the samples before one that its
     // rate-limited actuators need to get there (at most 0.1 s) do not count against settling
     let lead = (0.1 / dt).ceil() as usize;
+    let scored = ScoredFlow::of(&trace);
     let settling = metrics::settling_time_with_preview(
         &trace.reference,
-        &trace.flow,
+        scored.flow,
         dt,
         min_step,
         0.05,
@@ -401,13 +533,8 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
     summary
         .text("scenario", &file.scenario.name)
         .text("controller", resolved.kind.name())
-        .text(
-            "plant",
-            match kind {
-                PlantKind::Ode => "ode",
-                PlantKind::Dem => "dem",
-            },
-        )
+        .text("plant", kind.name())
+        .text("flow_scored", scored.name)
         .text(
             "pacing",
             if options.realtime {
@@ -419,14 +546,14 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
         .text("samples", trace.len())
         .num("sample_period_s", dt)
         .num("flow_scale_kg_s", qs)
-        .num("iae_kg", metrics::iae(&trace.reference, &trace.flow, dt))
+        .num("iae_kg", metrics::iae(&trace.reference, scored.flow, dt))
         .num(
             "rms_error_kg_s",
-            metrics::rms_error(&trace.reference, &trace.flow),
+            metrics::rms_error(&trace.reference, scored.flow),
         )
         .num(
             "overshoot",
-            metrics::overshoot(&trace.reference, &trace.flow, min_step),
+            metrics::overshoot(&trace.reference, scored.flow, min_step),
         )
         .text(
             "settling_time_s",

@@ -157,6 +157,27 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         timeout_s: f64,
     },
+    /// A simulated rig for a controller over TCP: serves the control scenario's simulated plant
+    /// (`control.plant`: the ODE or the DEM, with its load cell) to `silo control` with
+    /// `plant = "tcp"` (or any controller speaking the protocol of `silo_control::tcp_plant`),
+    /// one controller at a time, each from a fresh plant. Prints `listen = ADDR`.
+    Rig {
+        /// control scenario TOML (default: the built-in one)
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// address to listen on, e.g. 127.0.0.1:7001 (port 0: any free port, printed)
+        #[arg(long)]
+        listen: String,
+        /// serve this many controllers, then stop (default: until stopped)
+        #[arg(long)]
+        connections: Option<usize>,
+        /// DEM worker threads for `plant = "dem"`, 0 for every core
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// folder for a DEM plant's settled checkpoint (default: a fresh silo-out/rig-NNN)
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Print the built-in default scenario as TOML (a template to edit).
     Scenario,
 }
@@ -295,6 +316,31 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Serve { listen, timeout_s } => serve_job::run(&listen, timeout_s),
+        Command::Rig {
+            scenario,
+            listen,
+            connections,
+            threads,
+            out,
+        } => {
+            let file = match &scenario {
+                Some(p) => ControlFile::from_file(p)?,
+                None => ControlFile::builtin()?,
+            };
+            let options = ControlOptions {
+                controller: None,
+                realtime: false,
+                threads,
+            };
+            // only a DEM plant writes (its settled checkpoint)
+            let dem = file.control.plant == Some(silo::silo_control::PlantKind::Dem);
+            let dir = if dem {
+                job_dir(out.as_deref(), "rig")?
+            } else {
+                out.unwrap_or_else(|| PathBuf::from("."))
+            };
+            control_job::rig(&file, &options, &listen, connections, &dir)
+        }
         Command::Scenario => {
             print!("{}", Scenario::paper().to_toml_string());
             Ok(())

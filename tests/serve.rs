@@ -269,3 +269,127 @@ noise_std = 2e-5
     assert!(!ok);
     assert!(stderr.contains("control.plant_model"), "{stderr}");
 }
+
+#[test]
+fn silo_control_drives_a_simulated_rig_over_tcp_as_it_drives_the_plant_itself() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ok, template, _) = silo(&["control", "--template"], tmp.path());
+    assert!(ok);
+    // the rig simulates the template's ODE plant, for one controller
+    std::fs::write(tmp.path().join("rig.toml"), &template).unwrap();
+    let mut rig = Child(
+        Command::new(env!("CARGO_BIN_EXE_silo"))
+            .args([
+                "rig",
+                "--scenario",
+                "rig.toml",
+                "--listen",
+                "127.0.0.1:0",
+                "--connections",
+                "1",
+            ])
+            .current_dir(tmp.path())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("silo rig starts"),
+    );
+    let mut out = BufReader::new(rig.0.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    let address = line
+        .strip_prefix("listen = ")
+        .unwrap_or_else(|| panic!("{line}"))
+        .trim()
+        .to_string();
+    // the controller's side: the plant is the rig (its model keys are the rig's business)
+    let head = &template[..template.find("[control.plant_model]").unwrap()];
+    let control = head.replace(
+        "plant = \"ode\"",
+        &format!("plant = \"tcp\"\nrig = \"{address}\""),
+    );
+    assert_ne!(control, head, "the template names its plant");
+    std::fs::write(tmp.path().join("tcp.toml"), &control).unwrap();
+    let (ok, remote, stderr) = silo(
+        &["control", "--scenario", "tcp.toml", "--out", "tcp"],
+        tmp.path(),
+    );
+    assert!(ok, "{stderr}");
+    assert_eq!(value(&remote, "plant"), "tcp");
+    // the simulated rig reports its truth, so the run is scored on it
+    assert_eq!(value(&remote, "flow_scored"), "truth");
+    let (ok, direct, stderr) = silo(&["control", "--out", "direct"], tmp.path());
+    assert!(ok, "{stderr}");
+    // numbers cross the wire bit for bit: the same trace as the plant driven in process
+    for name in ["iae_kg", "rms_error_kg_s", "violations", "final_mass_kg"] {
+        assert_eq!(value(&remote, name), value(&direct, name), "{name}");
+    }
+    let trace = |d: &str| std::fs::read_to_string(tmp.path().join(d).join("trace.csv")).unwrap();
+    let strip = |t: String| -> Vec<String> {
+        // all but the solve time (the last column)
+        t.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect()
+    };
+    assert_eq!(strip(trace("tcp")), strip(trace("direct")));
+    assert!(
+        rig.0.wait().unwrap().success(),
+        "the rig ends after its one controller"
+    );
+
+    // a rig that is not there, and a missing address, are named
+    let free = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    std::fs::write(
+        tmp.path().join("absent.toml"),
+        control.replace(&address, &free.to_string()),
+    )
+    .unwrap();
+    let (ok, _, stderr) = silo(&["control", "--scenario", "absent.toml"], tmp.path());
+    assert!(!ok);
+    assert!(
+        stderr.contains("control.rig") && stderr.contains("cannot reach the rig"),
+        "{stderr}"
+    );
+    std::fs::write(
+        tmp.path().join("noaddr.toml"),
+        control.replace(&format!("rig = \"{address}\""), ""),
+    )
+    .unwrap();
+    let (ok, _, stderr) = silo(&["control", "--scenario", "noaddr.toml"], tmp.path());
+    assert!(!ok);
+    assert!(stderr.contains("control.rig"), "{stderr}");
+}
+
+#[test]
+fn silo_serve_stops_cleanly_on_ctrl_c() {
+    let mut child = Child(
+        Command::new(env!("CARGO_BIN_EXE_silo"))
+            .args(["serve", "--listen", "127.0.0.1:0"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("silo serve starts"),
+    );
+    let mut out = BufReader::new(child.0.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    let address = line.strip_prefix("listen = ").unwrap().trim().to_string();
+    // a client is connected when the signal comes
+    let _client = TcpStream::connect(&address).unwrap();
+    let pid = child.0.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let status = child.0.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut out, &mut rest).unwrap();
+    assert!(rest.contains("stopped = ctrl-c"), "{rest}");
+}

@@ -14,7 +14,8 @@
 //! # flow_scale = 0.031      # Q_s [kg/s]; default: the model's flow at its fill, actuators at rest
 //! reference = [[0.0, 0.031], [0.3, 0.031], [0.301, 0.0372], [1.5, 0.0372]]  # Q_ref [kg/s]
 //! duration = 1.5            # [s] (silo control only)
-//! plant = "ode"             # (silo control only) or "dem" (with settled = "file.ckpt")
+//! plant = "ode"             # (silo control only) or "dem" (with settled = "file.ckpt"), or
+//!                           # "tcp" (a rig at rig = "host:port", rig_timeout = 1.0 [s])
 //!
 //! [control.actuators.gate]  # see silo_control::actuators
 //! min = 0.008
@@ -78,6 +79,19 @@ pub enum PlantKind {
     Ode,
     /// the DEM (the root package's `DemPlant`)
     Dem,
+    /// a rig over TCP ([`crate::TcpPlant`]) at `control.rig`; `silo rig` simulates one
+    Tcp,
+}
+
+impl PlantKind {
+    /// The name the configuration uses.
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlantKind::Ode => "ode",
+            PlantKind::Dem => "dem",
+            PlantKind::Tcp => "tcp",
+        }
+    }
 }
 
 /// The MPC's settings beyond the sample period and the flow scale (which `[control]` holds for
@@ -116,6 +130,10 @@ pub struct MpcSettings {
     /// (the default), `{ kind = "none" }` or `{ kind = "blocks", lengths = [...] }`
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub move_blocking: Option<MoveBlocking>,
+    /// whether the MPC sees the reference schedule over its horizon (default true) or only the
+    /// present setpoint
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview: Option<bool>,
 }
 
 fn default_derivative_filter() -> f64 {
@@ -207,6 +225,12 @@ pub struct ControlConfig {
     /// `settled.ckpt` in the output folder) (`silo control` with `plant = "dem"` only)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settled: Option<std::path::PathBuf>,
+    /// the rig's address, `host:port` (`silo control` with `plant = "tcp"` only)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig: Option<String>,
+    /// how long a reading from the rig may take, from the actuation [s] (default 1 s)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig_timeout: Option<f64>,
 }
 
 /// What [`ControlConfig::resolve`] makes of a configuration against the controller's model.
@@ -383,6 +407,7 @@ impl ControlConfig {
             tolerance: s.tolerance.unwrap_or(defaults.tolerance),
             time_limit: s.time_limit.unwrap_or(defaults.time_limit),
             move_blocking: s.move_blocking.clone().unwrap_or(defaults.move_blocking),
+            preview: s.preview.unwrap_or(defaults.preview),
         };
         mpc.validate().map_err(under)?;
         let pid = self.pid.as_ref().map(|p| PidConfig {
@@ -450,6 +475,12 @@ impl ControlConfig {
         }
         if self.settled.is_some() {
             keys.push("settled");
+        }
+        if self.rig.is_some() {
+            keys.push("rig");
+        }
+        if self.rig_timeout.is_some() {
+            keys.push("rig_timeout");
         }
         keys
     }

@@ -294,6 +294,34 @@ impl Ekf {
         Ok(self.estimate())
     }
 
+    /// Restarts the mass from `measurement` after a gap in the readings that the prediction
+    /// cannot bridge (a rig's timeout), with `input` the one held through the gap and in force
+    /// now. The mass restarts from the reading (for a scale, the fill less the discharged mass
+    /// it reads) with the initial mass uncertainty; the disturbance, which is the model's error
+    /// and outlives the gap, is kept with its uncertainty. A non-finite reading is refused.
+    pub fn restart(&mut self, measurement: &Measurement, input: Input) -> Result<()> {
+        let y = measurement.mass;
+        if !y.is_finite() {
+            return Err(invalid(
+                "measurement.mass",
+                y,
+                "a load-cell reading must be finite",
+            ));
+        }
+        self.x[0] = match self.config.load_cell {
+            LoadCell::Silo => y,
+            LoadCell::Scale => self.initial_mass - y,
+        }
+        .max(0.0);
+        self.p = [
+            [self.config.initial_mass_std.powi(2), 0.0],
+            [0.0, self.p[1][1]],
+        ];
+        self.pending = std::iter::repeat_n(Some(input), self.config.delay).collect();
+        self.last_input = Some(input);
+        Ok(())
+    }
+
     /// Records the input applied over the next sample.
     pub fn applied(&mut self, u: Input) {
         self.pending.push_back(Some(u));

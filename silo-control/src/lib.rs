@@ -130,6 +130,12 @@ pub trait Controller {
     /// reference, a non-finite reading) is an error; a failed optimisation is not (see
     /// [`StepResult::safe`]).
     fn step(&mut self, measurement: &Measurement, reference: &[f64]) -> Result<StepResult>;
+
+    /// Picks up after a gap in the readings (a rig's timeout, during which `input` was held
+    /// and is in force now): the estimator restarts its mass from `measurement` and keeps its
+    /// disturbance (see [`Ekf::restart`]); the next sample's moves count from `input`. The
+    /// next [`Self::step`] then takes the same `measurement` as usual.
+    fn restart(&mut self, measurement: &Measurement, input: Input) -> Result<()>;
 }
 
 /// A boxed controller is a controller (so that one chosen at run time, `Box<dyn Controller +
@@ -145,5 +151,9 @@ impl<C: Controller + ?Sized> Controller for Box<C> {
 
     fn step(&mut self, measurement: &Measurement, reference: &[f64]) -> Result<StepResult> {
         (**self).step(measurement, reference)
+    }
+
+    fn restart(&mut self, measurement: &Measurement, input: Input) -> Result<()> {
+        (**self).restart(measurement, input)
     }
 }

@@ -220,6 +220,9 @@ fn default_max_iterations() -> u32 {
 fn default_tolerance() -> f64 {
     1e-7
 }
+fn default_preview() -> bool {
+    true
+}
 
 /// Settings of the [`Mpc`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -260,6 +263,12 @@ pub struct MpcConfig {
     /// doubling in length)
     #[serde(default)]
     pub move_blocking: MoveBlocking,
+    /// whether the reference over the horizon is known in advance (a setpoint schedule, the
+    /// default) or only its present value (an operator's setpoint, held over the horizon). With
+    /// preview the MPC starts moving before a step to meet it on time, which a flow averaged over
+    /// a window sees as an early departure.
+    #[serde(default = "default_preview")]
+    pub preview: bool,
 }
 
 /// How the inputs over the horizon are parametrised. An input block holds one value over
@@ -347,6 +356,7 @@ impl MpcConfig {
             tolerance: default_tolerance(),
             time_limit: 0.0,
             move_blocking: MoveBlocking::default(),
+            preview: default_preview(),
         }
     }
 
@@ -757,6 +767,13 @@ pub struct Mpc {
 }
 
 impl Mpc {
+    /// Takes `input` as the last one applied (after a gap in which it was held): the next
+    /// moves count from it, and the plan restarts from it, held over the horizon.
+    pub fn hold_from(&mut self, input: Input) {
+        self.last = input;
+        self.plan.iter_mut().for_each(|u| *u = input);
+    }
+
     /// The controller of `model` moving `actuators`, whose last input was `initial` (the
     /// first sample's rate limits count from it). Needs at least one active actuator; an
     /// inactive one must be at its rest value in `initial`.
@@ -1174,10 +1191,22 @@ impl Controller for MpcController {
         let start = Instant::now();
         check_reference(reference)?;
         let estimate = self.estimator.update(measurement)?;
+        // without preview only the present setpoint is known; it is held over the horizon
+        let reference = if self.mpc.config.preview {
+            reference
+        } else {
+            &reference[..1]
+        };
         let mut result = self.mpc.plan(&estimate, reference)?;
         self.estimator.applied(result.input);
         result.step_time = start.elapsed();
         Ok(result)
+    }
+
+    fn restart(&mut self, measurement: &Measurement, input: Input) -> Result<()> {
+        self.estimator.restart(measurement, input)?;
+        self.mpc.hold_from(input);
+        Ok(())
     }
 }
 

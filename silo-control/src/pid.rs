@@ -165,6 +165,14 @@ impl Pid {
         })
     }
 
+    /// Takes `input` as the last one applied (after a gap in which it was held); the integral
+    /// is kept (it holds the steady input), the derivative's memory is cleared.
+    pub fn hold_from(&mut self, input: Input) {
+        self.last = input;
+        self.derivative = 0.0;
+        self.previous = None;
+    }
+
     /// The settings.
     pub fn config(&self) -> &PidConfig {
         &self.config
@@ -275,6 +283,12 @@ impl Controller for PidController {
             solve_time: NO_TIME,
             step_time: start.elapsed(),
         })
+    }
+
+    fn restart(&mut self, measurement: &Measurement, input: Input) -> Result<()> {
+        self.estimator.restart(measurement, input)?;
+        self.pid.hold_from(input);
+        Ok(())
     }
 }
 

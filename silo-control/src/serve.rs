@@ -56,9 +56,9 @@
 //! each further timeout while the readings stay away: with `control.mpc.safe_action = "hold"`
 //! (the default) the last input, with `"toward-rest"` each actuator moved toward its rest value
 //! as far as its rate limit allows over the timeout. The next reading restarts the session's
-//! controller from that reading (its estimator cannot bridge the gap), with the last input sent
-//! as its initial input. (For a scale load cell the restart needs `control.initial_mass`
-//! updated by a new `configure`.)
+//! estimator from that reading (its prediction cannot bridge the gap): the mass in the silo
+//! from the reading (for a scale, the fill less the discharged mass read), the flow's
+//! disturbance as it had learnt it; the last input sent is the one the next moves count from.
 //!
 //! **Sessions.** Each connection has its own controller state; a client that disconnects frees
 //! it. [`Sessions::live`] counts the connections open now.
@@ -416,8 +416,10 @@ struct Active {
     config: ControlConfig,
     resolved: Resolved,
     reference: Schedule,
-    /// None before the first reading and after a timeout
+    /// None before the first reading
     controller: Option<Box<dyn Controller + Send>>,
+    /// a timeout fired since the last reading: the next one restarts the estimator
+    gap: bool,
     window: Vec<f64>,
     last_input: Input,
     last_time: Option<f64>,
@@ -601,6 +603,7 @@ impl Session {
             last_seen: None,
             waited: 0.0,
             measurements: 0,
+            gap: false,
         });
         Ok(reply)
     }
@@ -644,6 +647,12 @@ impl Session {
         let Some(controller) = a.controller.as_mut() else {
             return Err("measurement: no controller".into());
         };
+        if a.gap {
+            controller
+                .restart(&m, a.last_input)
+                .map_err(|e| format!("measurement: cannot restart the controller: {e}"))?;
+            a.gap = false;
+        }
         let result = controller
             .step(&m, &a.window)
             .map_err(|e| format!("measurement: {e}"))?;
@@ -698,9 +707,9 @@ impl Session {
         a.last_input = u;
         a.waited += waited;
         a.last_seen = Some(Instant::now());
-        // the estimator cannot bridge the gap: the next reading restarts the controller
-        a.controller = None;
-        a.measurements = 0;
+        // the estimator cannot bridge the gap: the next reading restarts its mass (and keeps
+        // the disturbance it learnt)
+        a.gap = true;
         Reply::Actuation(Actuation {
             time: a.last_time.unwrap_or(0.0) + a.waited,
             surcharge: u.surcharge,

@@ -237,3 +237,70 @@ impl Plant for TcpPlant {
         self.truth
     }
 }
+
+/// Answers one controller's requests on `stream` with a simulated `plant`: the rig's side of
+/// the protocol above, for trying a controller against a simulated rig (`silo rig`) and for
+/// tests. Each reply carries the plant's truth where it has one. A malformed request gets an
+/// error reply and the connection stays up; a plant that fails is reported to the controller
+/// as an error reply and ends the session. Returns the number of actuations served when the
+/// controller hangs up.
+pub fn serve_rig(stream: TcpStream, plant: &mut dyn Plant) -> std::io::Result<usize> {
+    stream.set_nodelay(true)?;
+    let mut writer = stream.try_clone()?;
+    let mut actuations = 0;
+    let mut line = String::new();
+    let mut reader = BufReader::new(stream);
+    loop {
+        line.clear();
+        if reader.read_line(&mut line)? == 0 {
+            return Ok(actuations);
+        }
+        let text = line.trim_end();
+        if text.is_empty() {
+            continue;
+        }
+        let (reply, fatal) = match serde_json::from_str::<PlantRequest>(text) {
+            Err(e) => (
+                PlantReply::Error {
+                    message: format!("malformed request ({e}): {text}"),
+                },
+                false,
+            ),
+            Ok(request) => {
+                let reading = match request {
+                    PlantRequest::Read => plant.read(),
+                    PlantRequest::Actuation {
+                        dt,
+                        surcharge,
+                        amplitude,
+                        orifice_diameter,
+                        ..
+                    } => {
+                        actuations += 1;
+                        plant.apply(Input {
+                            surcharge,
+                            amplitude,
+                            orifice_diameter,
+                        });
+                        plant.advance(dt)
+                    }
+                };
+                match reading {
+                    Ok(m) => (PlantReply::measurement(&m, plant.truth()), false),
+                    Err(e) => (
+                        PlantReply::Error {
+                            message: e.to_string(),
+                        },
+                        true,
+                    ),
+                }
+            }
+        };
+        let mut out = serde_json::to_string(&reply).map_err(std::io::Error::other)?;
+        out.push('\n');
+        writer.write_all(out.as_bytes())?;
+        if fatal {
+            return Ok(actuations);
+        }
+    }
+}

@@ -350,3 +350,44 @@ fn two_clients_at_once_keep_their_own_controllers() {
     let local: Vec<f64> = sync.inputs.iter().map(|u| u.orifice_diameter).collect();
     assert_eq!(low_gates, local);
 }
+
+#[test]
+fn after_a_timeout_a_scale_cell_restarts_the_mass_from_its_reading_not_from_the_fill() {
+    let rig = rig();
+    let service = serve(Duration::from_millis(200));
+    let mut client = Client::connect(service.address);
+    let fill = rig.plant_model.initial_mass;
+    let mut c = control(&rig, json!(rig.q0));
+    c["sensor"] = json!({"load_cell": "scale", "noise_std": 2e-5, "resolution": 1e-5, "delay": 1});
+    c["initial_mass"] = json!(fill);
+    configure(&mut client, c);
+    let sensor = silo_control::Sensor {
+        load_cell: silo_control::LoadCell::Scale,
+        ..rig.sensor.clone()
+    };
+    let mut plant = silo_control::OdePlant::new(
+        rig.plant_model.clone(),
+        rig.actuators,
+        sensor,
+        rig.actuators.rest_input(),
+    )
+    .unwrap();
+    close_loop(&mut client, &mut plant, 10);
+    let a = actuation(client.recv());
+    assert_eq!(a.reason, Some(SafeReason::Timeout));
+    // the readings were lost for 0.3 s while the rig went on discharging through the held gate
+    for _ in 0..15 {
+        plant.advance(DT).unwrap();
+    }
+    let m = plant.read().unwrap();
+    let truth = plant.truth().unwrap().mass;
+    let a = actuation(client.ask(&json!({"type": "measurement", "time": m.time, "mass": m.mass})));
+    assert!(!a.safe);
+    let estimated = a.estimated_mass.unwrap();
+    // restarting from the fill would be this far off
+    assert!(fill - truth > 0.01, "{fill} - {truth}");
+    assert!(
+        (estimated - truth).abs() < 1e-3,
+        "estimated {estimated} kg, true {truth} kg"
+    );
+}

@@ -29,6 +29,11 @@ fn rig_server(mut plant: OdePlant, behaviour: Rig) -> SocketAddr {
     let address = listener.local_addr().unwrap();
     std::thread::spawn(move || {
         let (stream, _) = listener.accept().unwrap();
+        if behaviour == Rig::Honest {
+            // the library's simulated rig
+            silo_control::tcp_plant::serve_rig(stream, &mut plant).unwrap();
+            return;
+        }
         let mut writer = stream.try_clone().unwrap();
         let mut actuations = 0;
         for line in BufReader::new(stream).lines() {
@@ -186,4 +191,47 @@ fn a_rig_that_fails_or_goes_silent_ends_the_run_with_a_plant_error() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("cannot reach the rig"), "{err}");
+}
+
+#[test]
+fn the_simulated_rig_answers_a_malformed_request_with_an_error_and_stays_up() {
+    let r = rig();
+    let address = rig_server(r.plant(), Rig::Honest);
+    let stream = std::net::TcpStream::connect(address).unwrap();
+    let mut writer = stream.try_clone().unwrap();
+    let mut reader = BufReader::new(stream);
+    let mut ask = |line: &str| {
+        writer.write_all(format!("{line}\n").as_bytes()).unwrap();
+        let mut reply = String::new();
+        reader.read_line(&mut reply).unwrap();
+        serde_json::from_str::<PlantReply>(&reply).unwrap()
+    };
+    match ask("{\"type\":\"actuate\"}") {
+        PlantReply::Error { message } => assert!(message.contains("malformed"), "{message}"),
+        other => panic!("expected an error, got {other:?}"),
+    }
+    let PlantReply::Measurement { mass: m0, .. } = ask("{\"type\":\"read\"}") else {
+        panic!("no reading after a malformed line")
+    };
+    let u = r.actuators.rest_input();
+    let (mut mass, mut time) = (m0, 0.0);
+    for k in 0..5 {
+        let request = PlantRequest::Actuation {
+            time: k as f64 * common::DT,
+            dt: common::DT,
+            surcharge: u.surcharge,
+            amplitude: u.amplitude,
+            orifice_diameter: u.orifice_diameter,
+        };
+        let PlantReply::Measurement {
+            mass: m, time: t, ..
+        } = ask(&serde_json::to_string(&request).unwrap())
+        else {
+            panic!("no reading after actuation {k}")
+        };
+        (mass, time) = (m, t);
+    }
+    // the silo lost mass over the five samples (far more than the cell's noise)
+    assert!(mass < m0 - 1e-3, "{mass} vs {m0}");
+    assert!((time - 5.0 * common::DT).abs() < 1e-12);
 }
