@@ -2,7 +2,9 @@
 //! contact history, the driver) in one binary file, so that a resumed run continues bitwise
 //! identically to an uninterrupted one. The file starts with a magic line and a format version;
 //! the body is bincode (serde), chosen over a hand-written format because it round-trips every
-//! f64 exactly and follows the state's types as they change.
+//! f64 exactly and follows the state's types as they change. A run with mesh walls appends the
+//! grains' histories with the triangles (bincode too) after the body, so that the files of runs
+//! without meshes keep their format.
 
 use std::io::{Read, Write};
 use std::path::Path;
@@ -46,11 +48,22 @@ impl Simulation {
                 path: path.display().to_string(),
                 message: e.to_string(),
             })?;
+        let mesh = if self.engine.setup.meshes.is_empty() {
+            Vec::new()
+        } else {
+            bincode::serde::encode_to_vec(&self.engine.state.mesh_shear, config()).map_err(|e| {
+                DemError::Checkpoint {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                }
+            })?
+        };
         let tmp = path.with_extension("tmp");
         {
             let mut f = std::fs::File::create(&tmp).map_err(io)?;
             f.write_all(MAGIC).map_err(io)?;
             f.write_all(&bytes).map_err(io)?;
+            f.write_all(&mesh).map_err(io)?;
             f.sync_all().map_err(io)?;
         }
         std::fs::rename(&tmp, path).map_err(io)
@@ -89,11 +102,21 @@ impl Simulation {
         if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
             return Err(bad("not a silo-dem checkpoint (wrong magic line)".into()));
         }
-        let (body, used): (Body, usize) =
+        let (mut body, used): (Body, usize) =
             bincode::serde::decode_from_slice(&bytes[MAGIC.len()..], config())
                 .map_err(|e| bad(format!("corrupt or truncated: {e}")))?;
-        if used != bytes.len() - MAGIC.len() {
-            return Err(bad("trailing bytes after the state".into()));
+        let rest = &bytes[MAGIC.len() + used..];
+        if !rest.is_empty() {
+            let (mesh, used): (Vec<Vec<crate::mesh::MeshShear>>, usize) =
+                bincode::serde::decode_from_slice(rest, config()).map_err(|e| {
+                    bad(format!(
+                        "trailing bytes after the state that are not mesh histories: {e}"
+                    ))
+                })?;
+            if used != rest.len() {
+                return Err(bad("trailing bytes after the mesh histories".into()));
+            }
+            body.state.mesh_shear = mesh;
         }
         let mut scenario = Scenario::from_toml_str(&body.scenario)?;
         let (grains, step) = (scenario.grains.clone(), scenario.dem.time_step);
@@ -123,6 +146,16 @@ impl Simulation {
             && body.state.list.start.len() == n + 1;
         if !consistent {
             return Err(bad("array lengths disagree".into()));
+        }
+        let meshes = scenario.dem.mesh.as_ref().map_or(0, |m| {
+            usize::from(m.cylinder.is_some()) + usize::from(m.bottom.is_some())
+        });
+        // a checkpoint without meshes may go on with them (their histories start empty)
+        if !body.state.mesh_shear.is_empty() && body.state.mesh_shear.len() != meshes * n {
+            return Err(bad(format!(
+                "the checkpoint holds mesh histories for {} meshes, the scenario has {meshes}",
+                body.state.mesh_shear.len().checked_div(n).unwrap_or(0)
+            )));
         }
         Simulation::assemble(scenario, body.state, Some(body.driver), threads)
     }

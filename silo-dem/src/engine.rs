@@ -15,12 +15,15 @@
 //! and every sum is reduced chunk by chunk in chunk order, so results are bitwise identical
 //! whatever the number of threads.
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
 use crate::kernel::Batch;
+use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
 use crate::neighbours::{CHUNK, NeighbourList};
 use crate::walls::Wall;
 
@@ -178,7 +181,14 @@ pub struct State {
     /// grains still in the simulation
     pub alive: Vec<bool>,
     /// tangential history of each grain with each wall, `wall_shear[i * walls + w]` [m]
+    /// (zero for the mesh walls, whose history is `mesh_shear`)
     pub wall_shear: Vec<Vector3<f64>>,
+    /// tangential history of each grain with the triangles of each mesh wall it touches,
+    /// `mesh_shear[i * meshes + m]`, ascending by triangle. Not part of the serialised state
+    /// (a checkpoint appends it after the state, so that files without meshes keep their format);
+    /// an engine sizes it when it starts.
+    #[serde(skip)]
+    pub mesh_shear: Vec<Vec<MeshShear>>,
     /// which walls are present (the shutter is removed to start the discharge)
     pub wall_on: Vec<bool>,
     /// per grain, bit w set if wall w is within reach until the next list rebuild
@@ -212,6 +222,8 @@ pub struct Setup {
     pub law: Law,
     /// the walls, in a fixed order
     pub walls: Vec<Wall>,
+    /// the meshes that the [`Wall::Mesh`] walls name
+    pub meshes: Vec<Arc<MeshWall>>,
     /// Verlet skin [m]
     pub skin: f64,
     /// height of the bottom (the orifice plane) [m]
@@ -245,6 +257,62 @@ pub struct Engine {
     /// between steps)
     remote: Vec<Reaction>,
     pool: Option<rayon::ThreadPool>,
+    /// per mesh, each grain's candidate triangles (built with the lists)
+    mesh_cand: Vec<Candidates>,
+    /// the mesh contacts' forces of the last pass, per chunk (one list on one thread)
+    mesh_hits: Vec<Vec<MeshHit>>,
+    /// per mesh, the loads on its triangles
+    mesh_loads: Vec<MeshLoads>,
+}
+
+/// Each grain's candidate triangles of one mesh: those within reach at the last list rebuild,
+/// ascending, `tri[start[i]..start[i + 1]]`.
+#[derive(Debug, Clone, Default)]
+struct Candidates {
+    start: Vec<u32>,
+    tri: Vec<u32>,
+}
+
+impl Candidates {
+    #[inline]
+    fn of(&self, i: usize) -> &[u32] {
+        match self.start.get(i + 1) {
+            Some(&end) => &self.tri[self.start[i] as usize..end as usize],
+            None => &[],
+        }
+    }
+}
+
+/// The force of one mesh contact on its grain [N], for the loads on the triangles.
+#[derive(Debug, Clone, Copy)]
+struct MeshHit {
+    mesh: u32,
+    tri: u32,
+    f: Vector3<f64>,
+}
+
+/// What the grains put on the triangles of one mesh wall. A contact at an edge or a vertex
+/// loads the triangle that counted it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MeshLoads {
+    /// force of the grains on each triangle in the last force pass [N]
+    pub force: Vec<Vector3<f64>>,
+    /// sum of `force * dt` over the steps since the last [`Engine::reset_mesh_loads`] [N s]
+    pub impulse: Vec<Vector3<f64>>,
+    /// time over which `impulse` was summed [s]
+    pub time: f64,
+}
+
+impl MeshLoads {
+    /// The time-averaged force on each triangle since the last reset (the last pass's, if no
+    /// time has passed) [N].
+    pub fn mean_force(&self) -> Vec<Vector3<f64>> {
+        if self.time > 0.0 {
+            self.impulse.iter().map(|j| j / self.time).collect()
+        } else {
+            self.force.clone()
+        }
+    }
 }
 
 /// What a pair gives its partner (the kernel computes it): the contact force on the grain
@@ -266,6 +334,8 @@ struct RowUnit<'a> {
     out: &'a mut [PairOut],
     local: &'a mut [Reaction],
     wall_shear: &'a mut [Vector3<f64>],
+    mesh_shear: &'a mut [Vec<MeshShear>],
+    hits: &'a mut Vec<MeshHit>,
     batch: &'a mut Batch,
 }
 
@@ -276,6 +346,7 @@ struct Env<'a> {
     bottom: f64,
     removal_z: f64,
     walls: &'a [Wall],
+    meshes: &'a [Arc<MeshWall>],
     motion: &'a [WallMotion],
 }
 
@@ -286,6 +357,7 @@ fn env<'a>(setup: &'a Setup, motion: &'a [WallMotion]) -> Env<'a> {
         bottom: setup.bottom_z,
         removal_z: setup.removal_z,
         walls: &setup.walls,
+        meshes: &setup.meshes,
         motion,
     }
 }
@@ -351,6 +423,7 @@ struct Ctx<'a> {
     alive: &'a [bool],
     wall_on: &'a [bool],
     wall_near: &'a [u8],
+    mesh_cand: &'a [Candidates],
 }
 
 /// Where the force pass puts the reaction of a pair on its partner.
@@ -413,6 +486,8 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     k0: usize,
     shear: &mut [Vector3<f64>],
     wall_shear: &mut [Vector3<f64>],
+    mesh_shear: &mut [Vec<MeshShear>],
+    hits: &mut Vec<MeshHit>,
     local: &mut [Reaction],
     batch: &mut Batch,
     sink: &mut S,
@@ -420,6 +495,7 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     let g = &ctx.grains;
     let (row0, rows_end) = (rows.start, rows.end);
     let nw = env.walls.len();
+    let nm = env.meshes.len();
     batch.reset(ctx.start[rows.end] as usize - k0);
     {
         let who = &mut batch.who[..];
@@ -477,6 +553,9 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
             for h in hist.iter_mut() {
                 *h = Vector3::zeros();
             }
+            for h in &mut mesh_shear[l * nm..(l + 1) * nm] {
+                h.clear();
+            }
             continue;
         }
         let (xri, vwi) = (&g.xr[i], &g.vw[i]);
@@ -484,6 +563,17 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         let (vi, mi, wi) = (v3(vwi), vwi[3], v3(&vwi[4..]));
         let o = &mut local[l];
         for (w, wall) in env.walls.iter().enumerate() {
+            if let Wall::Mesh { index: m } = *wall {
+                let h = &mut mesh_shear[l * nm + m];
+                if ctx.wall_on[w] && near & (1 << w) != 0 {
+                    let grain = (xi, ri, vi, mi, wi);
+                    let cand = ctx.mesh_cand[m].of(i);
+                    mesh_forces(law, env, (m, w), cand, grain, h, o, &mut sums, hits);
+                } else {
+                    h.clear();
+                }
+                continue;
+            }
             let mv = &env.motion[w];
             // a moving wall is its rest shape, displaced: seen from the wall, the grain is at
             // x - offset and moves at v - u
@@ -523,6 +613,95 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         }
     }
     sums
+}
+
+/// A grain (centre, radius, velocity, mass, angular velocity) as a wall contact sees it.
+type GrainView = (Vector3<f64>, f64, Vector3<f64>, f64, Vector3<f64>);
+
+/// The contacts of one grain with mesh `m` (wall `w`) among its candidate triangles, with the
+/// same law and accounts as an analytic wall's. The history of each contact is the one kept for
+/// its triangle, else (the contact has moved on to a neighbouring triangle, across an edge)
+/// that of an adjacent triangle no other contact claims, so that a grain sliding over a mesh
+/// keeps its tangential spring.
+#[allow(clippy::too_many_arguments)]
+fn mesh_forces<L: ContactLaw>(
+    law: &L,
+    env: &Env,
+    (m, w): (usize, usize),
+    cand: &[u32],
+    (xi, ri, vi, mi, wi): GrainView,
+    hist: &mut Vec<MeshShear>,
+    o: &mut Reaction,
+    sums: &mut ContactSums,
+    hits: &mut Vec<MeshHit>,
+) {
+    let mw = &env.meshes[m];
+    let mv = &env.motion[w];
+    let set = mw.contacts(&(xi - mv.offset), ri, cand);
+    if set.is_empty() && hist.is_empty() {
+        return;
+    }
+    let none = MeshShear {
+        tri: u32::MAX,
+        shear: Vector3::zeros(),
+    };
+    let mut old = [none; MAX_MESH_CONTACTS];
+    let n_old = hist.len().min(MAX_MESH_CONTACTS);
+    old[..n_old].copy_from_slice(&hist[..n_old]);
+    hist.clear();
+    let mut claimed = [false; MAX_MESH_CONTACTS];
+    let mut shear: [Option<Vector3<f64>>; MAX_MESH_CONTACTS] = [None; MAX_MESH_CONTACTS];
+    for (k, c) in set.iter().enumerate() {
+        if let Some(j) = old[..n_old].iter().position(|h| h.tri == c.tri) {
+            claimed[j] = true;
+            shear[k] = Some(old[j].shear);
+        }
+    }
+    for (k, c) in set.iter().enumerate() {
+        if shear[k].is_none()
+            && let Some(j) =
+                (0..n_old).find(|&j| !claimed[j] && mw.mesh.adjacent(old[j].tri, c.tri))
+        {
+            claimed[j] = true;
+            shear[k] = Some(old[j].shear);
+        }
+    }
+    for (k, wc) in set.iter().enumerate() {
+        let mut s = shear[k].unwrap_or_else(Vector3::zeros);
+        let nrm = wc.normal;
+        let u = mv.surface_velocity(&(wc.point + mv.offset));
+        let ci = ri - 0.5 * wc.overlap;
+        let vrel = vi - u;
+        let vn_sep = vrel.dot(&nrm);
+        let vt = vrel - nrm * vn_sep - (wi * ci).cross(&nrm);
+        let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, &mut s, env.dt);
+        let f = nrm * c.normal + c.tangential;
+        let fd = nrm * c.damping;
+        o.f += f;
+        o.fd += fd;
+        o.ft += c.tangential;
+        o.torque -= nrm.cross(&c.tangential) * ci;
+        let ws = &mut sums.walls;
+        ws.force[w] += f;
+        ws.power[w] += f.dot(&u);
+        ws.damping_power += fd.dot(&u);
+        ws.tangential_power += c.tangential.dot(&u);
+        sums.elastic_normal += c.elastic_normal;
+        sums.elastic_tangential += c.elastic_tangential;
+        if xi.z > env.bottom {
+            sums.virial_silo += c.normal * (ri - wc.overlap);
+        }
+        sums.contacts += 1;
+        hist.push(MeshShear {
+            tri: wc.tri,
+            shear: s,
+        });
+        hits.push(MeshHit {
+            mesh: m as u32,
+            tri: wc.tri,
+            f,
+        });
+    }
 }
 
 /// Completes a grain: the reactions from other chunks (`remote`) plus the sums from its own
@@ -608,9 +787,32 @@ impl Engine {
             local: Vec::new(),
             remote: Vec::new(),
             pool,
+            mesh_cand: Vec::new(),
+            mesh_hits: Vec::new(),
+            mesh_loads: Vec::new(),
         };
         if engine.state.list.start.len() != engine.state.pos.len() + 1 {
             engine.state.dirty = true;
+        }
+        let (n, nm) = (engine.state.pos.len(), engine.setup.meshes.len());
+        if engine.state.mesh_shear.len() != n * nm {
+            engine.state.mesh_shear = vec![Vec::new(); n * nm];
+        }
+        engine.mesh_loads = engine
+            .setup
+            .meshes
+            .iter()
+            .map(|m| MeshLoads {
+                force: vec![Vector3::zeros(); m.mesh.len()],
+                impulse: vec![Vector3::zeros(); m.mesh.len()],
+                time: 0.0,
+            })
+            .collect();
+        if nm > 0 && !engine.state.dirty {
+            // a resumed state keeps its lists: the candidates are found afresh, within a
+            // reach that covers what its grains and walls may still move before the next
+            // rebuild (a superset changes no force: contacts are summed by triangle)
+            engine.build_mesh_candidates(2.0 * engine.setup.skin);
         }
         engine.refresh_inverse();
         Ok(engine)
@@ -640,6 +842,7 @@ impl Engine {
             id,
             alive: vec![true; n],
             wall_shear: vec![Vector3::zeros(); n * walls],
+            mesh_shear: Vec::new(),
             wall_on: vec![true; walls],
             wall_near: Vec::new(),
             wall_motion: vec![WallMotion::default(); walls],
@@ -704,6 +907,101 @@ impl Engine {
         for i in 0..self.state.pos.len() {
             self.state.wall_shear[i * nw + w] = Vector3::zeros();
         }
+        if let Wall::Mesh { index } = self.setup.walls[w] {
+            let nm = self.setup.meshes.len();
+            for i in 0..self.state.pos.len() {
+                self.state.mesh_shear[i * nm + index].clear();
+            }
+        }
+    }
+
+    /// The loads on the triangles of mesh `m` (`Setup::meshes[m]`).
+    pub fn mesh_loads(&self, m: usize) -> Option<&MeshLoads> {
+        self.mesh_loads.get(m)
+    }
+
+    /// Starts the time averages of the loads on the meshes' triangles afresh.
+    pub fn reset_mesh_loads(&mut self) {
+        for l in &mut self.mesh_loads {
+            l.impulse.iter_mut().for_each(|j| *j = Vector3::zeros());
+            l.time = 0.0;
+        }
+    }
+
+    /// The mesh contacts' forces of the last pass onto the triangles (in chunk order, then
+    /// grain order: the same sums on any number of threads); a step (`kick`) adds them to the
+    /// time averages.
+    fn collect_mesh_loads(&mut self, kick: bool) {
+        for l in &mut self.mesh_loads {
+            l.force.iter_mut().for_each(|f| *f = Vector3::zeros());
+        }
+        for hits in &self.mesh_hits {
+            for h in hits {
+                self.mesh_loads[h.mesh as usize].force[h.tri as usize] -= h.f;
+            }
+        }
+        if kick {
+            let dt = self.setup.dt;
+            for l in &mut self.mesh_loads {
+                for (j, f) in l.impulse.iter_mut().zip(&l.force) {
+                    *j += f * dt;
+                }
+                l.time += dt;
+            }
+        }
+    }
+
+    /// Finds each grain's candidate triangles of every mesh: those within its radius plus
+    /// `extra` of its centre, seen from the mesh's wall where it stands now.
+    fn build_mesh_candidates(&mut self, extra: f64) {
+        let st = &self.state;
+        let n = st.pos.len();
+        let mut out = Vec::with_capacity(self.setup.meshes.len());
+        for (m, mw) in self.setup.meshes.iter().enumerate() {
+            let offset = self
+                .setup
+                .walls
+                .iter()
+                .position(|w| *w == Wall::Mesh { index: m })
+                .map_or(Vector3::zeros(), |w| st.wall_motion[w].offset);
+            let (pos, radius, alive) = (&st.pos, &st.radius, &st.alive);
+            let chunk = |c: usize| {
+                let mut counts = Vec::with_capacity(CHUNK);
+                let mut tri = Vec::new();
+                let mut buf = Vec::new();
+                for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                    if alive[i] {
+                        mw.mesh
+                            .near(&(pos[i] - offset), radius[i] + extra, &mut buf);
+                        tri.extend_from_slice(&buf);
+                        counts.push(buf.len() as u32);
+                    } else {
+                        counts.push(0);
+                    }
+                }
+                (counts, tri)
+            };
+            let parts: Vec<(Vec<u32>, Vec<u32>)> = match &self.pool {
+                Some(p) => {
+                    p.install(|| (0..n.div_ceil(CHUNK)).into_par_iter().map(chunk).collect())
+                }
+                None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
+            };
+            let mut cand = Candidates {
+                start: Vec::with_capacity(n + 1),
+                tri: Vec::new(),
+            };
+            cand.start.push(0);
+            for (counts, tri) in parts {
+                for c in counts {
+                    let last = *cand.start.last().expect("starts with 0");
+                    cand.start.push(last + c);
+                }
+                cand.tri.extend(tri);
+            }
+            out.push(cand);
+        }
+        self.mesh_cand = out;
     }
 
     /// Rebuilds the Verlet list, dropping removed grains from the arrays (renumbering the rest
@@ -756,6 +1054,14 @@ impl Engine {
                 k += 1;
                 alive[(k - 1) / nw]
             });
+            let nm = self.setup.meshes.len();
+            if nm > 0 {
+                k = 0;
+                st.mesh_shear.retain(|_| {
+                    k += 1;
+                    alive[(k - 1) / nm]
+                });
+            }
             st.alive.retain(|a| *a);
         }
         let parallel = self.pool.is_some();
@@ -780,13 +1086,22 @@ impl Engine {
         for m in st.wall_motion.iter_mut() {
             m.travel = 0.0;
         }
+        if !self.setup.meshes.is_empty() {
+            self.build_mesh_candidates(reach);
+        }
+        let st = &mut self.state;
         let motion = &st.wall_motion;
+        let cand = &self.mesh_cand;
         st.wall_near = (0..st.pos.len())
             .map(|i| {
                 let mut bits = 0u8;
                 if st.alive[i] {
                     for (w, wall) in self.setup.walls.iter().enumerate() {
-                        if wall.near(&(st.pos[i] - motion[w].offset), st.radius[i] + reach) {
+                        let near = match *wall {
+                            Wall::Mesh { index } => !cand[index].of(i).is_empty(),
+                            _ => wall.near(&(st.pos[i] - motion[w].offset), st.radius[i] + reach),
+                        };
+                        if near {
                             bits |= 1 << w;
                         }
                     }
@@ -849,6 +1164,10 @@ impl Engine {
         let nw = self.setup.walls.len();
         for w in 0..nw {
             st.wall_shear[i * nw + w] = Vector3::zeros();
+        }
+        let nm = self.setup.meshes.len();
+        for m in 0..nm {
+            st.mesh_shear[i * nm + m].clear();
         }
     }
 
@@ -978,6 +1297,9 @@ impl Engine {
             self.parallel_forces(law);
             self.gather_kick(kick)
         };
+        if !self.setup.meshes.is_empty() {
+            self.collect_mesh_loads(kick);
+        }
         if kick {
             // the moving walls' work, and the damping and friction powers made relative to
             // the walls (the passes used the grains' own velocities)
@@ -998,6 +1320,10 @@ impl Engine {
         let st = &mut self.state;
         let n = st.pos.len();
         let nw = env.walls.len();
+        let nm = env.meshes.len();
+        self.mesh_hits.resize_with(1, Vec::new);
+        let hits = &mut self.mesh_hits[0];
+        hits.clear();
         self.remote.resize(n, Reaction::default());
         self.local.resize(n, Reaction::default());
         let (remote, local) = (&mut self.remote, &mut self.local);
@@ -1014,6 +1340,7 @@ impl Engine {
             alive: &st.alive,
             wall_on: &st.wall_on,
             wall_near: &st.wall_near,
+            mesh_cand: &self.mesh_cand,
         };
         let ctx_in_start = &list.in_start;
         let mut removed = Vec::new();
@@ -1030,6 +1357,8 @@ impl Engine {
                 k0,
                 &mut list.shear[k0..k1],
                 &mut st.wall_shear[rows.start * nw..rows.end * nw],
+                &mut st.mesh_shear[rows.start * nm..rows.end * nm],
+                hits,
                 &mut local[rows.clone()],
                 batch,
                 &mut sink,
@@ -1074,6 +1403,7 @@ impl Engine {
         let motion = self.motion();
         let env = env(&self.setup, &motion);
         let nw = env.walls.len();
+        let nm = env.meshes.len();
         let st = &mut self.state;
         let n = st.pos.len();
         let list = &mut st.list;
@@ -1081,6 +1411,7 @@ impl Engine {
         self.local.resize(n, Reaction::default());
         let chunks = n.div_ceil(CHUNK);
         self.batches.resize_with(chunks, Batch::default);
+        self.mesh_hits.resize_with(chunks, Vec::new);
         // split the per-pair and per-grain arrays at the chunk boundaries
         let mut units = Vec::with_capacity(chunks);
         {
@@ -1088,6 +1419,8 @@ impl Engine {
             let mut out_rest: &mut [PairOut] = &mut self.pair_out;
             let mut local_rest: &mut [Reaction] = &mut self.local;
             let mut wall_rest: &mut [Vector3<f64>] = &mut st.wall_shear;
+            let mut mesh_rest: &mut [Vec<MeshShear>] = &mut st.mesh_shear;
+            let mut hits = self.mesh_hits.iter_mut();
             let mut batches = self.batches.iter_mut();
             let mut taken = 0usize;
             for c in 0..chunks {
@@ -1097,6 +1430,8 @@ impl Engine {
                 let (o, or) = std::mem::take(&mut out_rest).split_at_mut(end - taken);
                 let (lo, lr) = std::mem::take(&mut local_rest).split_at_mut(rows.len());
                 let (w, wr) = std::mem::take(&mut wall_rest).split_at_mut(rows.len() * nw);
+                let (mh, mr) = std::mem::take(&mut mesh_rest).split_at_mut(rows.len() * nm);
+                mesh_rest = mr;
                 shear_rest = sr;
                 out_rest = or;
                 local_rest = lr;
@@ -1108,6 +1443,8 @@ impl Engine {
                     out: o,
                     local: lo,
                     wall_shear: w,
+                    mesh_shear: mh,
+                    hits: hits.next().expect("one list per chunk"),
                     batch: batches.next().expect("one batch per chunk"),
                 });
                 taken = end;
@@ -1123,6 +1460,7 @@ impl Engine {
             alive: &st.alive,
             wall_on: &st.wall_on,
             wall_near: &st.wall_near,
+            mesh_cand: &self.mesh_cand,
         };
         let work = |u: RowUnit| {
             let mut sink = ParallelSink {
@@ -1130,6 +1468,7 @@ impl Engine {
                 out: u.out,
                 k0: u.k0,
             };
+            u.hits.clear();
             chunk_forces(
                 law,
                 &env,
@@ -1138,6 +1477,8 @@ impl Engine {
                 u.k0,
                 u.shear,
                 u.wall_shear,
+                u.mesh_shear,
+                u.hits,
                 u.local,
                 u.batch,
                 &mut sink,

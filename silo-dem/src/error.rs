@@ -3,6 +3,7 @@
 use thiserror::Error;
 
 use crate::contact::ContactError;
+use crate::mesh::MeshError;
 use crate::particles::ParticleFileError;
 
 /// Everything that can stop a DEM run from starting or going on.
@@ -63,6 +64,9 @@ pub enum DemError {
         /// what failed
         message: String,
     },
+    /// A wall mesh cannot be read or used (names the file, and the triangle).
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
     /// A checkpoint file is not one this version can resume.
     #[error("checkpoint `{path}`: {message}")]
     Checkpoint {

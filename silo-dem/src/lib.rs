@@ -5,7 +5,8 @@
 //! analytic walls, a Verlet list over a cell grid, deterministic parallel forces (rayon), and
 //! measurements of every term of the paper's energy balance.
 //!
-//! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`timescale`] — Rayleigh time.
+//! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`mesh`] — walls of
+//!   triangles from STL files; [`timescale`] — Rayleigh time.
 //! * [`neighbours`] — cell list and Verlet list with pair history.
 //! * [`engine`] — the integrator and the force passes.
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
@@ -18,6 +19,7 @@ pub mod engine;
 pub mod error;
 pub mod fill;
 mod kernel;
+pub mod mesh;
 pub mod neighbours;
 pub mod particles;
 pub mod sim;

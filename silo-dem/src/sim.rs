@@ -3,6 +3,8 @@
 //! every sample interval. A run can be stopped and resumed from a checkpoint (see
 //! [`crate::checkpoint`]).
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -12,6 +14,7 @@ use silo_model::{ContactModel, Piston, Scenario};
 use crate::contact::{HertzMindlin, LinearSpringDashpot, Material};
 use crate::engine::{Accounts, Engine, Law, Setup, State};
 use crate::error::DemError;
+use crate::mesh::{MeshWall, TriMesh};
 use crate::particles::read_particle_file;
 use crate::timescale::rayleigh_time;
 use crate::walls::Wall;
@@ -555,6 +558,14 @@ impl Simulation {
     /// Changes the orifice diameter (the plate's hole; the settled packing above it is kept)
     /// [m]. Checked like the scenario field.
     pub fn set_orifice_diameter(&mut self, diameter: f64) -> Result<(), DemError> {
+        if let Wall::Mesh { .. } = self.engine.setup.walls[WALL_BOTTOM] {
+            return Err(DemError::Scenario(silo_model::ModelError::Invalid {
+                field: "silo.orifice_diameter".into(),
+                value: diameter,
+                reason: "the bottom is the mesh of dem.mesh.bottom: its orifice is the mesh's"
+                    .into(),
+            }));
+        }
         let mut scenario = self.scenario.clone();
         scenario.silo.orifice_diameter = diameter;
         scenario.validate_dem()?;
@@ -606,6 +617,8 @@ impl Simulation {
     pub fn open_shutter(&mut self) {
         self.record_settled();
         self.engine.set_wall(WALL_SHUTTER, false);
+        // the loads on the mesh walls are averaged over the discharge
+        self.engine.reset_mesh_loads();
         self.driver.phase = Phase::Discharging;
         self.driver.phase_start = self.engine.state.step;
         self.driver.reference = self.reference_now();
@@ -997,6 +1010,40 @@ impl Simulation {
         Some(mass / (self.scenario.silo.section_area() * h))
     }
 
+    /// The walls made of meshes: (wall index, name, mesh index) for the cylinder and the
+    /// bottom where `dem.mesh` replaced them.
+    pub fn mesh_walls(&self) -> Vec<(usize, &'static str, usize)> {
+        [(WALL_CYLINDER, "cylinder"), (WALL_BOTTOM, "bottom")]
+            .into_iter()
+            .filter_map(|(w, name)| match self.engine.setup.walls[w] {
+                Wall::Mesh { index } => Some((w, name, index)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Writes each mesh wall, where it stands now, with the loads of the grains on its
+    /// triangles averaged since the shutter opened (force [N], pressure and shear stress [Pa]),
+    /// as `<dir>/wall_<name>.vtp`; returns the files written.
+    pub fn write_mesh_walls(
+        &self,
+        dir: impl AsRef<std::path::Path>,
+    ) -> Result<Vec<std::path::PathBuf>, DemError> {
+        let mut out = Vec::new();
+        for (w, name, m) in self.mesh_walls() {
+            let path = dir.as_ref().join(format!("wall_{name}.vtp"));
+            let loads = self.engine.mesh_loads(m).expect("one load per mesh");
+            crate::vtk::write_mesh(
+                &path,
+                &self.engine.setup.meshes[m].mesh,
+                &self.engine.state.wall_motion[w].offset,
+                &loads.mean_force(),
+            )?;
+            out.push(path);
+        }
+        Ok(out)
+    }
+
     /// Number of grains at the start.
     pub fn total_grains(&self) -> usize {
         self.driver.total
@@ -1066,15 +1113,34 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
         threads
     };
     let r_max = state.radius.iter().copied().fold(0.0, f64::max);
+    let mut meshes = Vec::new();
+    let mut mesh_wall = |path: &Option<std::path::PathBuf>| -> Result<Option<Wall>, DemError> {
+        let (Some(path), Some(m)) = (path, &d.mesh) else {
+            return Ok(None);
+        };
+        let mesh = TriMesh::read_stl(path)?;
+        meshes.push(Arc::new(MeshWall::new(
+            mesh,
+            m.coplanar_angle_deg.to_radians(),
+        )));
+        Ok(Some(Wall::Mesh {
+            index: meshes.len() - 1,
+        }))
+    };
+    let no_mesh = None;
+    let mesh = d.mesh.as_ref();
+    let cylinder = mesh_wall(mesh.map_or(&no_mesh, |m| &m.cylinder))?.unwrap_or(Wall::Cylinder {
+        radius: scenario.silo.radius,
+    });
+    let bottom =
+        mesh_wall(mesh.map_or(&no_mesh, |m| &m.bottom))?.unwrap_or(bottom_wall(scenario, r_max));
     Ok(Setup {
         dt: d.time_step,
         gravity: Vector3::new(0.0, 0.0, -scenario.gravity),
         law,
         walls: vec![
-            Wall::Cylinder {
-                radius: scenario.silo.radius,
-            },
-            bottom_wall(scenario, r_max),
+            cylinder,
+            bottom,
             // the shutter, as LIGGGHTS' fill plug: a plane over the whole bottom
             Wall::Plane {
                 point: Vector3::zeros(),
@@ -1086,6 +1152,7 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
                 normal: -Vector3::z(),
             },
         ],
+        meshes,
         skin: d.skin,
         bottom_z: 0.0,
         removal_z: -d.removal_depth,

@@ -6,8 +6,11 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use nalgebra::Vector3;
+
 use crate::engine::State;
 use crate::error::DemError;
+use crate::mesh::TriMesh;
 
 fn io(path: &Path, e: std::io::Error) -> DemError {
     DemError::Io {
@@ -61,6 +64,81 @@ pub fn polydata(state: &State) -> String {
     }
     s.push_str("</DataArray>\n</PointData>\n</Piece>\n</PolyData>\n</VTKFile>\n");
     s
+}
+
+/// The `.vtp` text of a wall mesh displaced by `offset` [m], with per triangle (cell data) the
+/// force of the grains on it `force` [N], its area [m^2], the pressure (normal stress pushing
+/// the face along minus its normal) [Pa] and the magnitude of the shear stress [Pa].
+pub fn mesh_polydata(mesh: &TriMesh, offset: &Vector3<f64>, force: &[Vector3<f64>]) -> String {
+    let (nv, nt) = (mesh.vertices.len(), mesh.len());
+    let mut s = String::with_capacity(400 + nv * 60 + nt * 200);
+    s.push_str("<?xml version=\"1.0\"?>\n<VTKFile type=\"PolyData\" version=\"0.1\" byte_order=\"LittleEndian\">\n<PolyData>\n");
+    let _ = writeln!(
+        s,
+        "<Piece NumberOfPoints=\"{nv}\" NumberOfVerts=\"0\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"{nt}\">"
+    );
+    s.push_str(
+        "<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n",
+    );
+    for v in &mesh.vertices {
+        let p = v + offset;
+        let _ = writeln!(s, "{:e} {:e} {:e}", p.x, p.y, p.z);
+    }
+    s.push_str("</DataArray>\n</Points>\n<Polys>\n<DataArray type=\"Int64\" Name=\"connectivity\" format=\"ascii\">\n");
+    for t in &mesh.triangles {
+        let _ = writeln!(s, "{} {} {}", t[0], t[1], t[2]);
+    }
+    s.push_str("</DataArray>\n<DataArray type=\"Int64\" Name=\"offsets\" format=\"ascii\">\n");
+    for k in 1..=nt {
+        let _ = write!(s, "{} ", 3 * k);
+    }
+    s.push_str("\n</DataArray>\n</Polys>\n<CellData Scalars=\"pressure\" Vectors=\"force\">\n");
+    let zero = Vector3::zeros();
+    let f = |t: usize| force.get(t).unwrap_or(&zero);
+    s.push_str(
+        "<DataArray type=\"Float64\" Name=\"force\" NumberOfComponents=\"3\" format=\"ascii\">\n",
+    );
+    for t in 0..nt {
+        let v = f(t);
+        let _ = writeln!(s, "{:e} {:e} {:e}", v.x, v.y, v.z);
+    }
+    let columns: [(&str, &dyn Fn(usize) -> f64); 3] = [
+        ("area", &|t| mesh.area(t)),
+        ("pressure", &|t| triangle_stress(mesh, t, f(t)).0),
+        ("shear_stress", &|t| triangle_stress(mesh, t, f(t)).1),
+    ];
+    for (name, value) in columns {
+        let _ = writeln!(
+            s,
+            "</DataArray>\n<DataArray type=\"Float64\" Name=\"{name}\" format=\"ascii\">"
+        );
+        for t in 0..nt {
+            let _ = write!(s, "{:e} ", value(t));
+        }
+        s.push('\n');
+    }
+    s.push_str("</DataArray>\n</CellData>\n</Piece>\n</PolyData>\n</VTKFile>\n");
+    s
+}
+
+/// The stress of the force `force` [N] on triangle `t` of `mesh`: the pressure, the normal
+/// component pushing the face along minus its normal, per area [Pa], and the magnitude of the
+/// tangential component per area [Pa].
+pub fn triangle_stress(mesh: &TriMesh, t: usize, force: &Vector3<f64>) -> (f64, f64) {
+    let (n, a) = (mesh.normal(t), mesh.area(t));
+    let normal = force.dot(&n);
+    (-normal / a, (force - n * normal).norm() / a)
+}
+
+/// Writes [`mesh_polydata`] to `path`.
+pub fn write_mesh(
+    path: impl AsRef<Path>,
+    mesh: &TriMesh,
+    offset: &Vector3<f64>,
+    force: &[Vector3<f64>],
+) -> Result<(), DemError> {
+    let path = path.as_ref();
+    std::fs::write(path, mesh_polydata(mesh, offset, force)).map_err(|e| io(path, e))
 }
 
 /// A series of snapshots in a folder: `<stem>_NNNNN.vtp` and `<stem>.pvd`, rewritten after each

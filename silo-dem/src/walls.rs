@@ -51,6 +51,12 @@ pub enum Wall {
         /// height of the cone [m]
         height: f64,
     },
+    /// A wall of triangles, `Setup::meshes[index]` of the engine (its contacts are the mesh's,
+    /// several per grain: [`crate::mesh`]); [`Wall::contact`] and [`Wall::near`] see nothing.
+    Mesh {
+        /// index of the mesh in the engine's setup
+        index: usize,
+    },
 }
 
 /// The closest point to `(rho, z)` on the segment from `a` to `b` in the meridian half-plane.
@@ -77,6 +83,7 @@ impl Wall {
     pub fn near(&self, c: &Vector3<f64>, reach: f64) -> bool {
         match *self {
             Wall::Plane { point, normal } => (c - point).dot(&normal).abs() < reach,
+            Wall::Mesh { .. } => false,
             _ => self.contact(c, reach).is_some(),
         }
     }
@@ -85,6 +92,7 @@ impl Wall {
     #[inline]
     pub fn contact(&self, c: &Vector3<f64>, r: f64) -> Option<WallContact> {
         match *self {
+            Wall::Mesh { .. } => None,
             Wall::Plane { point, normal } => {
                 let dist = (c - point).dot(&normal);
                 // one-sided: a sphere whose centre is behind the plane has passed it

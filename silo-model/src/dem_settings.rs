@@ -25,6 +25,65 @@ pub enum ContactModel {
     },
 }
 
+/// Triangle meshes (STL files, ASCII or binary) that replace the analytic walls of the silo in
+/// the DEM. The mesh's coordinates are the silo's: the axis is z, the bottom (orifice plane) is
+/// at z = 0 [m]. A relative path is taken relative to the scenario file's folder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshWalls {
+    /// the side wall, replacing the analytic cylinder of radius `silo.radius`
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cylinder: Option<PathBuf>,
+    /// the bottom with its orifice, replacing the analytic plate (the orifice's size is the
+    /// mesh's; `silo.orifice_diameter` still names it for the model and the checks)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bottom: Option<PathBuf>,
+    /// contacts of one grain with one mesh whose normals differ by less than this angle are one
+    /// contact (the deepest is kept), so that a faceted curved wall pushes like a smooth one
+    /// [degrees], in [0, 60]
+    #[serde(default = "MeshWalls::default_coplanar_angle_deg")]
+    pub coplanar_angle_deg: f64,
+}
+
+impl MeshWalls {
+    fn default_coplanar_angle_deg() -> f64 {
+        15.0
+    }
+
+    /// Checks the angle and that at least one mesh is named.
+    pub fn validate(&self) -> Result<()> {
+        let a = self.coplanar_angle_deg;
+        if !(a.is_finite() && (0.0..=60.0).contains(&a)) {
+            return Err(invalid(
+                "dem.mesh.coplanar_angle_deg",
+                a,
+                "must lie in [0, 60] degrees",
+            ));
+        }
+        for (field, p) in [
+            ("dem.mesh.cylinder", &self.cylinder),
+            ("dem.mesh.bottom", &self.bottom),
+        ] {
+            if let Some(p) = p
+                && p.as_os_str().is_empty()
+            {
+                return Err(invalid(field, f64::NAN, "the path is empty"));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for MeshWalls {
+    fn default() -> Self {
+        Self {
+            cylinder: None,
+            bottom: None,
+            coplanar_angle_deg: Self::default_coplanar_angle_deg(),
+        }
+    }
+}
+
 /// Settings of a DEM run. Times in seconds from the start of each phase.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -82,6 +141,9 @@ pub struct DemSettings {
     /// spacing of checkpoints [s]; 0 writes none
     #[serde(default)]
     pub checkpoint_interval: f64,
+    /// STL meshes in place of the analytic cylinder and bottom (none: the analytic walls)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshWalls>,
 }
 
 impl DemSettings {
@@ -164,6 +226,9 @@ impl DemSettings {
         require_positive("dem.flow_window", self.flow_window)?;
         require_non_negative("dem.snapshot_interval", self.snapshot_interval)?;
         require_non_negative("dem.checkpoint_interval", self.checkpoint_interval)?;
+        if let Some(m) = &self.mesh {
+            m.validate()?;
+        }
         Ok(())
     }
 }
@@ -188,6 +253,7 @@ impl Default for DemSettings {
             flow_window: Self::default_flow_window(),
             snapshot_interval: 0.0,
             checkpoint_interval: 0.0,
+            mesh: None,
         }
     }
 }

@@ -497,8 +497,9 @@ impl Scenario {
         Ok(scenario)
     }
 
-    /// Reads, parses and validates a TOML scenario file. A relative `dem.particle_file` is
-    /// taken relative to the scenario file's folder (as LIGGGHTS reads files next to its input).
+    /// Reads, parses and validates a TOML scenario file. A relative `dem.particle_file` (and
+    /// `dem.mesh` file) is taken relative to the scenario file's folder (as LIGGGHTS reads files
+    /// next to its input).
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| crate::ModelError::Io {
@@ -511,6 +512,15 @@ impl Scenario {
             && let Some(dir) = path.parent()
         {
             scenario.dem.particle_file = Some(dir.join(file));
+        }
+        if let Some(mesh) = &mut scenario.dem.mesh
+            && let Some(dir) = path.parent()
+        {
+            for file in [&mut mesh.cylinder, &mut mesh.bottom].into_iter().flatten() {
+                if file.is_relative() {
+                    *file = dir.join(&*file);
+                }
+            }
         }
         Ok(scenario)
     }
@@ -618,7 +628,7 @@ impl Scenario {
     /// What the DEM asks of the drives: every moving wall moves by at most 1% of the smallest
     /// grain's radius per time step (a faster wall would drive overlaps in one step that the
     /// contact law cannot resolve), a vibration period spans at least 20 steps, and a gate needs
-    /// the flat bottom.
+    /// the flat analytic bottom (no hopper, no bottom mesh).
     fn validate_dem_drives(&self) -> Result<()> {
         let dt = self.dem.time_step;
         let r_min = 0.5 * self.grains.diameter * (1.0 - self.dem.size_spread);
@@ -633,6 +643,28 @@ impl Scenario {
             )
         };
         let d = &self.drive;
+        if let Some(bottom) = self.dem.mesh.as_ref().and_then(|m| m.bottom.as_ref()) {
+            let why = |what: &str| {
+                format!(
+                    "the bottom is the mesh dem.mesh.bottom = {}: {what}",
+                    bottom.display()
+                )
+            };
+            if let Some(g) = &d.gate {
+                return Err(invalid(
+                    "drive.gate.diameter",
+                    g.diameter.value(0.0),
+                    why("a gate needs the analytic flat bottom"),
+                ));
+            }
+            if let Some(h) = &self.silo.hopper {
+                return Err(invalid(
+                    "silo.hopper.half_angle_deg",
+                    h.half_angle_deg,
+                    why("remove silo.hopper (the mesh replaces the bottom)"),
+                ));
+            }
+        }
         if let Some(g) = &d.gate {
             if self.silo.hopper.is_some() {
                 return Err(invalid(
