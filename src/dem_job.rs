@@ -154,6 +154,8 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         bar.finish_and_clear();
     }
     sim.save_checkpoint(dir.join("checkpoint.bin"))?;
+    // the mesh walls ([dem.mesh]) with the grains' loads on their triangles
+    sim.write_mesh_walls(dir)?;
 
     let mut summary = Summary::default();
     let g = &scenario;

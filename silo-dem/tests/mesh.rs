@@ -629,3 +629,35 @@ fn mesh_scenarios_are_checked() {
         dir.path().join("walls/c.stl")
     );
 }
+
+#[test]
+fn vibrating_mesh_walls_work_on_the_grains_and_the_budget_closes() {
+    use silo_model::drive::{Direction, Schedule, Vibration};
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = with_meshes(common::small(200, 0.1, 0.1), dir.path(), true, true);
+    let omega = std::f64::consts::TAU * 50.0;
+    let amp = 2.0 * 9.81 / (omega * omega); // Gamma = 2
+    s.drive.vibration = Some(Vibration {
+        direction: Direction::Horizontal,
+        frequency: 50.0,
+        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, amp]]),
+    });
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let b = &keep.0.last().unwrap().budget;
+    assert!(
+        b.walls.abs() > 1e-4 * b.gravity,
+        "the walls must work: {b:?}"
+    );
+    let scale = b.gravity + b.walls.abs();
+    assert!(
+        b.residual().abs() < 0.01 * scale,
+        "residual {:e} of {scale:e}: {b:?}",
+        b.residual()
+    );
+    // the meshes moved with the silo
+    let offset = sim.engine.state.wall_motion[0].offset;
+    assert_eq!(offset, sim.engine.state.wall_motion[1].offset);
+    assert!(offset.x.abs() > 0.0);
+}
