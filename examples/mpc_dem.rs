@@ -1,8 +1,9 @@
 //! The MPC holding the flow rate of a DEM discharge on target: silo-mini (the reference particle
 //! file, settled once) is the plant, seen only through a silo load cell; the controller's model
-//! is the paper's energy balance with its default parameters (rho_o / rho_b = 0.5, k = 1.4:
-//! the DEM flows differently, and the estimator's flow-gain disturbance takes that up) and the
-//! vibration terms drive_sweep calibrated (c_v = -0.41, tau_v = 2.15 s).
+//! is the energy balance with the parameters drive_sweep calibrated on other silo-mini runs
+//! (alpha = 5.09, rho_o / rho_b = 0.553, k = 1.72, c_v = -0.41, tau_v = 2.15 s); the
+//! estimator's flow-gain disturbance takes up what is left (the DEM's flow fluctuates by 3-4%
+//! over 0.1 s).
 //!
 //! ```sh
 //! cargo run --release --example mpc_dem -- --actuator gate
@@ -11,10 +12,13 @@
 //!
 //! The setpoint steps up by 25% and down to 75% of the flow at the 15 mm gate, within what the
 //! gate (10 to 20 mm, 20 mm/s) can reach; with `gate,vibration` the vertical vibration's
-//! amplitude (0 to Gamma = 4 at 50 Hz) is a second actuator that costs more to use, and the MPC
-//! allocates between the two (its gain on the mean flow is second order, so the linearisation
-//! sees it only once it is shaking). The run lasts while the silo holds a column (until 15% of
-//! its grains are left).
+//! amplitude (0 to Gamma = 4 at 50 Hz) is a second actuator whose use costs (full shaking as
+//! much as a 3% flow error; the gate's use is free), and the MPC allocates between the two: the
+//! gate for every setpoint it can reach, the vibration only below the narrowest gate's flow
+//! (silo-control's `allocation` test shows both on the ODE). Its gain on the mean flow is second
+//! order, so the linearisation sees it through a secant until it is shaking. By default the MPC
+//! knows only the present setpoint (`--preview` shows it the schedule). The run lasts while the
+//! silo holds a column (until 15% of its grains are left).
 //!
 //! The flow rate scored is the DEM's own, from the mass in the silo over a 0.1 s window (a
 //! 20 ms sample holds about 70 grains; their count fluctuates by more than 5%). After each
@@ -31,7 +35,7 @@ use clap::Parser;
 use silo::dem_plant::DemPlant;
 use silo::silo_control::{
     Actuator, Actuators, Channel, EstimatorConfig, LoadCell, MpcConfig, MpcController, Plant,
-    Sensor, run_loop,
+    LoopTrace, Sensor, run_loop,
 };
 use silo::silo_dem::Simulation;
 use silo::silo_model::{FlowModel, Scenario, Schedule};
@@ -51,6 +55,16 @@ struct Args {
     /// DEM worker threads (results do not depend on it)
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// show the MPC the setpoint schedule over its horizon (by default it knows only the
+    /// present setpoint, as from an operator)
+    #[arg(long)]
+    preview: bool,
+    /// random-walk intensity of the estimator's flow-gain disturbance [1/sqrt(s)]
+    #[arg(long, default_value_t = 0.05)]
+    walk: f64,
+    /// the load cell's noise seed (another seed is another realisation of the closed loop)
+    #[arg(long, default_value_t = 20261212)]
+    seed: u64,
 }
 
 /// Sample period [s].
@@ -61,8 +75,9 @@ const HORIZON: usize = 40;
 const STEPS: [f64; 2] = [0.4, 0.8];
 /// Longest run [s].
 const RUN: f64 = 1.6;
-/// Flow window of the score [s].
-const WINDOW: f64 = 0.1;
+/// Flow windows of the score [s]: 0.1 s, and 0.2 s, over which the DEM's own flow at a fixed
+/// gate fluctuates less than the +-5% band (README).
+const WINDOWS: [f64; 2] = [0.1, 0.2];
 
 fn main() -> Result<()> {
     let args = Args::parse();
@@ -100,9 +115,10 @@ fn main() -> Result<()> {
     let actuators = Actuators {
         gate: Some(Actuator::active(0.010, 0.020, 0.02, 0.015).move_weight(0.5)),
         amplitude: vibration.then(|| {
+            // its use costs (full shaking as much as a 3% flow error) where the gate's is free
             Actuator::active(0.0, a_max, a_max / 0.1, 0.0)
-                .move_weight(0.5)
-                .use_weight(5.0)
+                .move_weight(0.01)
+                .use_weight(1e-3)
         }),
         ..Actuators::default()
     }
@@ -113,7 +129,7 @@ fn main() -> Result<()> {
         noise_std: 2e-5,
         resolution: 1e-5,
         delay: 1,
-        seed: 20261212,
+        seed: args.seed,
     };
     let mut plant = DemPlant::from_settled(
         &settled,
@@ -130,9 +146,13 @@ fn main() -> Result<()> {
         .context("no settled packing")?;
     let mut scenario = base.clone();
     silo::calibrate::fill_from_dem(&mut scenario, rho_b, plant.initial_mass());
-    // the vibration terms as drive_sweep calibrated them on silo-mini (README): without them
-    // the model's instantaneous silo-frame gravity predicts a vibration ten times stronger
-    // than the DEM's, and the MPC would lean on it
+    // the parameters drive_sweep calibrated on silo-mini (README): the orifice's density and
+    // Beverloo's k set the gate's gain, which the paper's defaults (0.5, 1.4) get a factor two
+    // wrong near the narrow end; the vibration terms, without which the model's instantaneous
+    // silo-frame gravity predicts a vibration ten times stronger than the DEM's
+    scenario.model.alpha = 5.09;
+    scenario.model.orifice_density_ratio = 0.553;
+    scenario.model.beverloo_k = 1.72;
     scenario.model.drive.vertical_vibration = -0.41;
     scenario.model.drive.vibration_response_time = 2.15;
     let model = FlowModel::new(&scenario)?;
@@ -144,10 +164,14 @@ fn main() -> Result<()> {
         [STEPS[1], 1.25 * q0],
         [STEPS[1] + 1e-3, 0.75 * q0],
     ]);
-    let estimator = EstimatorConfig::for_sensor(&sensor);
+    let estimator = EstimatorConfig {
+        disturbance_walk: args.walk,
+        ..EstimatorConfig::for_sensor(&sensor)
+    };
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,
+        preview: args.preview,
         ..MpcConfig::new(q0)
     };
     let first = plant.read()?.mass;
@@ -167,34 +191,27 @@ fn main() -> Result<()> {
         },
     )?;
 
-    // score on the DEM's flow over 0.1 s windows, while a column is left (15% of the mass)
-    let lag = (WINDOW / DT).round() as usize;
+    // score on the DEM's flow over windows, while a column is left (15% of the mass)
     let n = trace
         .mass
         .iter()
         .position(|m| *m < 0.15 * m0)
         .unwrap_or(trace.mass.len());
-    let mass_at = |k: usize| if k == 0 { m0 } else { trace.mass[k - 1] };
-    // smoothed[k]: mean flow over the window ending at the end of sample k
-    let smoothed: Vec<f64> = (0..n)
-        .map(|k| {
-            if k + 1 < lag {
-                f64::NAN
-            } else {
-                (mass_at(k + 1 - lag) - trace.mass[k]) / WINDOW
-            }
-        })
+    let scores: Vec<Score> = WINDOWS
+        .iter()
+        .map(|&w| score(&trace, m0, n, w))
         .collect();
     let mut csv = String::from(
-        "t [s],Q_ref [kg/s],Q_dem [kg/s],Q_dem_0.1s [kg/s],M [kg],Q_estimated [kg/s],gate [m],amplitude [m]\n",
+        "t [s],Q_ref [kg/s],Q_dem [kg/s],Q_dem_0.1s [kg/s],Q_dem_0.2s [kg/s],M [kg],Q_estimated [kg/s],gate [m],amplitude [m]\n",
     );
-    for (k, q_smooth) in smoothed.iter().enumerate() {
+    for k in 0..n {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{}\n",
             trace.time[k],
             trace.reference[k],
             trace.flow[k],
-            q_smooth,
+            scores[0].smoothed[k],
+            scores[1].smoothed[k],
             trace.mass[k],
             trace.estimated_flow[k],
             trace.inputs[k].orifice_diameter,
@@ -202,74 +219,27 @@ fn main() -> Result<()> {
         ));
     }
     std::fs::write(args.out.join("trace.csv"), csv)?;
-
-    // settling after each setpoint change, and the worst error after it
-    let starts = [0.0, STEPS[0], STEPS[1]];
-    let mut worst = 0.0f64;
-    let mut settle_max = 0.0f64;
-    let mut plateaus = Vec::new();
-    for (i, &t0) in starts.iter().enumerate() {
-        let t1 = starts.get(i + 1).copied().unwrap_or(f64::INFINITY);
-        // the window must lie wholly after the change
-        let idx: Vec<usize> = (0..n)
-            .filter(|&k| {
-                let t_end = trace.time[k] + DT;
-                t_end - WINDOW >= t0 - 1e-9 && t_end <= t1 + 1e-9 && smoothed[k].is_finite()
-            })
-            .collect();
-        if idx.is_empty() {
-            continue;
+    for s in &scores {
+        println!("flow over {} s windows:", s.window);
+        for line in &s.lines {
+            println!("  {line}");
         }
-        let inside = |k: usize| (smoothed[k] / trace.reference[k] - 1.0).abs() <= 0.05;
-        let settled_from = (0..idx.len()).find(|&j| idx[j..].iter().all(|&k| inside(k)));
-        let Some(j) = settled_from else {
-            println!(
-                "setpoint from {t0:.2} s: never settles within +-5% (last window {:+.1}%)",
-                100.0
-                    * (smoothed[*idx.last().unwrap()] / trace.reference[*idx.last().unwrap()]
-                        - 1.0)
-            );
-            worst = worst.max(
-                idx.iter()
-                    .map(|&k| (smoothed[k] / trace.reference[k] - 1.0).abs())
-                    .fold(0.0, f64::max),
-            );
-            settle_max = f64::INFINITY;
-            continue;
-        };
-        let after = &idx[j..];
-        let err = after
-            .iter()
-            .map(|&k| (smoothed[k] / trace.reference[k] - 1.0).abs())
-            .fold(0.0, f64::max);
-        let settle = trace.time[idx[j]] + DT - t0;
-        worst = worst.max(err);
-        settle_max = settle_max.max(settle);
-        let mean = |f: &dyn Fn(usize) -> f64| {
-            after.iter().map(|&k| f(k)).sum::<f64>() / after.len() as f64
-        };
-        plateaus.push((
-            mean(&|k| smoothed[k]),
-            mean(&|k| trace.inputs[k].orifice_diameter),
-            mean(&|k| trace.inputs[k].amplitude),
-        ));
-        println!(
-            "setpoint {:.5} kg/s from {t0:.2} s: settled after {settle:.2} s, then within {:.1}% ({} windows), gate {:.2} mm, amplitude {:.3} mm",
-            trace.reference[idx[j]],
-            100.0 * err,
-            after.len(),
-            1e3 * mean(&|k| trace.inputs[k].orifice_diameter),
-            1e3 * mean(&|k| trace.inputs[k].amplitude),
-        );
     }
+    let (primary, wide) = (&scores[0], &scores[1]);
+    let plateaus = &primary.plateaus;
     let auth = first_authority.unwrap_or_default();
     println!(
         "plant: DEM silo-mini, {} grains, rho_b = {rho_b:.1} kg/m^3; samples run {n} of {samples}; safe actions {}",
         plant.simulation().total_grains(),
         trace.safe_actions
     );
-    println!("max_rel_error_after_settling = {worst:.4}");
-    println!("settling_time_s = {settle_max:.3}");
+    println!("max_rel_error_after_settling = {:.4}", primary.worst);
+    println!("settling_time_s = {:.3}", primary.settle_max);
+    println!(
+        "max_rel_error_after_settling_0.2s = {:.4}",
+        wide.worst
+    );
+    println!("settling_time_0.2s_s = {:.3}", wide.settle_max);
     println!("violations = {}", trace.violations.total());
     println!("authority_gate_model = {:.6e}", auth.get(Channel::Gate));
     // the plant's: settled flow against settled gate over the plateaus
@@ -291,6 +261,125 @@ fn main() -> Result<()> {
         );
         let used = plateaus.iter().map(|p| p.2).fold(0.0, f64::max);
         println!("amplitude_used_max_m = {used:.6e}");
+        // the plant's: the same settled packing discharged with the gate at rest, still and
+        // shaken at the largest amplitude; the secant of the flow over [0.1, 0.5] s
+        let probe = |amplitude: f64| -> Result<f64> {
+            let mut u = initial;
+            u.amplitude = amplitude;
+            let mut p =
+                DemPlant::from_settled(&settled, args.threads, actuators, sensor.clone(), u, 0.5)?;
+            let mut masses = Vec::new();
+            for _ in 0..(0.5 / DT).round() as usize {
+                p.apply(u);
+                p.advance(DT)?;
+                masses.push(p.simulation().mass_in_silo());
+            }
+            let k0 = (0.1 / DT).round() as usize - 1;
+            Ok((masses[k0] - masses[masses.len() - 1]) / 0.4)
+        };
+        let (still, shaken) = (probe(0.0)?, probe(a_max)?);
+        // the model's over the same range (the flow is quadratic in A: this secant is four
+        // times the linearisation's, taken to a quarter of the range)
+        let cycle = silo::silo_control::model::CycleModel::new(model.clone(), 8);
+        let mut shaking = initial;
+        shaking.amplitude = a_max;
+        println!(
+            "authority_amplitude_model_full_range = {:.6e}",
+            (cycle.flow(m0, &shaking) - cycle.flow(m0, &initial)) / a_max
+        );
+        println!(
+            "authority_amplitude_plant = {:.6e}",
+            (shaken - still) / a_max
+        );
     }
     Ok(())
+}
+
+/// How the DEM's flow over one window length held the setpoints.
+struct Score {
+    /// window [s]
+    window: f64,
+    /// per sample, the mean flow over the window ending at its end (NaN before one) [kg/s]
+    smoothed: Vec<f64>,
+    /// the largest relative error after settling, over the setpoints (the largest at all
+    /// where one never settles) [-]
+    worst: f64,
+    /// the longest settling time (infinite where one never settles) [s]
+    settle_max: f64,
+    /// per settled setpoint: mean flow [kg/s], gate [m] and amplitude [m] after settling
+    plateaus: Vec<(f64, f64, f64)>,
+    /// a line per setpoint
+    lines: Vec<String>,
+}
+
+/// Scores the first `n` samples of `trace` (the silo started with `m0` [kg]) on the flow over
+/// `window` [s]: after each setpoint change, the settling time is when the flow enters +-5% of
+/// the setpoint and stays, counting only windows wholly after the change.
+fn score(trace: &LoopTrace, m0: f64, n: usize, window: f64) -> Score {
+    let lag = (window / DT).round() as usize;
+    let mass_at = |k: usize| if k == 0 { m0 } else { trace.mass[k - 1] };
+    let smoothed: Vec<f64> = (0..n)
+        .map(|k| {
+            if k + 1 < lag {
+                f64::NAN
+            } else {
+                (mass_at(k + 1 - lag) - trace.mass[k]) / window
+            }
+        })
+        .collect();
+    let rel = |k: usize| (smoothed[k] / trace.reference[k] - 1.0).abs();
+    let starts = [0.0, STEPS[0], STEPS[1]];
+    let (mut worst, mut settle_max) = (0.0f64, 0.0f64);
+    let (mut plateaus, mut lines) = (Vec::new(), Vec::new());
+    for (i, &t0) in starts.iter().enumerate() {
+        let t1 = starts.get(i + 1).copied().unwrap_or(f64::INFINITY);
+        let idx: Vec<usize> = (0..n)
+            .filter(|&k| {
+                let t_end = trace.time[k] + DT;
+                t_end - window >= t0 - 1e-9 && t_end <= t1 + 1e-9 && smoothed[k].is_finite()
+            })
+            .collect();
+        let Some(&last) = idx.last() else {
+            continue;
+        };
+        let settled_from = (0..idx.len()).find(|&j| idx[j..].iter().all(|&k| rel(k) <= 0.05));
+        let Some(j) = settled_from else {
+            lines.push(format!(
+                "setpoint from {t0:.2} s: never settles within +-5% (last window {:+.1}%)",
+                100.0 * (smoothed[last] / trace.reference[last] - 1.0)
+            ));
+            worst = worst.max(idx.iter().map(|&k| rel(k)).fold(0.0, f64::max));
+            settle_max = f64::INFINITY;
+            continue;
+        };
+        let after = &idx[j..];
+        let err = after.iter().map(|&k| rel(k)).fold(0.0, f64::max);
+        let settle = trace.time[idx[j]] + DT - t0;
+        worst = worst.max(err);
+        settle_max = settle_max.max(settle);
+        let mean = |f: &dyn Fn(usize) -> f64| {
+            after.iter().map(|&k| f(k)).sum::<f64>() / after.len() as f64
+        };
+        plateaus.push((
+            mean(&|k| smoothed[k]),
+            mean(&|k| trace.inputs[k].orifice_diameter),
+            mean(&|k| trace.inputs[k].amplitude),
+        ));
+        lines.push(format!(
+            "setpoint {:.5} kg/s from {t0:.2} s: settled after {settle:.2} s, then within {:.1}% ({} windows), gate {:.2} mm, amplitude {:.3} mm",
+            trace.reference[idx[j]],
+            100.0 * err,
+            after.len(),
+            1e3 * mean(&|k| trace.inputs[k].orifice_diameter),
+            1e3 * mean(&|k| trace.inputs[k].amplitude),
+        ));
+    }
+    Score {
+        window,
+        smoothed,
+        worst,
+        settle_max,
+        plateaus,
+        lines,
+    }
 }

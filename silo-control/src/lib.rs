@@ -30,7 +30,7 @@ pub mod config;
 pub mod error;
 pub mod estimator;
 pub mod metrics;
-mod model;
+pub mod model;
 pub mod mpc;
 pub mod pid;
 pub mod plant;

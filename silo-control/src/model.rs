@@ -10,7 +10,7 @@ use silo_model::ode::jacobian::{FlowJacobian, Input};
 /// vibration cycle (`nodes` phases, midpoint rule), which is the exact flow when no vibration
 /// acts (then one phase is used).
 #[derive(Debug, Clone)]
-pub(crate) struct CycleModel {
+pub struct CycleModel {
     /// the energy-balance model
     pub model: FlowModel,
     /// phases per vibration cycle when the amplitude is not zero
@@ -21,6 +21,7 @@ pub(crate) struct CycleModel {
 }
 
 impl CycleModel {
+    /// `model` averaged over `nodes` phases of a cycle (at least one), with no amplitude probe.
     pub fn new(model: FlowModel, nodes: usize) -> Self {
         Self {
             model,
