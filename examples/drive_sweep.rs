@@ -46,7 +46,7 @@ struct Args {
     /// longest discharge [s]; a run also stops when 15% of its grains are left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
-    /// re-use the traces already in --out instead of running the DEM again
+    /// re-use the traces already in --out and run only the missing ones
     #[arg(long)]
     reuse: bool,
     /// compare with the inertial ODE (dK_in/dt kept) instead of the quasi-static one
@@ -166,7 +166,11 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
             );
         }
         if r == 0 {
-            for (gamma, role) in [(1.0, Role::Validate), (4.0, Role::Calibrate)] {
+            for (gamma, role) in [
+                (1.0, Role::Validate),
+                (2.0, Role::Calibrate),
+                (4.0, Role::Calibrate),
+            ] {
                 add(
                     p(&format!("horiz-{gamma}")),
                     role,
@@ -242,6 +246,14 @@ fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
     sim.settled_bulk_density().context("no settled packing")
 }
 
+/// The bulk density of a settled packing saved by [`settle`], as `open_shutter` records it.
+fn settled_density(path: &Path) -> Result<f64> {
+    let mut sim = Simulation::resume_with(path, 1, |_| {})
+        .with_context(|| format!("reading {}", path.display()))?;
+    sim.step_once(&mut ())?;
+    sim.settled_bulk_density().context("no settled packing")
+}
+
 fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace, Vec<DemSample>)> {
     let mut sim = Simulation::resume_with(settled, 1, |s| {
         s.name = spec.name.clone();
@@ -278,11 +290,12 @@ fn main() -> Result<()> {
     let g = base.gravity;
     std::fs::create_dir_all(&args.out)?;
 
+    // with --reuse, the runs already in --out are read back and only the missing ones run
     let mut traces: Vec<Trace> = Vec::new();
-    if args.reuse {
+    let roles = specs(args.seeds, 0.0, g);
+    if args.reuse && args.out.is_dir() {
         // the roles and references are this program's, not the ones stored with the runs
-        let roles = specs(args.seeds, 0.0, g);
-        for dir in calibrate::run_dirs(&args.out)? {
+        for dir in calibrate::run_dirs(&args.out).unwrap_or_default() {
             let mut tr = Trace::read(&dir)?;
             if let Some(spec) = roles.iter().find(|s| s.name == tr.name) {
                 tr.meta = RunMeta {
@@ -292,31 +305,45 @@ fn main() -> Result<()> {
             }
             traces.push(tr);
         }
-    } else {
+    }
+    let have = |name: &str| traces.iter().any(|t| t.name == name);
+    let missing: Vec<usize> = roles
+        .iter()
+        .filter(|s| !have(&s.name))
+        .map(|s| s.realisation)
+        .collect();
+    if !missing.is_empty() {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(args.jobs.max(1))
             .build()?;
-        // settle each realisation once
+        // settle each realisation once (or read back its settled packing)
         let settled: Vec<(PathBuf, f64)> = pool.install(|| {
             (0..=args.seeds)
                 .into_par_iter()
                 .map(|r| {
                     let path = args.out.join(format!("settled-s{r}.ckpt"));
-                    let rho_b = settle(&base, r, &path)?;
+                    let rho_b = if args.reuse && path.is_file() {
+                        settled_density(&path)?
+                    } else {
+                        settle(&base, r, &path)?
+                    };
                     eprintln!("realisation {r}: settled, rho_b = {rho_b:.2} kg/m^3");
                     Ok((path, rho_b))
                 })
                 .collect::<Result<Vec<_>>>()
         })?;
         let unit = settled[0].1 * g * 2.0 * base.silo.radius; // rho_b g D_s
-        let all = specs(args.seeds, unit, g);
-        let bar = ProgressBar::new(all.len() as u64);
+        let todo: Vec<Spec> = specs(args.seeds, unit, g)
+            .into_iter()
+            .filter(|s| !have(&s.name))
+            .collect();
+        let bar = ProgressBar::new(todo.len() as u64);
         bar.set_style(ProgressStyle::with_template(
             "{bar:30} {pos}/{len} runs, {elapsed} {msg}",
         )?);
         let done = Mutex::new(Vec::new());
         pool.install(|| {
-            all.par_iter().try_for_each(|spec| -> Result<()> {
+            todo.par_iter().try_for_each(|spec| -> Result<()> {
                 let (path, rho_b) = &settled[spec.realisation];
                 let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
                 trace.write(&args.out.join(&spec.name), &samples)?;
@@ -327,9 +354,9 @@ fn main() -> Result<()> {
             })
         })?;
         bar.finish_and_clear();
-        traces = done.into_inner().unwrap();
-        traces.sort_by(|a, b| a.name.cmp(&b.name));
+        traces.extend(done.into_inner().unwrap());
     }
+    traces.sort_by(|a, b| a.name.cmp(&b.name));
     let dem_wall = started.elapsed().as_secs_f64();
 
     let start = ModelParams {

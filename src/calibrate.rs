@@ -20,8 +20,12 @@
 //! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
 //!    runs span two or more orifices;
 //! 3. kappa_s, to the surcharged runs (lambda_s / D_s stays Janssen's);
-//! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them), and
-//!    c_h to the horizontally vibrated ones.
+//! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
+//! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, and
+//!    the orifice's sweep c_A with it when there are two or more (else c_A stays geometric,
+//!    4 / pi). c_h, an injected energy, is left as the scenario has it (0): with the sweep
+//!    narrowing the orifice and c_mu lowering the friction, weak shaking slows the flow and
+//!    strong shaking speeds it, and more while the column is tall, as the DEM shows.
 
 use std::path::{Path, PathBuf};
 
@@ -589,14 +593,40 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &mut fitted,
         )?;
     }
+    // 5. horizontal vibration: the fluidised friction c_mu, and the orifice's sweep c_A when
+    //    two or more runs can separate them (else c_A stays geometric, 4 / pi)
     let horiz = of(DriveKind::Horizontal);
-    if !horiz.is_empty() {
-        let params = [Param::linear("model.drive.horizontal_vibration", 0.0)];
+    let friction = || {
+        Param::log(
+            "model.drive.horizontal_friction",
+            model.drive.horizontal_friction.max(0.05),
+        )
+    };
+    if horiz.len() >= 2 {
+        let params = [
+            friction(),
+            Param::linear(
+                "model.drive.horizontal_orifice_sweep",
+                model.drive.horizontal_orifice_sweep,
+            ),
+        ];
         fit_step(
             &horiz,
             &mut model,
             &params,
-            &|m, v| m.drive.horizontal_vibration = v[0],
+            &|m, v| {
+                m.drive.horizontal_friction = v[0];
+                m.drive.horizontal_orifice_sweep = v[1].max(0.0);
+            },
+            &mut fitted,
+        )?;
+    } else if !horiz.is_empty() {
+        let params = [friction()];
+        fit_step(
+            &horiz,
+            &mut model,
+            &params,
+            &|m, v| m.drive.horizontal_friction = v[0],
             &mut fitted,
         )?;
     }

@@ -14,7 +14,8 @@ fn truth() -> ModelParams {
     };
     m.drive.surcharge_efficiency = 2.0;
     m.drive.vertical_vibration = 0.8;
-    m.drive.horizontal_vibration = -0.4;
+    m.drive.horizontal_friction = 0.3;
+    m.drive.horizontal_orifice_sweep = 1.8;
     m
 }
 
@@ -67,6 +68,11 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
         trace("load-2", Role::Calibrate, load(1300.0)),
         trace("vert", Role::Calibrate, vib(Direction::Vertical, 2.0)),
         trace("horiz", Role::Calibrate, vib(Direction::Horizontal, 3.0)),
+        trace(
+            "horiz-weak",
+            Role::Calibrate,
+            vib(Direction::Horizontal, 1.0),
+        ),
         trace("load-val", Role::Validate, load(700.0)),
     ];
     let cal = calibrate::calibrate(&traces, &ModelParams::default()).unwrap();
@@ -81,8 +87,12 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
         ),
         ("model.drive.vertical_vibration", t.drive.vertical_vibration),
         (
-            "model.drive.horizontal_vibration",
-            t.drive.horizontal_vibration,
+            "model.drive.horizontal_friction",
+            t.drive.horizontal_friction,
+        ),
+        (
+            "model.drive.horizontal_orifice_sweep",
+            t.drive.horizontal_orifice_sweep,
         ),
     ] {
         let v = got(name);

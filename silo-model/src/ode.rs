@@ -37,7 +37,19 @@
 //!   instantaneous response): at 50 Hz the grains above the orifice cannot follow each period,
 //!   so only `s'' / sqrt(1 + (w tau_v)^2)` reaches the flow. Beyond that, the fluidisation the
 //!   shaking causes injects `c_v (A w)^2` per unit mass (calibrated; either sign).
-//! * *horizontal vibration*: the shearing walls inject `c_h (A w)^2` per unit mass (calibrated).
+//! * *horizontal vibration* `x(t) = A sin(w t)`, three terms:
+//!   - the plate carries the orifice back and forth under the grains. The flow cannot follow a
+//!     50 Hz sweep, so it sees the aperture open through the whole cycle: the lens of two
+//!     circles 2A apart, of area `pi D_o^2 / 4 - 2 A D_o + O(A^2)`, i.e. an orifice of diameter
+//!     `D_o - c_A A` with `c_A = 4 / pi` ([`FlowModel::swept_orifice`]; calibrated when two or
+//!     more runs allow). First order in A, it makes weak shaking slow the flow;
+//!   - the shaking fluidises the column (shear-driven fluidity, Pacheco-Martinez et al. 2008):
+//!     the friction it dissipates with, `W_D = mu P A v`, falls to `mu / (1 + c_mu (A w)^2 /
+//!     (g d))`, the walls' peak kinetic energy over a grain's potential energy across its
+//!     diameter (calibrated). Second order in A, it wins over the sweep for strong shaking, and
+//!     most while the column is tall and dissipates most: Q rises early more than late, as the
+//!     DEM shows (weak shear slowing and strong shear speeding the flow: Pongo et al. 2022);
+//!   - the shearing walls may inject `c_h (A w)^2` per unit mass (0 unless set).
 //! * *gate*: D_o(t) sets A_o, hence the outflow coefficient c, and gamma of the paper's law; a
 //!   gate narrower than k d stops the flow.
 
@@ -304,10 +316,32 @@ impl FlowModel {
                     a.silo_acceleration = self.vibration_gain(v.frequency) * v.motion(t).2;
                     a.vertical_vibration = w2;
                 }
-                Direction::Horizontal => a.horizontal_vibration = w2,
+                Direction::Horizontal => {
+                    a.horizontal_vibration = w2;
+                    a.orifice_diameter =
+                        self.swept_orifice(a.orifice_diameter, v.amplitude.value(t));
+                }
             }
         }
         a
+    }
+
+    /// The orifice a horizontal vibration of amplitude `amplitude` [m] leaves the flow,
+    /// `D_o - c_A A` (at least 0) [m] ([`DriveCoefficients::horizontal_orifice_sweep`]).
+    pub fn swept_orifice(&self, orifice_diameter: f64, amplitude: f64) -> f64 {
+        (orifice_diameter - self.coefficients.horizontal_orifice_sweep * amplitude).max(0.0)
+    }
+
+    /// The factor horizontal shaking puts on the friction the column dissipates with,
+    /// `1 / (1 + c_mu (A w)^2 / (g d))` [-] ([`DriveCoefficients::horizontal_friction`]).
+    pub(crate) fn friction_factor(&self, act: &Actuation) -> f64 {
+        1.0 / (1.0 + self.shaking_fluidity(act))
+    }
+
+    /// `c_mu (A w)^2 / (g d)` of a horizontal vibration [-].
+    pub(crate) fn shaking_fluidity(&self, act: &Actuation) -> f64 {
+        self.coefficients.horizontal_friction * act.horizontal_vibration
+            / (self.gravity * self.grain_diameter)
     }
 
     /// How much of the silo frame's acceleration s'' a vibration at `frequency` [Hz] passes to
@@ -413,7 +447,7 @@ impl FlowModel {
             height,
             pressure,
             inertial_number,
-            mu,
+            mu: mu * self.friction_factor(act),
             gravity: self.gravity + act.silo_acceleration,
         }
     }

@@ -224,6 +224,19 @@ pub struct DriveCoefficients {
     /// c_h: the same for horizontal vibration, whose shearing walls inject it [-]
     #[serde(default)]
     pub horizontal_vibration: f64,
+    /// c_A: a horizontal vibration of amplitude A narrows the orifice the flow sees to
+    /// `D_o - c_A A` [-]. The plate carries the orifice back and forth under the grains; the
+    /// aperture open through the whole cycle is the lens of two circles 2A apart, of the area
+    /// of a circle of diameter `D_o - (4 / pi) A` (the default, geometric).
+    #[serde(default = "DriveCoefficients::default_orifice_sweep")]
+    pub horizontal_orifice_sweep: f64,
+    /// c_mu: horizontal shaking fluidises the column, lowering the friction it dissipates with
+    /// to `mu / (1 + c_mu (A w)^2 / (g d))` [-] ((A w)^2 / (g d): the walls' peak kinetic energy
+    /// over a grain's potential energy across its diameter). Shear-driven fluidisation, the
+    /// non-local rheology's picture (Pacheco-Martinez et al., PRE 77, 021303, 2008; weak shear
+    /// narrowing and strong shear speeding the flow: Pongo et al., arXiv:2210.14115).
+    #[serde(default)]
+    pub horizontal_friction: f64,
     /// tau_v: the response time of the flow to the silo frame's gravity g + s''(t) [s]; a
     /// vibration at w passes `1 / sqrt(1 + (w tau_v)^2)` of s'' (0: the exact, instantaneous
     /// response)
@@ -238,6 +251,9 @@ impl DriveCoefficients {
     fn default_screening_length() -> f64 {
         1.0 / (4.0 * 0.55 * 0.5)
     }
+    fn default_orifice_sweep() -> f64 {
+        4.0 / std::f64::consts::PI
+    }
 
     /// Checks the ranges; fields are named under `model.drive`.
     pub fn validate(&self) -> Result<()> {
@@ -250,6 +266,11 @@ impl DriveCoefficients {
             "model.drive.vibration_response_time",
             self.vibration_response_time,
         )?;
+        require_non_negative(
+            "model.drive.horizontal_orifice_sweep",
+            self.horizontal_orifice_sweep,
+        )?;
+        require_non_negative("model.drive.horizontal_friction", self.horizontal_friction)?;
         for (f, v) in [
             ("model.drive.vertical_vibration", self.vertical_vibration),
             (
@@ -272,6 +293,8 @@ impl Default for DriveCoefficients {
             screening_length: Self::default_screening_length(),
             vertical_vibration: 0.0,
             horizontal_vibration: 0.0,
+            horizontal_orifice_sweep: Self::default_orifice_sweep(),
+            horizontal_friction: 0.0,
             vibration_response_time: 0.0,
         }
     }

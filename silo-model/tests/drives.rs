@@ -230,6 +230,8 @@ fn fluidisation_coefficients_inject_energy_per_unit_mass() {
         let mut s = vibrated(amp, dir);
         s.model.drive.vertical_vibration = 0.7;
         s.model.drive.horizontal_vibration = 0.3;
+        // the orifice's sweep would change gamma (its own test is below)
+        s.model.drive.horizontal_orifice_sweep = 0.0;
         let model = FlowModel::new(&s).unwrap();
         // at a phase where s'' = 0 (t = 0), e = g gamma + c (A w)^2
         let act = model.actuation(0.0);
@@ -242,6 +244,55 @@ fn fluidisation_coefficients_inject_energy_per_unit_mass() {
         let expected = 9.81 * model.gamma() + c * (amp * w).powi(2);
         assert!((e / expected - 1.0).abs() < 1e-12, "{e} vs {expected}");
     }
+}
+
+#[test]
+fn horizontal_shaking_flows_through_the_swept_orifice() {
+    // no fluidisation: the shaken silo is the still one with the orifice D_o - c_A A
+    let amp = 3e-4;
+    let mut s = vibrated(amp, Direction::Horizontal);
+    s.model.drive.horizontal_orifice_sweep = 2.0;
+    let shaken = FlowModel::new(&s).unwrap();
+    let mut still = Scenario::paper();
+    still.silo.orifice_diameter -= 2.0 * amp;
+    let still = FlowModel::new(&still).unwrap();
+    for m in [0.5, 1.0].map(|f| f * shaken.initial_mass) {
+        let a = shaken.quasi_static_flow_under(m, &shaken.actuation(0.013));
+        let b = still.quasi_static_flow_under(m, &still.at_rest());
+        assert!((a / b - 1.0).abs() < 1e-12, "{a} vs {b}");
+    }
+    // and a vertical shaking does not sweep it
+    let v = FlowModel::new(&vibrated(amp, Direction::Vertical)).unwrap();
+    assert_eq!(v.actuation(0.013).orifice_diameter, v.orifice_diameter);
+}
+
+#[test]
+fn horizontal_fluidisation_divides_the_dissipation() {
+    // e = G - D f with f = 1 / (1 + c_mu (A w)^2 / (g d)): G from a huge c_mu (f -> 0)
+    let amp = 1e-4;
+    let w2 = (std::f64::consts::TAU * 50.0 * amp).powi(2);
+    let energy = |c_mu: f64| {
+        let mut s = vibrated(amp, Direction::Horizontal);
+        s.model.drive.horizontal_orifice_sweep = 0.0;
+        s.model.drive.horizontal_friction = c_mu;
+        let model = FlowModel::new(&s).unwrap();
+        let m = 0.8 * model.initial_mass;
+        model.driving_energy_under(m, 0.0, &model.actuation(0.0))
+    };
+    let g = energy(1e15);
+    let (e0, e1) = (energy(0.0), energy(2.0));
+    let d = s_grain_diameter();
+    let f = 1.0 / (1.0 + 2.0 * w2 / (9.81 * d));
+    assert!(e1 > e0, "shaking must lower the dissipation");
+    assert!(
+        ((g - e1) / (g - e0) / f - 1.0).abs() < 1e-6,
+        "{} vs {f}",
+        (g - e1) / (g - e0)
+    );
+}
+
+fn s_grain_diameter() -> f64 {
+    Scenario::paper().grains.diameter
 }
 
 #[test]

@@ -46,6 +46,8 @@ fn model(law: PressureLaw, rheology: Rheology, direction: Direction, kappa: f64)
     s.model.drive.surcharge_efficiency = kappa;
     s.model.drive.vertical_vibration = 0.4;
     s.model.drive.horizontal_vibration = 0.7;
+    // the sweep (default 4 / pi) and a fluidised friction take part in the gains too
+    s.model.drive.horizontal_friction = 0.8;
     s.drive.vibration = Some(Vibration {
         direction,
         frequency: 50.0,
@@ -546,9 +548,16 @@ fn averages_at_zero_amplitude_equal_the_instantaneous_jacobians() {
                         assert_eq!([mdu[1][0], mdu[1][2]], [du[1][0], du[1][2]], "{at}");
                         match direction {
                             Direction::Horizontal => {
-                                // no silo-frame gravity, fluidisation ~ A^2: nothing at A = 0
-                                assert_eq!(mean.dq_du[1], 0.0, "{at}");
-                                assert_eq!(inst.dq_du[1], 0.0, "{at}");
+                                // no silo-frame gravity, fluidisation ~ A^2: at A = 0 only the
+                                // orifice's sweep acts, dQ/dA = -c_A dQ/dD_o
+                                let sweep = model.vibration_axis().sweep;
+                                assert!(sweep > 0.0);
+                                let expected = -sweep * inst.dq_du[2];
+                                assert!(
+                                    (inst.dq_du[1] - expected).abs() <= 1e-12 * expected.abs(),
+                                    "{at}"
+                                );
+                                assert_eq!(mean.dq_du[1], inst.dq_du[1], "{at}");
                                 assert_eq!(mdu, du, "{at}");
                             }
                             Direction::Vertical => {
@@ -702,6 +711,10 @@ fn inputs_give_back_the_scenarios_own_actuation() {
                 direction,
                 frequency: 37.0,
                 gain: 1.0,
+                sweep: match direction {
+                    Direction::Horizontal => 4.0 / std::f64::consts::PI,
+                    Direction::Vertical => 0.0,
+                },
             }
         );
         for t in [0.0, 0.0123, 0.31, 0.77] {

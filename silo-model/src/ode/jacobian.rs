@@ -103,9 +103,13 @@ impl Input {
             ),
             Direction::Horizontal => (0.0, 0.0, peak2),
         };
+        let orifice_diameter = match axis.direction {
+            Direction::Vertical => self.orifice_diameter,
+            Direction::Horizontal => (self.orifice_diameter - axis.sweep * self.amplitude).max(0.0),
+        };
         Actuation {
             surcharge: self.surcharge,
-            orifice_diameter: self.orifice_diameter,
+            orifice_diameter,
             silo_acceleration,
             vertical_vibration,
             horizontal_vibration,
@@ -114,16 +118,40 @@ impl Input {
     }
 
     /// How the drives of [`Input::actuation`] move with the amplitude at phase `theta`:
-    /// d(s'')/dA [1/s^2], d(vertical (A w)^2)/dA and d(horizontal (A w)^2)/dA [m/s^2].
-    fn actuation_slopes(&self, axis: &VibrationAxis, theta: f64) -> (f64, f64, f64) {
+    /// d(s'')/dA [1/s^2], d(vertical (A w)^2)/dA and d(horizontal (A w)^2)/dA [m/s^2], and
+    /// the orifice's dD_o/dA [-] (the sweep of a horizontal vibration).
+    fn actuation_slopes(&self, axis: &VibrationAxis, theta: f64) -> (f64, f64, f64, f64) {
         let w2 = axis.omega().powi(2);
         match axis.direction {
             Direction::Vertical => (
                 -axis.gain * w2 * theta.sin(),
                 2.0 * self.amplitude * w2,
                 0.0,
+                0.0,
             ),
-            Direction::Horizontal => (0.0, 0.0, 2.0 * self.amplitude * w2),
+            Direction::Horizontal => {
+                let open = self.orifice_diameter - axis.sweep * self.amplitude > 0.0;
+                (
+                    0.0,
+                    0.0,
+                    2.0 * self.amplitude * w2,
+                    if open { -axis.sweep } else { 0.0 },
+                )
+            }
+        }
+    }
+
+    /// dD_o(effective)/dD_o(gate) [-]: 1 while the swept orifice is open.
+    fn orifice_slope(&self, axis: &VibrationAxis) -> f64 {
+        match axis.direction {
+            Direction::Vertical => 1.0,
+            Direction::Horizontal => {
+                if self.orifice_diameter - axis.sweep * self.amplitude > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
         }
     }
 }
@@ -138,6 +166,9 @@ pub struct VibrationAxis {
     /// how much of the silo frame's acceleration s'' the flow follows [-] (1: all of it; see
     /// [`FlowModel::vibration_gain`])
     pub gain: f64,
+    /// c_A of a horizontal axis: the orifice the flow sees is `D_o - c_A A` [-] (see
+    /// [`crate::DriveCoefficients::horizontal_orifice_sweep`]; unused for a vertical axis)
+    pub sweep: f64,
 }
 
 impl VibrationAxis {
@@ -154,6 +185,7 @@ impl VibrationAxis {
                 direction: v.direction,
                 frequency: v.frequency,
                 gain: 1.0,
+                sweep: 0.0,
             })
     }
 
@@ -175,6 +207,7 @@ impl Default for VibrationAxis {
             direction: Direction::Vertical,
             frequency: Self::DEFAULT_FREQUENCY,
             gain: 1.0,
+            sweep: 0.0,
         }
     }
 }
@@ -274,8 +307,12 @@ impl EnergySlopes {
         theta: f64,
         [ds0, dacc, dvv, dhv, ddo]: [f64; 5],
     ) -> [f64; 3] {
-        let (acc_a, vv_a, hv_a) = input.actuation_slopes(axis, theta);
-        [ds0, dacc * acc_a + dvv * vv_a + dhv * hv_a, ddo]
+        let (acc_a, vv_a, hv_a, do_a) = input.actuation_slopes(axis, theta);
+        [
+            ds0,
+            dacc * acc_a + dvv * vv_a + dhv * hv_a + ddo * do_a,
+            ddo * input.orifice_slope(axis),
+        ]
     }
 
     /// dF/du of `F = e - c Q^2` at flow rate `q`.
@@ -301,6 +338,9 @@ impl FlowModel {
     pub fn vibration_axis(&self) -> VibrationAxis {
         let mut axis = VibrationAxis::from_drives(&self.drives);
         axis.gain = self.vibration_gain(axis.frequency);
+        if axis.direction == Direction::Horizontal {
+            axis.sweep = self.coefficients.horizontal_orifice_sweep;
+        }
         axis
     }
 
@@ -582,7 +622,9 @@ impl FlowModel {
         let a = energy::contact_area(self.radius, col.height, self.alpha) * v1;
         let da_dh = 2.0 * PI * self.radius * v1;
         let p = self.pressure_slopes(mass, act);
-        let m1 = self.rheology.dmu_dln_i(col.inertial_number);
+        // horizontal shaking scales mu(I) by a factor (col.mu carries it already)
+        let factor = self.friction_factor(act);
+        let m1 = factor * self.rheology.dmu_dln_i(col.inertial_number);
         // d(mu P)/dP at fixed Q: mu + P dmu/dI dI/dP = mu - m1 / 2
         let dmup_dp = col.mu - 0.5 * m1;
         let flow = if q != 0.0 {
@@ -597,7 +639,7 @@ impl FlowModel {
                 col.pressure,
                 self.grain_density,
             );
-            -a * col.pressure * self.rheology.dmu_di(0.0) * di_dv * v1
+            -a * col.pressure * factor * self.rheology.dmu_di(0.0) * di_dv * v1
         } else {
             0.0
         };
@@ -609,7 +651,10 @@ impl FlowModel {
             surcharge: self.section_area * v1 - a * dmup_dp * p.surcharge,
             silo_acceleration: col.mass * v1 - a * dmup_dp * p.gravity,
             vertical_vibration: self.coefficients.vertical_vibration,
-            horizontal_vibration: self.coefficients.horizontal_vibration,
+            // d/d(A w)^2 of c_h (A w)^2 - mu_0 P a / (1 + c_mu (A w)^2 / (g d))
+            horizontal_vibration: self.coefficients.horizontal_vibration
+                + col.mu * col.pressure * a * factor * self.coefficients.horizontal_friction
+                    / (self.gravity * self.grain_diameter),
             orifice_diameter: -a * dmup_dp * p.orifice_diameter,
             c,
             dc_ddo: -4.0 * c / act.orifice_diameter,
