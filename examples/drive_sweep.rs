@@ -32,8 +32,8 @@ struct Args {
     /// runs at once (each on one thread)
     #[arg(long, default_value_t = 2)]
     jobs: usize,
-    /// further realisations on seeded lattice packings (base, surcharge and gentle vibration
-    /// again), for effects smaller than the run-to-run spread
+    /// further realisations on seeded packings of the runs whose single comparison the DEM's
+    /// run-to-run spread limits (see `ENSEMBLE`); they are compared as ensemble means
     #[arg(long, default_value_t = 0)]
     seeds: usize,
     /// the silo-mini particle file (default: the shared reference case; without it a seeded
@@ -113,93 +113,81 @@ fn gate_steps() -> Drives {
     }
 }
 
+/// The runs of realisation 1, 2, ... (other packings): those whose single comparison is
+/// limited by the DEM's own run-to-run spread: the flows through 11-12 mm orifices (6% RMS
+/// window to window at 12 mm, above the 5% target) and the smallest surcharge (an effect of a
+/// few percent), with their reference runs. The analysis compares their ensemble means.
+const ENSEMBLE: [&str; 5] = [
+    "base",
+    "surcharge-0.5",
+    "gate-steps",
+    "base-do12",
+    "surcharge-2-do12",
+];
+
 fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
     let mut v = Vec::new();
-    let mut add = |name: String, role, r: usize, drive: Drives, orifice: f64, reference: &str| {
+    let mut add = |name: &str, role, drive: Drives, orifice: f64, reference: &str| {
         v.push(Spec {
-            name,
+            name: format!("s0-{name}"),
             role,
-            reference: reference.to_string(),
-            realisation: r,
+            reference: format!("s0-{reference}"),
+            realisation: 0,
             drive,
             orifice,
         })
     };
-    for r in 0..=seeds {
-        let p = |n: &str| format!("s{r}-{n}");
-        let base = p("base");
-        let cal = if r == 0 {
-            Role::Calibrate
-        } else {
-            Role::Validate
-        };
-        add(base.clone(), cal, r, Drives::default(), 0.015, &base);
-        for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, cal)] {
-            if r > 0 && k != 1.0 {
-                continue;
-            }
-            add(
-                p(&format!("surcharge-{k}")),
-                role,
-                r,
-                surcharge(k * unit_pressure),
-                0.015,
-                &base,
-            );
-        }
-        for (gamma, role) in [
-            (0.5, Role::Validate),
-            (1.0, cal),
-            (2.0, Role::Validate),
-            (4.0, cal),
-        ] {
-            if r > 0 && gamma > 1.0 {
-                continue;
-            }
-            add(
-                p(&format!("vert-{gamma}")),
-                role,
-                r,
-                vibration(Direction::Vertical, gamma, g),
-                0.015,
-                &base,
-            );
-        }
-        if r == 0 {
-            for (gamma, role) in [
-                (1.0, Role::Validate),
-                (2.0, Role::Calibrate),
-                (4.0, Role::Calibrate),
-            ] {
-                add(
-                    p(&format!("horiz-{gamma}")),
-                    role,
-                    r,
-                    vibration(Direction::Horizontal, gamma, g),
-                    0.015,
-                    &base,
-                );
-            }
-            add(
-                p("gate-steps"),
-                Role::Validate,
-                r,
-                gate_steps(),
-                0.015,
-                &base,
-            );
-            for d in [0.012, 0.018] {
-                let b = p(&format!("base-do{:.0}", d * 1e3));
-                add(b.clone(), Role::Calibrate, r, Drives::default(), d, &b);
-                add(
-                    p(&format!("surcharge-2-do{:.0}", d * 1e3)),
-                    Role::Validate,
-                    r,
-                    surcharge(2.0 * unit_pressure),
-                    d,
-                    &b,
-                );
-            }
+    let cal = Role::Calibrate;
+    add("base", cal, Drives::default(), 0.015, "base");
+    for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, cal)] {
+        let name = format!("surcharge-{k}");
+        add(&name, role, surcharge(k * unit_pressure), 0.015, "base");
+    }
+    for (gamma, role) in [
+        (0.5, Role::Validate),
+        (1.0, cal),
+        (2.0, Role::Validate),
+        (4.0, cal),
+    ] {
+        let name = format!("vert-{gamma}");
+        add(
+            &name,
+            role,
+            vibration(Direction::Vertical, gamma, g),
+            0.015,
+            "base",
+        );
+    }
+    for (gamma, role) in [(1.0, Role::Validate), (2.0, cal), (4.0, cal)] {
+        let name = format!("horiz-{gamma}");
+        add(
+            &name,
+            role,
+            vibration(Direction::Horizontal, gamma, g),
+            0.015,
+            "base",
+        );
+    }
+    add("gate-steps", Role::Validate, gate_steps(), 0.015, "base");
+    for d in [0.012, 0.018] {
+        let b = format!("base-do{:.0}", d * 1e3);
+        add(&b, cal, Drives::default(), d, &b);
+        let name = format!("surcharge-2-do{:.0}", d * 1e3);
+        add(&name, Role::Validate, surcharge(2.0 * unit_pressure), d, &b);
+    }
+    // the other realisations of the ensemble's runs, in the same roles
+    let first = v.clone();
+    for r in 1..=seeds {
+        for spec in first
+            .iter()
+            .filter(|s| ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}")))
+        {
+            v.push(Spec {
+                name: spec.name.replacen("s0-", &format!("s{r}-"), 1),
+                reference: spec.reference.replacen("s0-", &format!("s{r}-"), 1),
+                realisation: r,
+                ..spec.clone()
+            });
         }
     }
     v
@@ -426,14 +414,62 @@ fn main() -> Result<()> {
         "  DEM m = {ed_dem:.3}   ODE m = {ed_ode:.3}   ({} points)",
         d_pts.len()
     );
-    let val: Vec<&calibrate::Validation> =
-        rows.iter().filter(|r| r.role == Role::Validate).collect();
-    let worst = val.iter().map(|r| r.rms_error).fold(0.0, f64::max);
+    // realisations of one run compared as ensemble means
+    let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
+    if !ens.is_empty() {
+        println!();
+        println!("ensembles (realisations on other packings, compared as means):");
+        println!(
+            "{:<22} {:<9} {:>3} {:>7} {:>15} {:>15}",
+            "run", "role", "n", "rms", "early dem/ode", "late dem/ode"
+        );
+        let pct = |e: (f64, f64)| {
+            if e.0.is_nan() {
+                "ref".to_string()
+            } else {
+                format!("{:+.1}%/{:+.1}%", 100.0 * e.0, 100.0 * e.1)
+            }
+        };
+        for e in &ens {
+            println!(
+                "{:<22} {:<9} {:>3} {:>6.1}% {:>15} {:>15}",
+                e.name,
+                match e.role {
+                    Role::Calibrate => "calibr.",
+                    Role::Validate => "valid.",
+                },
+                e.members.len(),
+                100.0 * e.rms_error,
+                pct(e.early_effect),
+                pct(e.late_effect)
+            );
+        }
+    }
+    // the validation runs: an ensemble counts once, by its mean; a single run by itself
+    let single_worst = rows
+        .iter()
+        .filter(|r| r.role == Role::Validate)
+        .map(|r| r.rms_error)
+        .fold(0.0, f64::max);
+    let mut val: Vec<(String, f64)> = Vec::new();
+    for r in rows.iter().filter(|r| r.role == Role::Validate) {
+        let name = calibrate::ensemble_name(&r.name);
+        if val.iter().any(|(n, _)| n == name) {
+            continue;
+        }
+        let rms = ens
+            .iter()
+            .find(|e| e.name == name)
+            .map_or(r.rms_error, |e| e.rms_error);
+        val.push((name.to_string(), rms));
+    }
+    let worst = val.iter().map(|v| v.1).fold(0.0, f64::max);
     println!();
     println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
     println!("dem_wall_s = {dem_wall:.1}");
     println!("max_validation_rms_error = {worst:.4}");
     println!("validation_runs = {}", val.len());
+    println!("max_validation_rms_error_single_runs = {single_worst:.4}");
     println!("exponent_P_dem = {ep_dem:.4}");
     println!("exponent_P_ode = {ep_ode:.4}");
     println!("exponent_Do_dem = {ed_dem:.4}");

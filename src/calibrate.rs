@@ -791,3 +791,121 @@ pub fn table(rows: &[Validation], traces: &[Trace]) -> String {
     }
     s
 }
+
+/// The run a trace is a realisation of: its name without a leading `s<N>-` (the realisation's
+/// tag in drive_sweep's names), or the whole name.
+pub fn ensemble_name(name: &str) -> &str {
+    match name.split_once('-') {
+        Some((tag, rest))
+            if tag.len() > 1
+                && tag.starts_with('s')
+                && tag[1..].bytes().all(|b| b.is_ascii_digit()) =>
+        {
+            rest
+        }
+        _ => name,
+    }
+}
+
+/// An ensemble: the realisations of one run (other packings, the same drive), compared as
+/// means, which is what the model predicts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ensemble {
+    /// the run, without its realisation tag
+    pub name: String,
+    /// its role (the first realisation's)
+    pub role: Role,
+    /// the realisations' names
+    pub members: Vec<String>,
+    /// RMS over the samples compared in every realisation of the ensemble-mean ODE flow's
+    /// error against the ensemble-mean DEM flow, relative to the latter's mean [-]
+    pub rms_error: f64,
+    /// mean over the realisations of the drive's effect, Q over the reference run's Q of the
+    /// same realisation, early and late, DEM and ODE [-] (NaN for a reference run)
+    pub early_effect: (f64, f64),
+    /// see `early_effect`
+    pub late_effect: (f64, f64),
+}
+
+/// The ensembles of runs with two or more realisations among `traces` (whose
+/// [`validate`] rows are `rows`), by [`ensemble_name`], sorted by name.
+pub fn ensembles(
+    traces: &[Trace],
+    rows: &[Validation],
+    model: &ModelParams,
+) -> Result<Vec<Ensemble>> {
+    let mut names: Vec<&str> = traces.iter().map(|t| ensemble_name(&t.name)).collect();
+    names.sort();
+    names.dedup();
+    let row = |n: &str| rows.iter().find(|r| r.name == n);
+    let mut out = Vec::new();
+    for name in names {
+        let members: Vec<&Trace> = traces
+            .iter()
+            .filter(|t| ensemble_name(&t.name) == name)
+            .collect();
+        if members.len() < 2 {
+            continue;
+        }
+        // the samples every realisation compares
+        let common: Vec<usize> = members[0]
+            .compared()
+            .into_iter()
+            .filter(|k| members.iter().all(|m| m.compared().contains(k)))
+            .collect();
+        if common.is_empty() {
+            bail!("the realisations of {name} share no compared sample");
+        }
+        let mut dem = vec![0.0; common.len()];
+        let mut ode = vec![0.0; common.len()];
+        for m in &members {
+            let (qd, qo) = (m.flow(), m.predict_flow(model)?);
+            for (j, &k) in common.iter().enumerate() {
+                dem[j] += qd[k] / members.len() as f64;
+                ode[j] += qo[k] / members.len() as f64;
+            }
+        }
+        let scale = dem.iter().sum::<f64>() / dem.len() as f64;
+        let rms = (dem
+            .iter()
+            .zip(&ode)
+            .map(|(d, o)| ((o - d) / scale).powi(2))
+            .sum::<f64>()
+            / dem.len() as f64)
+            .sqrt();
+        // effects: each realisation against its own reference run
+        let effect = |pick: fn(&Validation) -> (f64, f64)| -> (f64, f64) {
+            let mut sum = (0.0, 0.0);
+            let mut n = 0.0;
+            for m in &members {
+                let (Some(r), Some(b)) = (
+                    row(&m.name),
+                    m.meta.reference.as_deref().and_then(&row),
+                ) else {
+                    continue;
+                };
+                if b.name == r.name {
+                    return (f64::NAN, f64::NAN);
+                }
+                let ((d, o), (bd, bo)) = (pick(r), pick(b));
+                sum.0 += d / bd - 1.0;
+                sum.1 += o / bo - 1.0;
+                n += 1.0;
+            }
+            if n == 0.0 {
+                (f64::NAN, f64::NAN)
+            } else {
+                (sum.0 / n, sum.1 / n)
+            }
+        };
+        out.push(Ensemble {
+            name: name.to_string(),
+            role: members[0].meta.role,
+            members: members.iter().map(|m| m.name.clone()).collect(),
+            rms_error: rms,
+            early_effect: effect(|r| (r.early_dem, r.early_ode)),
+            late_effect: effect(|r| (r.late_dem, r.late_ode)),
+        });
+    }
+    Ok(out)
+}

@@ -131,3 +131,50 @@ fn traces_round_trip_through_their_folder() {
         .to_string();
     assert!(e.contains("no run folder"), "{e}");
 }
+
+#[test]
+fn realisations_are_compared_as_ensemble_means() {
+    assert_eq!(
+        calibrate::ensemble_name("s12-surcharge-0.5"),
+        "surcharge-0.5"
+    );
+    assert_eq!(calibrate::ensemble_name("s0-base"), "base");
+    assert_eq!(calibrate::ensemble_name("surcharge-0.5"), "surcharge-0.5");
+    assert_eq!(calibrate::ensemble_name("sx-base"), "sx-base");
+    let named = |name: &str, reference: &str, drive: Drives| {
+        let mut t = trace(name, Role::Validate, drive);
+        t.meta.reference = Some(reference.into());
+        t
+    };
+    let traces = vec![
+        named("s0-base", "s0-base", Drives::default()),
+        named("s0-load", "s0-base", load(700.0)),
+        named("s1-base", "s1-base", Drives::default()),
+        named("s1-load", "s1-base", load(700.0)),
+        named("s0-alone", "s0-base", load(300.0)),
+    ];
+    let rows = calibrate::validate(&traces, &truth()).unwrap();
+    let ens = calibrate::ensembles(&traces, &rows, &truth()).unwrap();
+    // a run with one realisation is no ensemble
+    let names: Vec<&str> = ens.iter().map(|e| e.name.as_str()).collect();
+    assert_eq!(names, ["base", "load"]);
+    for e in &ens {
+        assert_eq!(e.members.len(), 2);
+        // the model made the traces: its ensemble mean is theirs
+        assert!(e.rms_error < 1e-4, "{e:?}");
+    }
+    let load = &ens[1];
+    assert!(
+        ens[0].early_effect.0.is_nan(),
+        "the reference has no effect"
+    );
+    // the load's effect, the same from the traces and the model
+    assert!(
+        (load.late_effect.0 - load.late_effect.1).abs() < 1e-3,
+        "{load:?}"
+    );
+    assert!(
+        load.late_effect.0 > 0.0,
+        "a top load speeds the end: {load:?}"
+    );
+}
