@@ -39,15 +39,17 @@ impl Drop for Child {
     }
 }
 
-#[test]
-fn silo_serve_names_its_port_and_answers_a_rig() {
+/// A service started as a user starts it (`silo serve`, `silo rig`), in `cwd`: the child,
+/// the address it names on its first line (`listen = ADDR`), and the rest of its stdout.
+fn listening(args: &[&str], cwd: &Path) -> (Child, String, BufReader<std::process::ChildStdout>) {
     let mut child = Child(
         Command::new(env!("CARGO_BIN_EXE_silo"))
-            .args(["serve", "--listen", "127.0.0.1:0", "--timeout-s", "5"])
+            .args(args)
+            .current_dir(cwd)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
-            .expect("silo serve starts"),
+            .expect("the service starts"),
     );
     let mut out = BufReader::new(child.0.stdout.take().unwrap());
     let mut line = String::new();
@@ -57,6 +59,17 @@ fn silo_serve_names_its_port_and_answers_a_rig() {
         .unwrap_or_else(|| panic!("{line}"))
         .trim()
         .to_string();
+    (child, address, out)
+}
+
+#[test]
+fn silo_serve_names_its_port_and_answers_a_rig() {
+    let tmp = tempfile::tempdir().unwrap();
+    // the reader stays open: the service writes on after its first line
+    let (_child, address, _out) = listening(
+        &["serve", "--listen", "127.0.0.1:0", "--timeout-s", "5"],
+        tmp.path(),
+    );
     assert!(address.starts_with("127.0.0.1:"), "{address}");
     let stream = TcpStream::connect(&address).unwrap();
     stream
@@ -277,31 +290,18 @@ fn silo_control_drives_a_simulated_rig_over_tcp_as_it_drives_the_plant_itself() 
     assert!(ok);
     // the rig simulates the template's ODE plant, for one controller
     std::fs::write(tmp.path().join("rig.toml"), &template).unwrap();
-    let mut rig = Child(
-        Command::new(env!("CARGO_BIN_EXE_silo"))
-            .args([
-                "rig",
-                "--scenario",
-                "rig.toml",
-                "--listen",
-                "127.0.0.1:0",
-                "--connections",
-                "1",
-            ])
-            .current_dir(tmp.path())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("silo rig starts"),
+    let (mut rig, address, _out) = listening(
+        &[
+            "rig",
+            "--scenario",
+            "rig.toml",
+            "--listen",
+            "127.0.0.1:0",
+            "--connections",
+            "1",
+        ],
+        tmp.path(),
     );
-    let mut out = BufReader::new(rig.0.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    let address = line
-        .strip_prefix("listen = ")
-        .unwrap_or_else(|| panic!("{line}"))
-        .trim()
-        .to_string();
     // the controller's side: the plant is the rig (its model keys are the rig's business)
     let head = &template[..template.find("[control.plant_model]").unwrap()];
     let control = head.replace(
@@ -365,18 +365,9 @@ fn silo_control_drives_a_simulated_rig_over_tcp_as_it_drives_the_plant_itself() 
 
 #[test]
 fn silo_serve_stops_cleanly_on_ctrl_c() {
-    let mut child = Child(
-        Command::new(env!("CARGO_BIN_EXE_silo"))
-            .args(["serve", "--listen", "127.0.0.1:0"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("silo serve starts"),
-    );
-    let mut out = BufReader::new(child.0.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    let address = line.strip_prefix("listen = ").unwrap().trim().to_string();
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut child, address, mut out) =
+        listening(&["serve", "--listen", "127.0.0.1:0"], tmp.path());
     // a client is connected when the signal comes
     let _client = TcpStream::connect(&address).unwrap();
     let pid = child.0.id().to_string();
