@@ -175,7 +175,8 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
         let name = format!("surcharge-2-do{:.0}", d * 1e3);
         add(&name, Role::Validate, surcharge(2.0 * unit_pressure), d, &b);
     }
-    // the other realisations of the ensemble's runs, in the same roles
+    // the other realisations of the ensemble's runs: validation only (the calibration is
+    // realisation 0's), compared as ensemble means with realisation 0's run
     let first = v.clone();
     for r in 1..=seeds {
         for spec in first
@@ -184,6 +185,7 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
         {
             v.push(Spec {
                 name: spec.name.replacen("s0-", &format!("s{r}-"), 1),
+                role: Role::Validate,
                 reference: spec.reference.replacen("s0-", &format!("s{r}-"), 1),
                 realisation: r,
                 ..spec.clone()
@@ -448,7 +450,7 @@ fn main() -> Result<()> {
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows
         .iter()
-        .filter(|r| r.role == Role::Validate)
+        .filter(|r| r.role == Role::Validate && !r.drive.starts_with("none"))
         .map(|r| r.rms_error)
         .fold(0.0, f64::max);
     let mut val: Vec<(String, f64)> = Vec::new();
@@ -457,11 +459,13 @@ fn main() -> Result<()> {
         if val.iter().any(|(n, _)| n == name) {
             continue;
         }
-        let rms = ens
-            .iter()
-            .find(|e| e.name == name)
-            .map_or(r.rms_error, |e| e.rms_error);
-        val.push((name.to_string(), rms));
+        let e = ens.iter().find(|e| e.name == name);
+        // an ensemble of a calibration run (its other realisations validate only the
+        // references) is not a validation run
+        if e.is_some_and(|e| e.role == Role::Calibrate) {
+            continue;
+        }
+        val.push((name.to_string(), e.map_or(r.rms_error, |e| e.rms_error)));
     }
     let worst = val.iter().map(|v| v.1).fold(0.0, f64::max);
     println!();
