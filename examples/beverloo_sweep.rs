@@ -57,7 +57,7 @@ fn main() -> anyhow::Result<()> {
         let q = run
             .flow_rate_between(WINDOW.0, WINDOW.1)
             .context("too few samples in the fit window")?;
-        let out = run.engine.state.accounts.removed;
+        let out = run.engine.state().accounts.removed;
         println!("{ratio:5.1}    {:.4}     {q:.6}     {out}", ratio * d);
         if out < 50 {
             eprintln!("note: D_o/d = {ratio} clogged ({out} grains out); left out of the fit");

@@ -92,13 +92,13 @@ fn main() -> anyhow::Result<()> {
     if let Some(path) = &args.save_settled {
         sim.save_checkpoint(path)?;
     }
-    let steps0 = sim.engine.state.step;
+    let steps0 = sim.engine.state().step;
     let t_dis = Instant::now();
     while sim.driver.phase != Phase::Done {
         sim.step_once(&mut obs)?;
     }
     let wall = t_dis.elapsed().as_secs_f64();
-    let steps = sim.engine.state.step - steps0;
+    let steps = sim.engine.state().step - steps0;
     let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
     let q = match sim.flow_rate_between(0.1, 0.5) {
         Some(q) => q,
@@ -146,10 +146,10 @@ fn main() -> anyhow::Result<()> {
         "energy_residual_over_gravity_work = {:.3e}",
         last.budget.residual() / last.budget.gravity
     );
-    println!("list_rebuilds = {}", sim.engine.state.rebuilds);
+    println!("list_rebuilds = {}", sim.engine.state().rebuilds);
     println!(
         "pairs_per_grain = {:.2}",
-        sim.engine.state.list.len() as f64 / sim.engine.state.pos.len() as f64
+        sim.engine.state().list.len() as f64 / sim.engine.state().pos.len() as f64
     );
     println!(
         "contacts_per_grain = {:.2}",

@@ -60,11 +60,11 @@ impl Observer for JobObserver {
             .and_then(|_| self.csv.flush().map_err(csv::Error::from))
             .map_err(|e| self.io(Path::new("trace.csv"), e))?;
         self.samples.push(*s);
-        let t = sim.engine.state.time;
+        let t = sim.engine.state().time;
         if let Some((series, every, next)) = &mut self.snapshots
             && t + 1e-12 >= *next
         {
-            series.write(s.t, &sim.engine.state)?;
+            series.write(s.t, sim.engine.state())?;
             *next += *every;
         }
         if let Some((path, every, next)) = &mut self.checkpoint
@@ -78,7 +78,7 @@ impl Observer for JobObserver {
 
     fn progress(&mut self, sim: &Simulation) {
         if let Some(bar) = &self.bar {
-            let st = &sim.engine.state;
+            let st = sim.engine.state();
             let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
             let rate = (st.step - self.steps_at_start) as f64 * sim.grains_in_simulation() as f64
                 / elapsed;
@@ -104,7 +104,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         .with_context(|| format!("cannot create {}", trace.display()))?;
     csv.write_record(DemSample::CSV_HEADER)?;
     let d = &scenario.dem;
-    let now = sim.engine.state.time;
+    let now = sim.engine.state().time;
     let snapshots = (d.snapshot_interval > 0.0).then(|| {
         let sub = dir.join("snapshots");
         (SnapshotSeries::new(sub, "grains"), d.snapshot_interval, now)
@@ -135,7 +135,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         checkpoint,
         bar,
         started: Instant::now(),
-        steps_at_start: sim.engine.state.step,
+        steps_at_start: sim.engine.state().step,
         end_time,
     };
     let mut discharge_wall = 0.0;
@@ -153,10 +153,18 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     if let Some(bar) = &obs.bar {
         bar.finish_and_clear();
     }
-    sim.save_checkpoint(dir.join("checkpoint.bin"))?;
+    // rapier runs cannot be checkpointed (the scenario check refuses checkpoint_interval)
+    if sim.engine.as_soft_sphere().is_some() {
+        sim.save_checkpoint(dir.join("checkpoint.bin"))?;
+    }
 
     let mut summary = Summary::default();
     let g = &scenario;
+    summary.text("engine", sim.engine.kind().name());
+    // what this engine cannot measure: NaN columns and columns to be read as unreliable
+    for c in sim.caveats() {
+        summary.text(c.quality.name(), c.columns.join(", "));
+    }
     summary.text("grains", sim.total_grains());
     if let Some(rho_b) = sim.settled_bulk_density() {
         let q_b = beverloo::flow_rate(

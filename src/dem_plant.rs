@@ -176,7 +176,7 @@ impl Plant for DemPlant {
         self.check_ramp()?;
         self.in_force = self.input;
         let before = self.mass;
-        let steps = (dt / self.sim.engine.setup.dt).round() as u64;
+        let steps = (dt / self.sim.engine.dt()).round() as u64;
         for _ in 0..steps {
             if self.sim.driver.phase == Phase::Done {
                 break;

@@ -28,7 +28,7 @@ fn config() -> bincode::config::Configuration {
 }
 
 impl Simulation {
-    /// Writes a checkpoint to `path` (through a temporary file renamed into place, so that an
+    /// Writes a checkpoint to `path` (soft-sphere engine only; through a temporary file renamed into place, so that an
     /// interrupted write never destroys the previous checkpoint).
     pub fn save_checkpoint(&self, path: impl AsRef<Path>) -> Result<(), DemError> {
         let path = path.as_ref();
@@ -36,9 +36,18 @@ impl Simulation {
             path: path.display().to_string(),
             message: e.to_string(),
         };
+        let Some(soft) = self.engine.as_soft_sphere() else {
+            return Err(DemError::Checkpoint {
+                path: path.display().to_string(),
+                message: format!(
+                    "the {} engine cannot save checkpoints (its solver state is rapier's own)",
+                    self.engine.kind().name()
+                ),
+            });
+        };
         let body = Body {
             scenario: self.scenario.to_toml_string(),
-            state: self.engine.state.clone(),
+            state: soft.state.clone(),
             driver: self.driver.clone(),
         };
         let bytes =

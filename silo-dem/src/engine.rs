@@ -222,8 +222,12 @@ pub struct Setup {
     pub threads: usize,
 }
 
+/// The former name of [`SoftSphere`] (kept so that code written against it still compiles;
+/// [`crate::backend::Engine`] is the trait every engine implements).
+pub type Engine = SoftSphere;
+
 /// The soft-sphere engine.
-pub struct Engine {
+pub struct SoftSphere {
     /// fixed parameters
     pub setup: Setup,
     /// the state
@@ -583,7 +587,7 @@ type GatherChunk<'a> = (
 /// Grains removed in the last step, in index order.
 pub type Removed = Vec<usize>;
 
-impl Engine {
+impl SoftSphere {
     /// An engine over `state`. A state without a matching Verlet list (a fresh one) gets its
     /// list built before the first step; [`Engine::prime`] computes its first forces.
     pub fn new(setup: Setup, state: State) -> Result<Engine, rayon::ThreadPoolBuildError> {

@@ -71,4 +71,12 @@ pub enum DemError {
         /// what is wrong
         message: String,
     },
+    /// An engine cannot do what was asked (names the engine).
+    #[error("the {engine} engine: {message}")]
+    Engine {
+        /// the engine's name
+        engine: &'static str,
+        /// what it cannot do
+        message: String,
+    },
 }

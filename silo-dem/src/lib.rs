@@ -7,11 +7,14 @@
 //!
 //! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`timescale`] — Rayleigh time.
 //! * [`neighbours`] — cell list and Verlet list with pair history.
-//! * [`engine`] — the integrator and the force passes.
+//! * [`engine`] — the soft-sphere integrator and the force passes.
+//! * [`backend`] — the [`Engine`] trait the driver runs; [`rapier_engine`] — the same silo on
+//!   rapier3d (rigid balls, mesh walls).
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
 //! * [`checkpoint`], [`vtk`] — output.
 #![warn(missing_docs)]
 
+pub mod backend;
 pub mod checkpoint;
 pub mod contact;
 pub mod engine;
@@ -20,10 +23,12 @@ pub mod fill;
 mod kernel;
 pub mod neighbours;
 pub mod particles;
+pub mod rapier_engine;
 pub mod sim;
 pub mod timescale;
 pub mod vtk;
 pub mod walls;
 
+pub use backend::{Caveat, Engine, Quality};
 pub use error::DemError;
 pub use sim::{DemSample, Observer, Phase, Simulation};

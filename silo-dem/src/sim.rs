@@ -7,12 +7,14 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use silo_model::{ContactModel, Piston, Scenario};
+use silo_model::{ContactModel, EngineKind, Piston, Scenario};
 
+use crate::backend::Engine;
 use crate::contact::{HertzMindlin, LinearSpringDashpot, Material};
-use crate::engine::{Accounts, Engine, Law, Setup, State};
+use crate::engine::{Accounts, Law, Setup, SoftSphere, State};
 use crate::error::DemError;
 use crate::particles::read_particle_file;
+use crate::rapier_engine::RapierEngine;
 use crate::timescale::rayleigh_time;
 use crate::walls::Wall;
 
@@ -332,8 +334,8 @@ impl Observer for () {}
 pub struct Simulation {
     /// the scenario
     pub scenario: Scenario,
-    /// the engine
-    pub engine: Engine,
+    /// the engine (the scenario's `dem.engine`)
+    pub engine: Box<dyn Engine>,
     /// the driver's state
     pub driver: Driver,
     steps: Steps,
@@ -359,7 +361,7 @@ impl Simulation {
     pub fn new(scenario: Scenario, threads: usize) -> Result<Simulation, DemError> {
         scenario.validate_dem()?;
         let (pos, radius, id) = initial_grains(&scenario)?;
-        let mut state = Engine::initial_state(pos, radius, id, scenario.grains.density, WALLS);
+        let mut state = SoftSphere::initial_state(pos, radius, id, scenario.grains.density, WALLS);
         state.wall_on[WALL_PISTON] = false;
         let total = state.pos.len();
         let mut sim = Self::assemble(scenario, state, None, threads)?;
@@ -378,10 +380,26 @@ impl Simulation {
     ) -> Result<Simulation, DemError> {
         let setup = setup_of(&scenario, &state, threads)?;
         let dt = setup.dt;
-        let engine = Engine::new(setup, state).map_err(|e| DemError::Threads {
-            threads,
-            message: e.to_string(),
-        })?;
+        let engine: Box<dyn Engine> = match scenario.dem.engine {
+            EngineKind::SoftSphere => {
+                Box::new(
+                    SoftSphere::new(setup, state).map_err(|e| DemError::Threads {
+                        threads,
+                        message: e.to_string(),
+                    })?,
+                )
+            }
+            EngineKind::Rapier => {
+                if driver.is_some() {
+                    return Err(DemError::Engine {
+                        engine: "rapier",
+                        message: "a run cannot be resumed on it (checkpoints are not supported)"
+                            .into(),
+                    });
+                }
+                Box::new(RapierEngine::new(&scenario, setup, state)?)
+            }
+        };
         let d = &scenario.dem;
         let steps = Steps {
             settle: steps_of(d.settle_time, dt),
@@ -400,7 +418,7 @@ impl Simulation {
         let driver = driver.unwrap_or(Driver {
             phase: Phase::Settling,
             phase_start: 0,
-            total: engine.state.pos.len(),
+            total: engine.state().pos.len(),
             reference: Reference::default(),
             history: Vec::new(),
             previous: None,
@@ -419,8 +437,8 @@ impl Simulation {
         let now = sim.time();
         if sim.driver.phase == Phase::Discharging
             && let Some(gate) = &sim.scenario.drive.gate
-            && let Wall::OrificePlate { orifice_radius, .. } =
-                &mut sim.engine.setup.walls[WALL_BOTTOM]
+            && let Some(soft) = sim.engine.as_soft_sphere_mut()
+            && let Wall::OrificePlate { orifice_radius, .. } = &mut soft.setup.walls[WALL_BOTTOM]
         {
             *orifice_radius = 0.5 * gate.diameter.value(now);
         }
@@ -429,28 +447,28 @@ impl Simulation {
 
     fn reference_now(&self) -> Reference {
         let (trans, rot) = self.engine.kinetic_energy();
-        let c = &self.engine.state.contact;
+        let c = &self.engine.state().contact;
         Reference {
             kinetic: trans + rot,
             elastic_normal: c.elastic_normal,
             elastic_tangential: c.elastic_tangential,
-            accounts: self.engine.state.accounts,
+            accounts: self.engine.state().accounts,
         }
     }
 
     /// Simulated time since the discharge began (negative while settling) [s].
     pub fn time(&self) -> f64 {
-        let st = &self.engine.state;
+        let st = self.engine.state();
         match self.driver.phase {
             Phase::Settling | Phase::Settled => {
                 (st.step as f64 - (self.driver.phase_start + self.steps.settle) as f64)
-                    * self.engine.setup.dt
+                    * self.engine.dt()
             }
             Phase::Loading => {
                 (st.step as f64 - (self.driver.phase_start + self.steps.preload) as f64)
-                    * self.engine.setup.dt
+                    * self.engine.dt()
             }
-            _ => (st.step - self.driver.phase_start) as f64 * self.engine.setup.dt,
+            _ => (st.step - self.driver.phase_start) as f64 * self.engine.dt(),
         }
     }
 
@@ -487,7 +505,7 @@ impl Simulation {
         if self.scenario.dem.reinsert && !removed.is_empty() {
             self.reinsert(&removed);
         }
-        let st = &self.engine.state;
+        let st = self.engine.state();
         let since = st.step - self.driver.phase_start;
         if st.step % 256 == 0 {
             observer.progress(self);
@@ -509,8 +527,8 @@ impl Simulation {
         if at_sample || ends {
             if !self.engine.is_finite() {
                 return Err(DemError::Unstable {
-                    time: self.engine.state.time,
-                    step: self.engine.state.step,
+                    time: self.engine.state().time,
+                    step: self.engine.state().step,
                     message: "a grain's position or velocity is not finite".into(),
                 });
             }
@@ -548,33 +566,43 @@ impl Simulation {
         d.discharge_time = time;
         d.validate()?;
         self.scenario.dem = d;
-        self.steps.discharge = steps_of(time, self.engine.setup.dt);
+        self.steps.discharge = steps_of(time, self.engine.dt());
         Ok(())
     }
 
     /// Changes the orifice diameter (the plate's hole; the settled packing above it is kept)
-    /// [m]. Checked like the scenario field.
+    /// [m]. Checked like the scenario field. Soft-sphere engine only (rapier's walls are built
+    /// once).
     pub fn set_orifice_diameter(&mut self, diameter: f64) -> Result<(), DemError> {
         let mut scenario = self.scenario.clone();
         scenario.silo.orifice_diameter = diameter;
         scenario.validate_dem()?;
+        let Some(soft) = self.engine.as_soft_sphere_mut() else {
+            return Err(DemError::Engine {
+                engine: "rapier",
+                message: "the orifice of a built silo cannot be changed".into(),
+            });
+        };
         self.scenario = scenario;
-        let r_max = self.engine.state.radius.iter().copied().fold(0.0, f64::max);
-        self.engine.setup.walls[WALL_BOTTOM] = bottom_wall(&self.scenario, r_max);
-        let on = self.engine.state.wall_on[WALL_BOTTOM];
-        self.engine.set_wall(WALL_BOTTOM, on);
-        self.engine.state.dirty = true;
+        let r_max = soft.state.radius.iter().copied().fold(0.0, f64::max);
+        soft.setup.walls[WALL_BOTTOM] = bottom_wall(&self.scenario, r_max);
+        let on = soft.state.wall_on[WALL_BOTTOM];
+        soft.set_wall(WALL_BOTTOM, on);
+        soft.state.dirty = true;
         Ok(())
     }
 
-    /// Changes the Verlet skin (a performance setting; the lists are rebuilt) [m].
+    /// Changes the Verlet skin (a performance setting; the lists are rebuilt) [m]. Rapier has
+    /// no Verlet list (its broad phase is its own): there only the scenario changes.
     pub fn set_skin(&mut self, skin: f64) -> Result<(), DemError> {
         let mut scenario = self.scenario.clone();
         scenario.dem.skin = skin;
         scenario.validate_dem()?;
         self.scenario = scenario;
-        self.engine.setup.skin = skin;
-        self.engine.state.dirty = true;
+        if let Some(soft) = self.engine.as_soft_sphere_mut() {
+            soft.setup.skin = skin;
+            soft.state.dirty = true;
+        }
         Ok(())
     }
 
@@ -594,8 +622,8 @@ impl Simulation {
 
     /// Mass of the grains in the silo (centre at or above the bottom) [kg].
     pub fn mass_in_silo(&self) -> f64 {
-        let st = &self.engine.state;
-        let bottom = self.engine.setup.bottom_z;
+        let st = self.engine.state();
+        let bottom = self.engine.bottom_z();
         (0..st.pos.len())
             .filter(|&i| st.alive[i] && st.pos[i].z >= bottom)
             .map(|i| st.mass[i])
@@ -607,7 +635,7 @@ impl Simulation {
         self.record_settled();
         self.engine.set_wall(WALL_SHUTTER, false);
         self.driver.phase = Phase::Discharging;
-        self.driver.phase_start = self.engine.state.step;
+        self.driver.phase_start = self.engine.state().step;
         self.driver.reference = self.reference_now();
         self.driver.history.clear();
         self.driver.history.push((0.0, 0.0));
@@ -616,8 +644,8 @@ impl Simulation {
 
     /// 2 <z> over the grains in the silo [m].
     pub fn column_height(&self) -> f64 {
-        let st = &self.engine.state;
-        let bottom = self.engine.setup.bottom_z;
+        let st = self.engine.state();
+        let bottom = self.engine.bottom_z();
         let (mut mz, mut m) = (0.0, 0.0);
         for i in 0..st.pos.len() {
             if st.alive[i] && st.pos[i].z >= bottom {
@@ -632,16 +660,16 @@ impl Simulation {
     /// overlap any grain.
     fn reinsert(&mut self, removed: &[usize]) {
         let r_s = self.scenario.silo.radius;
-        let st = &self.engine.state;
+        let st = self.engine.state();
         let top = (0..st.pos.len())
             .filter(|&i| st.alive[i])
             .map(|i| st.pos[i].z + st.radius[i])
             .fold(0.0f64, f64::max);
         for &i in removed {
-            let count = self.engine.state.accounts.reinserted;
+            let count = self.engine.state().accounts.reinserted;
             let mut rng = ChaCha8Rng::seed_from_u64(self.scenario.dem.seed);
             rng.set_stream(count + 1);
-            let r = self.engine.state.radius[i];
+            let r = self.engine.state().radius[i];
             let reach = r_s - r * 1.01;
             let mut placed = None;
             for attempt in 0..200 {
@@ -654,7 +682,7 @@ impl Simulation {
                     }
                 };
                 let p = Vector3::new(x, y, z);
-                let st = &self.engine.state;
+                let st = self.engine.state();
                 let free = (0..st.pos.len()).all(|j| {
                     !st.alive[j]
                         || st.pos[j].z < z - 3.0 * r
@@ -673,8 +701,8 @@ impl Simulation {
 
     /// The measurement now.
     pub fn sample(&self) -> DemSample {
-        let st = &self.engine.state;
-        let bottom = self.engine.setup.bottom_z;
+        let st = self.engine.state();
+        let bottom = self.engine.bottom_z();
         let g = self.scenario.gravity;
         let (mut n_silo, mut n_fall) = (0usize, 0usize);
         let (mut m, mut mz, mut p) = (0.0, 0.0, Vector3::zeros());
@@ -785,11 +813,11 @@ impl Simulation {
             powers,
             orifice_kinetic: a.orifice_kinetic - r.accounts.orifice_kinetic,
             contacts: c.contacts,
-            silo_offset: self.engine.state.wall_motion[WALL_CYLINDER]
+            silo_offset: self.engine.state().wall_motion[WALL_CYLINDER]
                 .offset
                 .iter()
                 .sum(),
-            silo_velocity: self.engine.state.wall_motion[WALL_CYLINDER]
+            silo_velocity: self.engine.state().wall_motion[WALL_CYLINDER]
                 .velocity
                 .iter()
                 .sum(),
@@ -807,7 +835,7 @@ impl Simulation {
 
     /// The orifice diameter now (the gate's, or the silo's) [m].
     pub fn orifice_diameter(&self) -> f64 {
-        match self.engine.setup.walls[WALL_BOTTOM] {
+        match self.engine.walls()[WALL_BOTTOM] {
             Wall::OrificePlate { orifice_radius, .. } => 2.0 * orifice_radius,
             Wall::Cone { r_bottom, .. } => 2.0 * r_bottom,
             _ => self.scenario.silo.orifice_diameter,
@@ -817,7 +845,7 @@ impl Simulation {
     /// Puts the piston on the column (its face at the top of the highest grain, at rest) and
     /// starts the loading phase.
     fn place_piston(&mut self) {
-        let st = &self.engine.state;
+        let st = self.engine.state();
         let top = (0..st.pos.len())
             .filter(|&i| st.alive[i])
             .map(|i| st.pos[i].z + st.radius[i])
@@ -835,7 +863,7 @@ impl Simulation {
             0.0,
         );
         self.driver.phase = Phase::Loading;
-        self.driver.phase_start = self.engine.state.step;
+        self.driver.phase_start = self.engine.state().step;
         self.driver.reference = self.reference_now();
         self.driver.previous = None;
         if self.steps.preload == 0 {
@@ -847,7 +875,7 @@ impl Simulation {
     /// end of the step): the silo's vibration, the gate's rim, and the first half of the
     /// piston's velocity-Verlet step.
     fn drive_before_step(&mut self) {
-        let dt = self.engine.setup.dt;
+        let dt = self.engine.dt();
         let discharging = self.driver.phase == Phase::Discharging;
         let t = self.time() + dt;
         let drive = &self.scenario.drive;
@@ -862,18 +890,22 @@ impl Simulation {
                 self.engine.move_wall(w, s, u, 0.0);
             }
         }
-        if discharging && let Some(gate) = &drive.gate {
+        // the gate is refused on rapier by the scenario check
+        if discharging
+            && let Some(gate) = &drive.gate
+            && let Some(soft) = self.engine.as_soft_sphere_mut()
+        {
             let d = gate.diameter.value(t);
             let rate = gate.diameter.rate(t);
             if let Wall::OrificePlate {
                 z,
                 orifice_radius,
                 outer_radius,
-            } = self.engine.setup.walls[WALL_BOTTOM]
+            } = soft.setup.walls[WALL_BOTTOM]
             {
                 let r = 0.5 * d;
                 if r != orifice_radius {
-                    self.engine.reshape_wall(
+                    soft.reshape_wall(
                         WALL_BOTTOM,
                         Wall::OrificePlate {
                             z,
@@ -883,7 +915,7 @@ impl Simulation {
                         r - orifice_radius,
                     );
                 }
-                self.engine.move_wall(WALL_BOTTOM, s, u, 0.5 * rate);
+                soft.move_wall(WALL_BOTTOM, s, u, 0.5 * rate);
             }
         }
         let Some(mut p) = self.driver.piston else {
@@ -921,12 +953,12 @@ impl Simulation {
         let Some(mut p) = self.driver.piston else {
             return;
         };
-        let dt = self.engine.setup.dt;
+        let dt = self.engine.dt();
         let drive = &self.scenario.drive;
         let Some(piston) = drive.piston.as_ref() else {
             return;
         };
-        p.force = -self.engine.state.contact.walls.force[WALL_PISTON].z;
+        p.force = -self.engine.state().contact.walls.force[WALL_PISTON].z;
         let discharging = self.driver.phase == Phase::Discharging;
         let t = if discharging { self.time() } else { 0.0 };
         let m_p = piston.mass();
@@ -997,6 +1029,12 @@ impl Simulation {
         Some(mass / (self.scenario.silo.section_area() * h))
     }
 
+    /// The measurements the engine cannot make exactly (none on the soft-sphere engine): the
+    /// columns concerned are NaN (not measured) or to be read as unreliable.
+    pub fn caveats(&self) -> &'static [crate::backend::Caveat] {
+        self.engine.caveats()
+    }
+
     /// Number of grains at the start.
     pub fn total_grains(&self) -> usize {
         self.driver.total
@@ -1005,7 +1043,7 @@ impl Simulation {
     /// Grains in the simulation now (in the silo or falling): the start, less those removed,
     /// plus those re-inserted. Counted from the accounts, without a pass over the grains.
     pub fn grains_in_simulation(&self) -> usize {
-        let a = &self.engine.state.accounts;
+        let a = &self.engine.state().accounts;
         (self.driver.total as u64 + a.reinserted - a.removed) as usize
     }
 }
@@ -1053,7 +1091,9 @@ fn setup_of(scenario: &Scenario, state: &State, threads: usize) -> Result<Setup,
             )
         }
     };
-    if d.time_step > limit {
+    // rapier has no contact springs to resolve: its step is bounded by its speed cap (checked
+    // with the scenario)
+    if d.engine == EngineKind::SoftSphere && d.time_step > limit {
         return Err(DemError::TimeStep {
             step: d.time_step,
             limit,

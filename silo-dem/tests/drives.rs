@@ -97,8 +97,8 @@ fn zero_amplitude_is_the_undriven_run_bit_for_bit() {
     let (a, ka) = run(free);
     let (b, kb) = run(still);
     assert_eq!(ka.0.len(), kb.0.len());
-    assert_eq!(a.engine.state.pos, b.engine.state.pos);
-    assert_eq!(a.engine.state.vel, b.engine.state.vel);
+    assert_eq!(a.engine.state().pos, b.engine.state().pos);
+    assert_eq!(a.engine.state().vel, b.engine.state().vel);
     assert!(ka.0.last().unwrap().removed > 0);
 }
 
@@ -158,8 +158,8 @@ fn relative_motion(gamma: f64) -> (f64, f64) {
     let mut count = 0usize;
     while sim.driver.phase != Phase::Done {
         sim.step_once(&mut ()).unwrap();
-        if sim.time() > 0.05 && sim.engine.state.step % 50 == 0 {
-            let st = &sim.engine.state;
+        if sim.time() > 0.05 && sim.engine.state().step % 50 == 0 {
+            let st = sim.engine.state();
             let u = st.wall_motion[0].velocity;
             for i in 0..st.pos.len() {
                 if st.alive[i] {
@@ -296,8 +296,11 @@ fn a_driven_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
     second.save_checkpoint(&path).unwrap();
     let mut third = Simulation::resume(&path, 1).unwrap();
     third.run(&mut (), None).unwrap();
-    assert_eq!(third.engine.state.pos, straight.engine.state.pos);
-    assert_eq!(third.engine.state.vel, straight.engine.state.vel);
+    assert_eq!(third.engine.state().pos, straight.engine.state().pos);
+    assert_eq!(third.engine.state().vel, straight.engine.state().vel);
     assert_eq!(third.driver.piston, straight.driver.piston);
-    assert_eq!(third.engine.state.accounts, straight.engine.state.accounts);
+    assert_eq!(
+        third.engine.state().accounts,
+        straight.engine.state().accounts
+    );
 }

@@ -41,7 +41,7 @@ fn discharge_counting_grains(s: Scenario) -> (Simulation, Keep) {
 
 /// The bit patterns of every grain's position, velocity and angular velocity.
 fn fingerprint(sim: &Simulation) -> Vec<u64> {
-    let st = &sim.engine.state;
+    let st = sim.engine.state();
     let mut v = Vec::new();
     for i in 0..st.pos.len() {
         for x in st.pos[i]
@@ -133,8 +133,8 @@ fn a_hopper_discharges_and_keeps_its_grains_inside() {
     assert!(last.removed > 20, "{} out", last.removed);
     assert!(last.budget.residual().abs() < 0.01 * last.budget.gravity);
     // no grain has left through the cone: every grain above the orifice plane is inside it
-    let st = &sim.engine.state;
-    let cone = sim.engine.setup.walls[silo_dem::sim::WALL_BOTTOM];
+    let st = sim.engine.state();
+    let cone = sim.engine.walls()[silo_dem::sim::WALL_BOTTOM];
     for i in 0..st.pos.len() {
         if st.alive[i] && st.pos[i].z > 0.0 {
             let rho = (st.pos[i].x.powi(2) + st.pos[i].y.powi(2)).sqrt();
@@ -177,7 +177,7 @@ fn results_do_not_depend_on_the_number_of_threads() {
         sim.run(&mut (), None).unwrap();
         (
             fingerprint(&sim),
-            sim.engine.state.accounts.gravity_work.to_bits(),
+            sim.engine.state().accounts.gravity_work.to_bits(),
         )
     };
     let one = run(1);
@@ -206,7 +206,8 @@ fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     third.run(&mut (), None).unwrap();
     assert_eq!(fingerprint(&third), fingerprint(&straight));
     assert_eq!(
-        third.engine.state.accounts, straight.engine.state.accounts,
+        third.engine.state().accounts,
+        straight.engine.state().accounts,
         "running totals"
     );
     // a damaged checkpoint is refused, not half-read

@@ -25,11 +25,129 @@ pub enum ContactModel {
     },
 }
 
+/// Which engine integrates the grains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum EngineKind {
+    /// silo-dem's own soft-sphere DEM: Hertz-Mindlin with tangential history (LIGGGHTS'
+    /// contact law), every measurement of the energy budget
+    #[default]
+    SoftSphere,
+    /// the rapier3d rigid-body engine (f64): grains as balls, walls as colliders, contacts as
+    /// velocity constraints solved by projected Gauss-Seidel; larger time steps, no elastic
+    /// energy or dissipation accounts (see `silo_dem::rapier_engine`)
+    Rapier,
+}
+
+impl EngineKind {
+    /// The name used in scenario files (`"soft-sphere"`, `"rapier"`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            EngineKind::SoftSphere => "soft-sphere",
+            EngineKind::Rapier => "rapier",
+        }
+    }
+}
+
+/// Settings of the rapier engine (`[dem.rapier]`; used only with `dem.engine = "rapier"`).
+///
+/// Rapier treats a contact as a velocity constraint (no penetration, Coulomb friction,
+/// restitution on impact) softened by a spring-damper on the penetration. That spring is the
+/// only stiffness a grain has, so its natural frequency plays the part of Young's modulus: the
+/// static overlap of a contact carrying a force F between grains of reduced mass m* is
+/// F / (m* (2 pi f)^2). Rapier's default (30 Hz, tuned for games at 60 steps per second)
+/// would let the bottom of a 30-layer column sink by more than a grain; 1 kHz keeps the overlap
+/// under a column's load (about 100 grain weights on a contact) near 50 um, 2.5% of a 2 mm
+/// grain, the order of the Hertz overlap of E = 5 MPa grains under the same load.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RapierSettings {
+    /// projected Gauss-Seidel iterations per step [-]: a column's weight is carried to the
+    /// bottom through a chain of contacts, and each iteration (with the previous step's
+    /// impulses as the warm start) carries it a few contacts further
+    #[serde(default = "RapierSettings::default_solver_iterations")]
+    pub solver_iterations: usize,
+    /// natural frequency of the contact's penetration spring f [Hz] (see the type's docs)
+    #[serde(default = "RapierSettings::default_contact_frequency")]
+    pub contact_frequency: f64,
+    /// damping ratio of the penetration spring [-]: 1 (critical) pushes overlaps out without
+    /// overshoot; the bounce of an impact is set by `grains.restitution`, not by this
+    #[serde(default = "RapierSettings::default_contact_damping_ratio")]
+    pub contact_damping_ratio: f64,
+    /// speed cap of a grain [m/s]: rapier clamps every body's speed to it (its guard against
+    /// tunnelling). Must stay above any speed of the flow (about sqrt(2 g h) for the fall from
+    /// the insertion height); a grain may move at most half its radius per step at this speed
+    #[serde(default = "RapierSettings::default_max_speed")]
+    pub max_speed: f64,
+}
+
+impl RapierSettings {
+    fn default_solver_iterations() -> usize {
+        8
+    }
+    fn default_contact_frequency() -> f64 {
+        1000.0
+    }
+    fn default_contact_damping_ratio() -> f64 {
+        1.0
+    }
+    fn default_max_speed() -> f64 {
+        3.0
+    }
+
+    /// Whether every setting is its default (then a written scenario leaves the table out).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks the ranges (the time step against `max_speed` is checked with the grains, by
+    /// `Scenario::validate_dem`).
+    pub fn validate(&self) -> Result<()> {
+        let n = self.solver_iterations;
+        if !(1..=1000).contains(&n) {
+            return Err(invalid(
+                "dem.rapier.solver_iterations",
+                n as f64,
+                "must lie in [1, 1000]",
+            ));
+        }
+        require_positive("dem.rapier.contact_frequency", self.contact_frequency)?;
+        require_positive(
+            "dem.rapier.contact_damping_ratio",
+            self.contact_damping_ratio,
+        )?;
+        require_positive("dem.rapier.max_speed", self.max_speed)?;
+        Ok(())
+    }
+}
+
+impl Default for RapierSettings {
+    fn default() -> Self {
+        Self {
+            solver_iterations: Self::default_solver_iterations(),
+            contact_frequency: Self::default_contact_frequency(),
+            contact_damping_ratio: Self::default_contact_damping_ratio(),
+            max_speed: Self::default_max_speed(),
+        }
+    }
+}
+
+fn is_soft_sphere(e: &EngineKind) -> bool {
+    *e == EngineKind::SoftSphere
+}
+
 /// Settings of a DEM run. Times in seconds from the start of each phase.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DemSettings {
-    /// integration time step dt [s]; refused above 0.2 of the Rayleigh time
+    /// the engine: `"soft-sphere"` (default) or `"rapier"`
+    #[serde(default, skip_serializing_if = "is_soft_sphere")]
+    pub engine: EngineKind,
+    /// settings of the rapier engine
+    #[serde(default, skip_serializing_if = "RapierSettings::is_default")]
+    pub rapier: RapierSettings,
+    /// integration time step dt [s]; on the soft-sphere engine refused above 0.2 of the
+    /// Rayleigh time, on rapier above half a grain radius per step at `dem.rapier.max_speed`
     #[serde(default = "DemSettings::default_time_step")]
     pub time_step: f64,
     /// seed of every random choice of the run (insertion positions, size distribution) [-]
@@ -164,6 +282,7 @@ impl DemSettings {
         require_positive("dem.flow_window", self.flow_window)?;
         require_non_negative("dem.snapshot_interval", self.snapshot_interval)?;
         require_non_negative("dem.checkpoint_interval", self.checkpoint_interval)?;
+        self.rapier.validate()?;
         Ok(())
     }
 }
@@ -171,6 +290,8 @@ impl DemSettings {
 impl Default for DemSettings {
     fn default() -> Self {
         Self {
+            engine: EngineKind::default(),
+            rapier: RapierSettings::default(),
             time_step: Self::default_time_step(),
             seed: Self::default_seed(),
             grains: None,

@@ -27,7 +27,7 @@ pub mod pressure;
 pub mod rheology;
 pub mod scenario;
 
-pub use dem_settings::{ContactModel, DemSettings};
+pub use dem_settings::{ContactModel, DemSettings, EngineKind, RapierSettings};
 pub use drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};
 pub use error::{ModelError, Result};
 pub use ode::{FlowModel, Sample, Solution, StopReason};

@@ -599,6 +599,7 @@ impl Scenario {
             ));
         }
         self.validate_dem_drives()?;
+        self.validate_dem_engine()?;
         let d_max = self.grains.diameter * (1.0 + self.dem.size_spread);
         if d_max >= self.silo.orifice_diameter {
             return Err(invalid(
@@ -668,6 +669,69 @@ impl Scenario {
             if v_max > limit {
                 return Err(too_fast("drive.piston.speed", v_max));
             }
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// What the rapier engine cannot run, refused rather than ignored: the piston (its servo
+    /// needs the wall's contact force every step), the gate (its rim is a wall whose material
+    /// moves radially, which a rigid collider cannot do), a contact law (rapier has none: its
+    /// contacts are constraints, see [`crate::RapierSettings`]) and checkpoints (rapier's
+    /// solver state is not serialised here). Its time step is bounded by the speed cap: a
+    /// grain at `dem.rapier.max_speed` moves at most half the smallest radius per step.
+    fn validate_dem_engine(&self) -> Result<()> {
+        if self.dem.engine != crate::EngineKind::Rapier {
+            return Ok(());
+        }
+        let unsupported = |field: &str, value: f64, what: &str| {
+            invalid(
+                field,
+                value,
+                format!("{what} is not supported with dem.engine = \"rapier\""),
+            )
+        };
+        if let Some(p) = &self.drive.piston {
+            return Err(unsupported(
+                "drive.piston",
+                p.mass(),
+                "the piston (its servo needs the wall's contact force each step)",
+            ));
+        }
+        if let Some(g) = &self.drive.gate {
+            return Err(unsupported(
+                "drive.gate.diameter",
+                g.diameter.value(0.0),
+                "the gate (a rim moving radially is no rigid collider)",
+            ));
+        }
+        if self.dem.contact != crate::ContactModel::HertzMindlin {
+            return Err(unsupported(
+                "dem.contact",
+                f64::NAN,
+                "a contact law (rapier's contacts are constraints set by dem.rapier)",
+            ));
+        }
+        if self.dem.checkpoint_interval > 0.0 {
+            return Err(unsupported(
+                "dem.checkpoint_interval",
+                self.dem.checkpoint_interval,
+                "a checkpoint (rapier's solver state is not saved)",
+            ));
+        }
+        let dt = self.dem.time_step;
+        let r_min = 0.5 * self.grains.diameter * (1.0 - self.dem.size_spread);
+        let v = self.dem.rapier.max_speed;
+        if v * dt > 0.5 * r_min {
+            return Err(invalid(
+                "dem.time_step",
+                dt,
+                format!(
+                    "a grain at dem.rapier.max_speed = {v} m/s would move more than half the smallest radius ({r_min} m) per step: dt <= {:.4e} s",
+                    0.5 * r_min / v
+                ),
+            ));
         }
         Ok(())
     }

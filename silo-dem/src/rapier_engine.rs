@@ -1,0 +1,628 @@
+//! The rapier engine: the same silo on rapier3d (f64), a rigid-body engine. Grains are dynamic
+//! balls; the walls are colliders on kinematic bodies (the cylinder, the orifice plate and the
+//! hopper's cone as generated triangle meshes with internal edges fixed, the shutter a cuboid
+//! switched off at opening), moved as kinematic bodies by the silo's vibration.
+//!
+//! # What rapier computes, and the settings that matter for granular flow
+//!
+//! Rapier has no contact law: a contact is a velocity constraint (the grains may not approach
+//! further; Coulomb friction with coefficient mu; on the first step of a contact the normal
+//! velocity is reversed times e) solved by projected Gauss-Seidel, with the penetration pushed
+//! out by a spring-damper bias. Every choice below is made for a dense, loaded packing of
+//! millimetre grains, which rapier's defaults (tuned for metre-sized game objects at 60 Hz) do
+//! not suit:
+//!
+//! * **length unit** = the grain diameter d. Rapier's tolerances are multiples of it: the slop
+//!   0.005 d (10 um for 2 mm grains, the CCD stand-off), the corrective speed cap 3 d/s, the
+//!   contact-recycling drift. With rapier's 1 m they would be half a grain.
+//! * **contact softness**: `dem.rapier.contact_frequency` (default 1 kHz) and
+//!   `dem.rapier.contact_damping_ratio` (default 1), the same for contacts with the walls
+//!   (rapier's default doubles the frequency against fixed bodies; here the walls are as stiff
+//!   as the grains, as they are on the soft-sphere engine). See [`silo_model::RapierSettings`]
+//!   for why 1 kHz: it keeps a loaded contact's overlap near the Hertz overlap of the scenario's
+//!   grains.
+//! * **penetration recovery**: at most 3 d/s (rapier's default, in grain diameters), so that a
+//!   deep overlap (at insertion, or when the shutter goes) is pushed out gently instead of
+//!   injecting kinetic energy.
+//! * **velocity cap** `dem.rapier.max_speed` (default 3 m/s): rapier clamps every body's speed,
+//!   its guard against tunnelling; the scenario check keeps a grain at the cap from moving more
+//!   than half its radius per step. Silo flows stay far below it (about sqrt(g D) = 0.4 m/s at
+//!   the orifice); only the fall of the insertion lattice comes near.
+//! * **prediction distance** 2 `max_speed` dt (at least 0.02 d): contacts are generated when two
+//!   surfaces are that close, so no pair closes a gap in one step that the solver did not see
+//!   (speculative contacts), which is what keeps grains from passing through each other.
+//! * **solver iterations** `dem.rapier.solver_iterations` (default 8): each iteration, warm
+//!   started from the previous step's impulses, carries the column's weight a few contacts
+//!   further down.
+//! * **friction model** Coulomb (one friction constraint per contact point): rapier's default
+//!   "simplified" model adds a twisting constraint, a spinning friction the soft-sphere engine
+//!   does not have.
+//! * **restitution** e and **friction** mu from `[grains]` on every collider with rapier's
+//!   "average" combine rule, so every pair (grain-grain and grain-wall) gets exactly e and mu,
+//!   as the soft-sphere engine's single material does. Rapier applies e only on the step a
+//!   contact appears (afterwards the contact is resting), which is the coefficient of an
+//!   impact, not a damping of enduring contacts.
+//! * **no sleeping, no CCD, no contact recycling**: a sleeping island would freeze part of the
+//!   packing (and hide its kinetic energy from the settling test); CCD is replaced by the speed
+//!   cap and the prediction distance; recycling would keep contact points stale by up to
+//!   0.05 d, the order of the overlaps themselves.
+//! * **threads**: rapier is built without its `parallel` feature and runs on the calling
+//!   thread, in a fixed order, so results are bitwise identical whatever `threads` says (the
+//!   argument is accepted and ignored).
+//!
+//! # What it measures
+//!
+//! Positions, velocities, masses, removals, re-insertions and the work of gravity are exact, so
+//! Q, the mass discharged, the grains in the silo, the column height and the kinetic energies
+//! are the same measurements as on the soft-sphere engine. A rigid body has no elastic energy,
+//! and rapier keeps no account of what its constraints dissipate: the elastic energy, the
+//! dissipation terms and the budget's residual are NaN. The contact stress (pressure, inertial
+//! number) and the walls' forces and work are computed from the solver's contact impulses
+//! (normal impulse / dt): reported, but flagged unreliable (see [`RapierEngine::CAVEATS`]).
+//! Not supported, and refused by the scenario check: the piston, the gate, a contact law, and
+//! checkpoints.
+
+use nalgebra::Vector3;
+use rapier3d_f64::prelude::{
+    CoefficientCombineRule, ColliderBuilder, ColliderHandle, FrictionModel, IntegrationParameters,
+    PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, SpringCoefficients, TriMeshFlags,
+};
+use silo_model::{EngineKind, Scenario};
+
+use crate::backend::{Caveat, Engine, Quality};
+use crate::engine::{ContactState, Removed, Setup, State, WallMotion};
+use crate::error::DemError;
+use crate::walls::Wall;
+
+type V = rapier3d_f64::math::Vector;
+
+fn to_rapier(v: &Vector3<f64>) -> V {
+    V::new(v.x, v.y, v.z)
+}
+
+fn from_rapier(v: V) -> Vector3<f64> {
+    Vector3::new(v.x, v.y, v.z)
+}
+
+/// Who a collider belongs to (kept in its `user_data`).
+const WALL_TAG: u128 = 1 << 64;
+
+/// The rapier engine (see the module docs).
+pub struct RapierEngine {
+    setup: Setup,
+    state: State,
+    world: PhysicsWorld,
+    /// body of each grain (same index as the state's arrays, which are never renumbered)
+    grain: Vec<RigidBodyHandle>,
+    /// the kinematic body of each wall (none for the piston, which rapier does not run)
+    wall_body: Vec<Option<RigidBodyHandle>>,
+    /// the colliders of each wall
+    wall_colliders: Vec<Vec<ColliderHandle>>,
+}
+
+/// Triangles of a generated wall: vertices [m] and index triples.
+type Mesh = (Vec<V>, Vec<[u32; 3]>);
+
+/// Segments around the axis so that a chord sags by at most 1% of the smallest radius.
+fn segments(radius: f64, r_min: f64) -> usize {
+    let sag = 0.01 * r_min;
+    let half_angle = (2.0 * sag / radius).sqrt();
+    ((std::f64::consts::PI / half_angle).ceil() as usize).clamp(32, 2048)
+}
+
+/// A surface of revolution between the rings (r, z) of `profile`, its triangles facing the axis
+/// and up (the side of the grains): r may grow with z (the cone) or stay (the cylinder).
+fn revolution(profile: &[(f64, f64)], n: usize) -> Mesh {
+    let mut vertices = Vec::with_capacity(profile.len() * n);
+    for &(r, z) in profile {
+        for k in 0..n {
+            let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+            vertices.push(V::new(r * a.cos(), r * a.sin(), z));
+        }
+    }
+    let mut indices = Vec::with_capacity(2 * n * profile.len());
+    for ring in 0..profile.len().saturating_sub(1) {
+        for k in 0..n {
+            let k1 = (k + 1) % n;
+            let p0 = (ring * n + k) as u32;
+            let p1 = (ring * n + k1) as u32;
+            let p2 = ((ring + 1) * n + k1) as u32;
+            let p3 = ((ring + 1) * n + k) as u32;
+            indices.push([p0, p2, p1]);
+            indices.push([p0, p3, p2]);
+        }
+    }
+    (vertices, indices)
+}
+
+/// The flat annulus r_in <= r <= r_out at height z, facing up.
+fn annulus(z: f64, r_in: f64, r_out: f64, n: usize) -> Mesh {
+    let chord = 2.0 * std::f64::consts::PI * r_out / n as f64;
+    let rings = ((r_out - r_in) / chord).ceil().max(1.0) as usize;
+    let mut vertices = Vec::with_capacity((rings + 1) * n);
+    for j in 0..=rings {
+        let r = r_in + (r_out - r_in) * j as f64 / rings as f64;
+        for k in 0..n {
+            let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+            vertices.push(V::new(r * a.cos(), r * a.sin(), z));
+        }
+    }
+    let mut indices = Vec::with_capacity(2 * n * rings);
+    for j in 0..rings {
+        for k in 0..n {
+            let k1 = (k + 1) % n;
+            let inner0 = (j * n + k) as u32;
+            let inner1 = (j * n + k1) as u32;
+            let outer0 = ((j + 1) * n + k) as u32;
+            let outer1 = ((j + 1) * n + k1) as u32;
+            indices.push([inner0, outer0, outer1]);
+            indices.push([inner0, outer1, inner1]);
+        }
+    }
+    (vertices, indices)
+}
+
+/// Rings from z0 to z1 spaced about `step` apart.
+fn rings(z0: f64, z1: f64, step: f64, r: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
+    let count = ((z1 - z0) / step).ceil().max(1.0) as usize;
+    (0..=count)
+        .map(|j| {
+            let z = z0 + (z1 - z0) * j as f64 / count as f64;
+            (r(z), z)
+        })
+        .collect()
+}
+
+impl RapierEngine {
+    /// What this engine cannot measure exactly.
+    pub const CAVEATS: &'static [Caveat] = &[
+        Caveat {
+            columns: &[
+                "dE [J]",
+                "W_D_normal [J]",
+                "W_D_friction [J]",
+                "residual [J]",
+                "dE_dt [W]",
+                "P_D [W]",
+            ],
+            quality: Quality::NotMeasured,
+            reason: "rigid bodies hold no elastic energy and rapier keeps no account of what its contact constraints dissipate",
+        },
+        Caveat {
+            columns: &["P [Pa]", "I [-]", "W_walls [J]", "P_walls [W]"],
+            quality: Quality::Unreliable,
+            reason: "computed from the solver's normal contact impulses over dt (friction impulses left out); projected Gauss-Seidel does not converge them to the contact forces",
+        },
+    ];
+
+    /// The engine for `scenario` over `state` (fresh: at rest, nothing removed), with the walls,
+    /// time step, gravity and removal depth of `setup` (its contact law, skin and thread count
+    /// are the soft-sphere engine's and are not used).
+    pub fn new(scenario: &Scenario, setup: Setup, state: State) -> Result<RapierEngine, DemError> {
+        let g = &scenario.grains;
+        let rs = &scenario.dem.rapier;
+        let n = state.pos.len();
+        let r_min = state
+            .radius
+            .iter()
+            .copied()
+            .fold(0.5 * g.diameter, f64::min);
+        let r_max = state.radius.iter().copied().fold(0.0, f64::max);
+        let mut params = IntegrationParameters {
+            dt: setup.dt,
+            length_unit: g.diameter,
+            num_solver_iterations: rs.solver_iterations,
+            max_ccd_substeps: 0,
+            contact_recycling: false,
+            friction_model: FrictionModel::Coulomb,
+            ..IntegrationParameters::default()
+        };
+        let softness = SpringCoefficients::new(rs.contact_frequency, rs.contact_damping_ratio);
+        params.contact_softness = softness;
+        params.static_contact_softness = softness;
+        params.normalized_max_linear_velocity = rs.max_speed / params.length_unit;
+        params.normalized_prediction_distance =
+            (2.0 * rs.max_speed * setup.dt / params.length_unit).max(0.02);
+        let mut world = PhysicsWorld {
+            gravity: to_rapier(&setup.gravity),
+            integration_parameters: params,
+            ..PhysicsWorld::default()
+        };
+        let material = |b: ColliderBuilder| {
+            b.friction(g.friction)
+                .friction_combine_rule(CoefficientCombineRule::Average)
+                .restitution(g.restitution)
+                .restitution_combine_rule(CoefficientCombineRule::Average)
+        };
+        let mut grain = Vec::with_capacity(n);
+        for i in 0..n {
+            let body = RigidBodyBuilder::dynamic()
+                .translation(to_rapier(&state.pos[i]))
+                .linvel(to_rapier(&state.vel[i]))
+                .angvel(to_rapier(&state.omega[i]))
+                .can_sleep(false)
+                .ccd_enabled(false)
+                .enabled(state.alive[i]);
+            let collider = material(ColliderBuilder::ball(state.radius[i]))
+                .density(g.density)
+                .user_data(i as u128);
+            let (h, _) = world.insert(body, collider);
+            grain.push(h);
+        }
+        // the walls: meshes up to well above the packing (re-inserted grains land below its
+        // initial top)
+        let top = (0..n)
+            .map(|i| state.pos[i].z + state.radius[i])
+            .fold(0.0f64, f64::max);
+        let z_top = 1.5 * top + 0.2 * scenario.silo.radius + 4.0 * r_max;
+        let flags = TriMeshFlags::FIX_INTERNAL_EDGES;
+        let mesh_error = |w: usize, e: String| DemError::Engine {
+            engine: "rapier",
+            message: format!("cannot build wall {w}: {e}"),
+        };
+        let mut wall_body = Vec::with_capacity(setup.walls.len());
+        let mut wall_colliders = Vec::with_capacity(setup.walls.len());
+        let cone_top = setup
+            .walls
+            .iter()
+            .find_map(|w| match w {
+                Wall::Cone { height, .. } => Some(*height),
+                _ => None,
+            })
+            .unwrap_or(0.0);
+        for (w, wall) in setup.walls.iter().enumerate() {
+            let builder = match *wall {
+                Wall::Cylinder { radius } => {
+                    let nseg = segments(radius, r_min);
+                    let chord = 2.0 * std::f64::consts::PI * radius / nseg as f64;
+                    let (v, i) = revolution(&rings(cone_top, z_top, chord, |_| radius), nseg);
+                    Some(
+                        ColliderBuilder::trimesh_with_flags(v, i, flags)
+                            .map_err(|e| mesh_error(w, e.to_string()))?,
+                    )
+                }
+                Wall::OrificePlate {
+                    z,
+                    orifice_radius,
+                    outer_radius,
+                } => {
+                    let nseg = segments(outer_radius, r_min);
+                    let (v, i) = annulus(z, orifice_radius, outer_radius, nseg);
+                    Some(
+                        ColliderBuilder::trimesh_with_flags(v, i, flags)
+                            .map_err(|e| mesh_error(w, e.to_string()))?,
+                    )
+                }
+                Wall::Cone {
+                    r_bottom,
+                    r_top,
+                    height,
+                } => {
+                    let nseg = segments(r_top, r_min);
+                    let chord = 2.0 * std::f64::consts::PI * r_top / nseg as f64;
+                    let slope = (r_top - r_bottom) / height;
+                    let profile = rings(0.0, height, chord, |z| r_bottom + slope * z);
+                    let (v, i) = revolution(&profile, nseg);
+                    Some(
+                        ColliderBuilder::trimesh_with_flags(v, i, flags)
+                            .map_err(|e| mesh_error(w, e.to_string()))?,
+                    )
+                }
+                // the shutter: a slab whose top face is the plane (only the upward-facing plane
+                // through the origin is used, as the fill plug)
+                Wall::Plane { point, normal }
+                    if normal.z > 0.5 && w == crate::sim::WALL_SHUTTER =>
+                {
+                    let half = scenario.silo.radius + 4.0 * r_max;
+                    let t = 2.0 * r_max;
+                    Some(ColliderBuilder::cuboid(half, half, t).translation(V::new(
+                        point.x,
+                        point.y,
+                        point.z - t,
+                    )))
+                }
+                // the piston's face: the piston is refused with rapier, so it has no body
+                Wall::Plane { .. } if w == crate::sim::WALL_PISTON => None,
+                ref other => {
+                    return Err(DemError::Engine {
+                        engine: "rapier",
+                        message: format!("wall {w} ({other:?}) has no rapier collider"),
+                    });
+                }
+            };
+            match builder {
+                Some(b) => {
+                    let body = world
+                        .insert_body(RigidBodyBuilder::kinematic_position_based().can_sleep(false));
+                    let c = material(b)
+                        .user_data(WALL_TAG + w as u128)
+                        .enabled(state.wall_on[w])
+                        .build();
+                    let h = world.insert_collider(c, Some(body));
+                    wall_body.push(Some(body));
+                    wall_colliders.push(vec![h]);
+                }
+                None => {
+                    wall_body.push(None);
+                    wall_colliders.push(Vec::new());
+                }
+            }
+        }
+        let mut state = state;
+        // the soft-sphere engine's own parts of the state have no meaning here
+        state.list = Default::default();
+        state.wall_shear = Vec::new();
+        state.wall_near = Vec::new();
+        state.dirty = false;
+        Ok(RapierEngine {
+            setup,
+            state,
+            world,
+            grain,
+            wall_body,
+            wall_colliders,
+        })
+    }
+
+    /// Copies the bodies into the state, accounting the work of gravity and the crossings of the
+    /// orifice plane.
+    fn mirror(&mut self) {
+        let g = self.setup.gravity;
+        let bottom = self.setup.bottom_z;
+        let st = &mut self.state;
+        for i in 0..st.pos.len() {
+            if !st.alive[i] {
+                continue;
+            }
+            let b = &self.world.bodies[self.grain[i]];
+            let x = from_rapier(b.translation());
+            let v = from_rapier(b.linvel());
+            let w = from_rapier(b.angvel());
+            let m = st.mass[i];
+            st.accounts.gravity_work += m * g.dot(&(x - st.pos[i]));
+            let (z_old, z_new) = (st.pos[i].z, x.z);
+            if (z_old >= bottom) != (z_new >= bottom) {
+                let r = st.radius[i];
+                let ke = 0.5 * m * v.norm_squared() + 0.2 * m * r * r * w.norm_squared();
+                let sign = if z_new < bottom { 1.0 } else { -1.0 };
+                st.accounts.orifice_kinetic += sign * ke;
+                st.accounts.orifice_mass += sign * m;
+            }
+            st.pos[i] = x;
+            st.vel[i] = v;
+            st.omega[i] = w;
+        }
+    }
+
+    /// The contact measurements from the solver's impulses: contacts, the virial of the grains
+    /// above the bottom, the walls' forces and powers (all from normal impulses / dt).
+    fn measure_contacts(&mut self) {
+        let dt = self.setup.dt;
+        let bottom = self.setup.bottom_z;
+        let st = &mut self.state;
+        let mut cs = ContactState {
+            elastic_normal: f64::NAN,
+            elastic_tangential: f64::NAN,
+            ..ContactState::default()
+        };
+        for pair in self.world.narrow_phase.contact_pairs() {
+            let (Some(c1), Some(c2)) = (
+                self.world.colliders.get(pair.collider1),
+                self.world.colliders.get(pair.collider2),
+            ) else {
+                continue;
+            };
+            let mut touching = false;
+            for m in pair.solver_manifolds() {
+                let lambda: f64 = m.points.iter().map(|p| p.data.impulse).sum();
+                if lambda <= 0.0 {
+                    continue;
+                }
+                touching = true;
+                let f = lambda / dt;
+                // the impulse pushes collider 2 along the normal, collider 1 against it
+                let n = from_rapier(m.data.normal);
+                match (c1.user_data >= WALL_TAG, c2.user_data >= WALL_TAG) {
+                    (false, false) => {
+                        let (i, j) = (c1.user_data as usize, c2.user_data as usize);
+                        if st.pos[i].z >= bottom && st.pos[j].z >= bottom {
+                            cs.virial_silo += f * (st.pos[i] - st.pos[j]).norm();
+                        }
+                    }
+                    (wall1, wall2) if wall1 != wall2 => {
+                        let (grain, wall, sign) = if wall1 {
+                            (
+                                c2.user_data as usize,
+                                (c1.user_data - WALL_TAG) as usize,
+                                1.0,
+                            )
+                        } else {
+                            (
+                                c1.user_data as usize,
+                                (c2.user_data - WALL_TAG) as usize,
+                                -1.0,
+                            )
+                        };
+                        if st.pos[grain].z >= bottom {
+                            cs.virial_silo += f * st.radius[grain];
+                        }
+                        if wall < cs.walls.force.len() {
+                            let force = n * (sign * f);
+                            cs.walls.force[wall] += force;
+                            cs.walls.power[wall] += force.dot(&st.wall_motion[wall].velocity);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            if touching {
+                cs.contacts += 1;
+            }
+        }
+        for w in 0..cs.walls.power.len() {
+            st.accounts.wall_work[w] += cs.walls.power[w] * dt;
+        }
+        st.contact = cs;
+    }
+}
+
+impl Engine for RapierEngine {
+    fn kind(&self) -> EngineKind {
+        EngineKind::Rapier
+    }
+    fn state(&self) -> &State {
+        &self.state
+    }
+    fn dt(&self) -> f64 {
+        self.setup.dt
+    }
+    fn walls(&self) -> &[Wall] {
+        &self.setup.walls
+    }
+    fn bottom_z(&self) -> f64 {
+        self.setup.bottom_z
+    }
+    fn prime(&mut self) {
+        self.state.accounts.normal_damping = f64::NAN;
+        self.state.accounts.tangential_work = f64::NAN;
+        self.state.contact.elastic_normal = f64::NAN;
+        self.state.contact.elastic_tangential = f64::NAN;
+    }
+    fn step(&mut self) -> Removed {
+        self.world.step();
+        self.mirror();
+        self.measure_contacts();
+        let st = &self.state;
+        let removed: Removed = (0..st.pos.len())
+            .filter(|&i| st.alive[i] && st.pos[i].z < self.setup.removal_z)
+            .collect();
+        for &i in &removed {
+            self.remove(i);
+        }
+        self.state.step += 1;
+        self.state.time = self.state.step as f64 * self.setup.dt;
+        removed
+    }
+    fn remove(&mut self, i: usize) {
+        let st = &mut self.state;
+        if !st.alive[i] {
+            return;
+        }
+        let (m, r) = (st.mass[i], st.radius[i]);
+        st.accounts.removed_kinetic +=
+            0.5 * m * st.vel[i].norm_squared() + 0.2 * m * r * r * st.omega[i].norm_squared();
+        st.accounts.removed_mass += m;
+        st.accounts.removed += 1;
+        st.alive[i] = false;
+        st.vel[i] = Vector3::zeros();
+        st.omega[i] = Vector3::zeros();
+        self.world.bodies[self.grain[i]].set_enabled(false);
+    }
+    fn revive(&mut self, i: usize, x: Vector3<f64>) {
+        let st = &mut self.state;
+        if st.alive[i] {
+            return;
+        }
+        st.alive[i] = true;
+        st.pos[i] = x;
+        st.vel[i] = Vector3::zeros();
+        st.omega[i] = Vector3::zeros();
+        st.accounts.reinserted += 1;
+        let b = &mut self.world.bodies[self.grain[i]];
+        b.set_enabled(true);
+        b.set_translation(to_rapier(&x), true);
+        b.set_linvel(V::ZERO, true);
+        b.set_angvel(V::ZERO, true);
+    }
+    fn set_wall(&mut self, w: usize, on: bool) {
+        self.state.wall_on[w] = on;
+        for &h in &self.wall_colliders[w] {
+            if let Some(c) = self.world.colliders.get_mut(h) {
+                c.set_enabled(on);
+            }
+        }
+    }
+    fn move_wall(
+        &mut self,
+        w: usize,
+        offset: Vector3<f64>,
+        velocity: Vector3<f64>,
+        radial_rate: f64,
+    ) {
+        let m = &mut self.state.wall_motion[w];
+        *m = WallMotion {
+            offset,
+            velocity,
+            radial_rate,
+            travel: 0.0,
+        };
+        if let Some(h) = self.wall_body[w] {
+            self.world.bodies[h].set_next_kinematic_translation(to_rapier(&offset));
+        }
+    }
+    fn kinetic_energy(&self) -> (f64, f64) {
+        let st = &self.state;
+        let (mut trans, mut rot) = (0.0, 0.0);
+        for i in 0..st.pos.len() {
+            if st.alive[i] {
+                let m = st.mass[i];
+                trans += 0.5 * m * st.vel[i].norm_squared();
+                rot += 0.2 * m * st.radius[i] * st.radius[i] * st.omega[i].norm_squared();
+            }
+        }
+        (trans, rot)
+    }
+    fn is_finite(&self) -> bool {
+        let st = &self.state;
+        (0..st.pos.len()).all(|i| {
+            !st.alive[i]
+                || (st.pos[i].iter().all(|x| x.is_finite())
+                    && st.vel[i].iter().all(|x| x.is_finite())
+                    && st.omega[i].iter().all(|x| x.is_finite()))
+        }) && self.world.quarantine().is_empty()
+    }
+    fn caveats(&self) -> &'static [Caveat] {
+        Self::CAVEATS
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn normal(v: &[V], t: &[u32; 3]) -> V {
+        let (a, b, c) = (v[t[0] as usize], v[t[1] as usize], v[t[2] as usize]);
+        (b - a).cross(c - a)
+    }
+
+    #[test]
+    fn meshes_face_the_grains() {
+        // cylinder: every triangle faces the axis
+        let (v, idx) = revolution(&rings(0.0, 0.05, 0.002, |_| 0.015), 64);
+        for t in &idx {
+            let c = (v[t[0] as usize] + v[t[1] as usize] + v[t[2] as usize]) / 3.0;
+            let n = normal(&v, t);
+            assert!(
+                n.x * c.x + n.y * c.y < 0.0,
+                "cylinder triangle faces outwards"
+            );
+        }
+        // cone: inwards and up
+        let (v, idx) = revolution(&rings(0.0, 0.01, 0.002, |z| 0.0075 + 0.75 * z), 64);
+        for t in &idx {
+            let c = (v[t[0] as usize] + v[t[1] as usize] + v[t[2] as usize]) / 3.0;
+            let n = normal(&v, t);
+            assert!(n.x * c.x + n.y * c.y < 0.0 && n.z > 0.0);
+        }
+        // plate: up
+        let (v, idx) = annulus(0.0, 0.0075, 0.017, 64);
+        assert!(idx.iter().all(|t| normal(&v, t).z > 0.0));
+    }
+
+    #[test]
+    fn chords_sag_by_at_most_a_percent_of_a_radius() {
+        let n = segments(0.015, 0.001);
+        let sag = 0.015 * (1.0 - (std::f64::consts::PI / n as f64).cos());
+        assert!(sag <= 0.01 * 0.001 * 1.0001, "sag {sag}");
+    }
+}

@@ -1,0 +1,207 @@
+//! The rapier engine on small systems: grain-count conservation through a discharge, results
+//! independent of the thread count, a ball resting on the floor at the right height, the
+//! scenario switch and the refusal of bad rapier settings.
+
+mod common;
+
+use silo_dem::{DemError, DemSample, Observer, Quality, Simulation};
+use silo_model::{EngineKind, ModelError, Scenario};
+
+/// Keeps every sample.
+#[derive(Default)]
+struct Keep(Vec<DemSample>);
+
+impl Observer for Keep {
+    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
+        self.0.push(*s);
+        Ok(())
+    }
+}
+
+/// The small silo on rapier, at rapier's step (ten times the soft-sphere engine's).
+fn small_rapier(n: usize, settle: f64, discharge: f64) -> Scenario {
+    let mut s = common::small(n, settle, discharge);
+    s.dem.engine = EngineKind::Rapier;
+    s.dem.time_step = 1e-4;
+    s
+}
+
+/// The bit patterns of every grain's position, velocity and angular velocity.
+fn fingerprint(sim: &Simulation) -> Vec<u64> {
+    let st = sim.engine.state();
+    let mut v = Vec::new();
+    for i in 0..st.pos.len() {
+        for x in st.pos[i]
+            .iter()
+            .chain(st.vel[i].iter())
+            .chain(st.omega[i].iter())
+        {
+            v.push(x.to_bits());
+        }
+    }
+    v
+}
+
+#[test]
+fn grain_count_is_conserved_through_a_discharge() {
+    let mut sim = Simulation::new(small_rapier(150, 0.15, 0.15), 1).unwrap();
+    assert_eq!(sim.engine.kind(), EngineKind::Rapier);
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
+            total,
+            "grain count at t = {}",
+            smp.t
+        );
+    }
+    assert_eq!(sim.grains_in_simulation(), sim.engine.alive_count());
+    let last = keep.0.last().unwrap();
+    assert!(last.removed > 10, "only {} grains out", last.removed);
+    // the mass out is the removed grains' mass
+    let m = sim.scenario.grains.grain_mass();
+    assert!((last.mass_out - last.removed as f64 * m).abs() < 1e-9 * m * total as f64);
+    // what rapier cannot measure is NaN and said so
+    assert!(last.budget.elastic.is_nan() && last.budget.residual().is_nan());
+    assert!(last.budget.gravity > 0.0 && last.budget.gravity.is_finite());
+    assert!(
+        sim.caveats()
+            .iter()
+            .any(|c| c.quality == Quality::NotMeasured && c.columns.contains(&"dE [J]"))
+    );
+    assert!(
+        sim.caveats()
+            .iter()
+            .any(|c| c.quality == Quality::Unreliable && c.columns.contains(&"P [Pa]"))
+    );
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let run = |threads| {
+        let mut sim = Simulation::new(small_rapier(80, 0.05, 0.05), threads).unwrap();
+        let mut keep = Keep::default();
+        sim.run(&mut keep, None).unwrap();
+        let q: Vec<u64> = keep.0.iter().map(|s| s.mass_out.to_bits()).collect();
+        (fingerprint(&sim), q)
+    };
+    assert_eq!(run(1), run(2));
+}
+
+#[test]
+fn a_ball_rests_on_the_floor_at_its_radius() {
+    // one grain dropped from 2 mm above the shutter (the floor while settling): it must come to
+    // rest with its centre one radius above the floor, within rapier's allowed penetration
+    let mut s = small_rapier(1, 0.3, 0.0);
+    s.dem.settle_max_time = 0.3;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let r = sim.engine.state().radius[0];
+    let z0 = sim.engine.state().pos[0].z;
+    assert!(z0 > r, "it starts above the floor");
+    sim.settle(&mut ()).unwrap();
+    let st = sim.engine.state();
+    let gap = st.pos[0].z - r;
+    // the static overlap of the penetration spring is g / (2 pi f)^2 (0.25 um at 1 kHz); the
+    // slop is 0.005 d
+    assert!(
+        gap.abs() < 0.005 * 2.0 * r,
+        "centre {} m, gap {gap:e} m",
+        st.pos[0].z
+    );
+    assert!(
+        st.vel[0].norm() < 1e-3,
+        "still moving at {} m/s",
+        st.vel[0].norm()
+    );
+    // it lies inside the silo
+    let rho = (st.pos[0].x.powi(2) + st.pos[0].y.powi(2)).sqrt();
+    assert!(rho + r <= sim.scenario.silo.radius * 1.001);
+}
+
+#[test]
+fn the_engine_switch_parses_and_bad_settings_name_their_field() {
+    let base = Scenario::silo_mini().to_toml_string();
+    assert!(
+        !base.contains("engine"),
+        "the default engine is not written"
+    );
+    let text = format!("{base}\n");
+    assert!(text.contains("[dem]\n"));
+    let with = |extra: &str| {
+        Scenario::from_toml_str(&text.replace("[dem]\n", &format!("[dem]\n{extra}\n")))
+    };
+    let s = with("engine = \"rapier\"").unwrap();
+    assert_eq!(s.dem.engine, EngineKind::Rapier);
+    assert!(with("engine = \"bullet\"").is_err());
+    // rapier's settings, as a table
+    let rapier = |setting: &str| {
+        let t = format!("{text}\n[dem.rapier]\n{setting}\n");
+        Scenario::from_toml_str(&t)
+    };
+    assert_eq!(
+        rapier("solver_iterations = 12")
+            .unwrap()
+            .dem
+            .rapier
+            .solver_iterations,
+        12
+    );
+    for (setting, field) in [
+        ("solver_iterations = 0", "dem.rapier.solver_iterations"),
+        ("contact_frequency = -5.0", "dem.rapier.contact_frequency"),
+        (
+            "contact_damping_ratio = 0.0",
+            "dem.rapier.contact_damping_ratio",
+        ),
+        ("max_speed = nan", "dem.rapier.max_speed"),
+    ] {
+        match rapier(setting) {
+            Err(ModelError::Invalid { field: f, .. }) => assert_eq!(f, field, "{setting}"),
+            other => panic!("{setting}: {other:?}"),
+        }
+    }
+    assert!(rapier("speed = 1.0").is_err(), "unknown keys are refused");
+    // what rapier cannot run is refused by the DEM check, naming the field
+    let mut s = small_rapier(10, 0.01, 0.01);
+    s.dem.time_step = 1e-3;
+    match Simulation::new(s, 1) {
+        Err(DemError::Scenario(ModelError::Invalid { field, .. })) => {
+            assert_eq!(field, "dem.time_step")
+        }
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("a step past the speed cap ran"),
+    }
+    let mut s = small_rapier(10, 0.01, 0.01);
+    s.dem.checkpoint_interval = 0.01;
+    match Simulation::new(s, 1) {
+        Err(DemError::Scenario(ModelError::Invalid { field, .. })) => {
+            assert_eq!(field, "dem.checkpoint_interval")
+        }
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("a checkpointed rapier run started"),
+    }
+    let mut s = small_rapier(10, 0.01, 0.01);
+    s.drive.gate = Some(silo_model::Gate {
+        diameter: silo_model::Schedule::Constant(0.008),
+    });
+    match Simulation::new(s, 1) {
+        Err(DemError::Scenario(ModelError::Invalid { field, .. })) => {
+            assert_eq!(field, "drive.gate.diameter")
+        }
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("a gate ran on rapier"),
+    }
+}
+
+#[test]
+fn a_rapier_run_refuses_a_checkpoint() {
+    let mut sim = Simulation::new(small_rapier(10, 0.01, 0.01), 1).unwrap();
+    sim.settle(&mut ()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    match sim.save_checkpoint(dir.path().join("c.bin")) {
+        Err(DemError::Checkpoint { message, .. }) => assert!(message.contains("rapier")),
+        other => panic!("{other:?}"),
+    }
+}
