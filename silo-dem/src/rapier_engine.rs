@@ -19,8 +19,8 @@
 //!   `dem.rapier.contact_damping_ratio` (default 1), the same for contacts with the walls
 //!   (rapier's default doubles the frequency against fixed bodies; here the walls are as stiff
 //!   as the grains, as they are on the soft-sphere engine). See [`silo_model::RapierSettings`]
-//!   for why 1 kHz: it keeps a loaded contact's overlap near the Hertz overlap of the scenario's
-//!   grains.
+//!   for why 1 kHz: it keeps a loaded contact's overlap within a few times the Hertz overlap of
+//!   the silo-mini grains.
 //! * **penetration recovery**: at most 3 d/s (rapier's default, in grain diameters), so that a
 //!   deep overlap (at insertion, or when the shutter goes) is pushed out gently instead of
 //!   injecting kinetic energy.

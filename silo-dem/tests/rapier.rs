@@ -205,3 +205,29 @@ fn a_rapier_run_refuses_a_checkpoint() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn a_vibrated_silo_moves_its_walls_as_kinematic_bodies() {
+    use silo_model::{Direction, Schedule, Vibration};
+    let run = |amplitude: f64| {
+        let mut s = small_rapier(120, 0.1, 0.05);
+        s.drive.vibration = Some(Vibration {
+            direction: Direction::Horizontal,
+            frequency: 50.0,
+            amplitude: Schedule::Constant(amplitude),
+        });
+        let mut sim = Simulation::new(s, 1).unwrap();
+        let mut keep = Keep::default();
+        sim.run(&mut keep, None).unwrap();
+        (fingerprint(&sim), keep.0)
+    };
+    let (still, _) = run(0.0);
+    let (shaken, samples) = run(1e-4);
+    let moved = samples
+        .iter()
+        .map(|s| s.silo_offset.abs())
+        .fold(0.0, f64::max);
+    assert!(moved > 0.5e-4, "the silo moved by at most {moved} m");
+    // the grains felt the walls move
+    assert_ne!(still, shaken);
+}

@@ -56,9 +56,11 @@ impl EngineKind {
 /// only stiffness a grain has, so its natural frequency plays the part of Young's modulus: the
 /// static overlap of a contact carrying a force F between grains of reduced mass m* is
 /// F / (m* (2 pi f)^2). Rapier's default (30 Hz, tuned for games at 60 steps per second)
-/// would let the bottom of a 30-layer column sink by more than a grain; 1 kHz keeps the overlap
-/// under a column's load (about 100 grain weights on a contact) near 50 um, 2.5% of a 2 mm
-/// grain, the order of the Hertz overlap of E = 5 MPa grains under the same load.
+/// would let the bottom of a 30-layer column sink by more than a grain. At 1 kHz a grain's own
+/// weight gives 0.25 um, and the most loaded contact of a settled 12-layer packing overlaps by
+/// about 5% of d (measured by the `engines` example), a few times the Hertz overlap of the
+/// silo-mini grains (E = 5 MPa) under the same loads: stiffer is closer to Hertz but needs more
+/// solver iterations to carry the load.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RapierSettings {

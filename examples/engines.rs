@@ -1,0 +1,460 @@
+//! The two engines side by side: silo-mini (`../shared/bench/silo-mini/SPEC.md`) and a conical
+//! hopper on the soft-sphere engine and on rapier, with Q, Q over Beverloo, particle-steps per
+//! second, the largest time step that stays stable, and the difference in Q against the
+//! run-to-run spread. Ends with `name = value` lines.
+//!
+//! * silo-mini: the shared particle file, settle 0.5 s, discharge 0.6 s, Q the slope over
+//!   [0.1, 0.5] s, as SPEC says; soft-sphere at SPEC's dt = 1e-5 s, rapier at `--rapier-dt`.
+//! * run-to-run spread: rapier is run `--rapier-realisations` times, the later ones from the
+//!   particle file with every grain moved by up to 1 um at random (a different realisation of
+//!   the same start); the soft-sphere engine runs LIGGGHTS' contact law exactly, so its spread
+//!   is SPEC's over six LIGGGHTS realisations (1.4%) unless `--soft-realisations` > 1 runs its
+//!   own.
+//! * hopper: silo-mini's cylinder over a cone of half-angle 30 degrees down to the same
+//!   orifice, 4000 grains inserted on the seeded lattice, settle 0.4 s, discharge 0.5 s, Q over
+//!   [0.1, 0.4] s (Q over Beverloo is against the flat-bottom Beverloo law).
+//! * stable time step: 250 grains dropped into a closed 12 mm silo and let settle for 0.25 s at
+//!   dt; stable when every grain stays finite, inside the walls, overlaps no other by more than
+//!   10% of d and the packing comes to rest. Bisected geometrically between a stable and an
+//!   unstable step (the engines are built directly, past the scenario's own step checks).
+//!
+//! `cargo run --release --example engines` takes about 12 minutes on 2 cores (most of it the
+//! soft-sphere silo-mini); `--skip-hopper` and `--rapier-realisations 1` shorten it.
+
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use silo::silo_dem::contact::{HertzMindlin, Material};
+use silo::silo_dem::engine::{Law, Setup, SoftSphere};
+use silo::silo_dem::rapier_engine::RapierEngine;
+use silo::silo_dem::sim::{WALL_PISTON, WALLS};
+use silo::silo_dem::walls::Wall;
+use silo::silo_dem::{self, Engine, Observer, Phase, Simulation};
+use silo::silo_model::{EngineKind, Hopper, Scenario, beverloo};
+
+#[derive(Parser)]
+struct Args {
+    /// rapier's time step for the discharges [s]
+    #[arg(long, default_value_t = 1e-4)]
+    rapier_dt: f64,
+    /// rapier runs of silo-mini (the first from the particle file as it is) [-]
+    #[arg(long, default_value_t = 3)]
+    rapier_realisations: usize,
+    /// soft-sphere runs of silo-mini; 1 takes the spread from SPEC's LIGGGHTS runs [-]
+    #[arg(long, default_value_t = 1)]
+    soft_realisations: usize,
+    /// leave out the hopper
+    #[arg(long)]
+    skip_hopper: bool,
+    /// leave out the soft-sphere discharges (for quick looks at rapier; Q_soft is then NaN)
+    #[arg(long)]
+    skip_soft: bool,
+    /// leave out the time-step bisection
+    #[arg(long)]
+    skip_stability: bool,
+}
+
+/// SPEC's run-to-run spread of Q over six LIGGGHTS realisations [kg/s].
+const SPEC_Q_SPREAD: f64 = 0.00043;
+
+/// Grains in the simulation at each discharge sample.
+#[derive(Default)]
+struct Counter {
+    alive: Vec<usize>,
+}
+
+impl Observer for Counter {
+    fn sample(
+        &mut self,
+        sim: &Simulation,
+        s: &silo_dem::DemSample,
+    ) -> Result<(), silo_dem::DemError> {
+        if s.phase == Phase::Discharging {
+            self.alive.push(sim.grains_in_simulation());
+        }
+        Ok(())
+    }
+}
+
+/// What one discharge measured.
+struct Run {
+    q: f64,
+    q_over_beverloo: f64,
+    particle_steps_per_s: f64,
+    wall_s: f64,
+}
+
+/// Settles and discharges `scenario`, Q fitted over `window` [s].
+fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
+    let name = format!("{} on {}", scenario.name, scenario.dem.engine.name());
+    let mut sim = Simulation::new(scenario, 1).with_context(|| name.clone())?;
+    let mut obs = Counter::default();
+    let t0 = Instant::now();
+    sim.settle(&mut obs)?;
+    let steps0 = sim.engine.state().step;
+    let t1 = Instant::now();
+    while sim.driver.phase != Phase::Done {
+        sim.step_once(&mut obs)?;
+    }
+    let wall = t1.elapsed().as_secs_f64();
+    let steps = sim.engine.state().step - steps0;
+    let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
+    let q = sim
+        .flow_rate_between(window.0, window.1)
+        .context("too few samples for Q")?;
+    let rho_b = sim.settled_bulk_density().context("never settled")?;
+    let s = &sim.scenario;
+    let q_b = beverloo::flow_rate(
+        0.58,
+        rho_b,
+        s.gravity,
+        s.silo.orifice_diameter,
+        1.4,
+        s.grains.diameter,
+    );
+    eprintln!(
+        "{name}: Q = {q:.5} kg/s, Q/Q_B = {:.3}, rho_b = {rho_b:.1} kg/m^3, {:.3e} particle-steps/s, discharge {wall:.1} s, all {:.1} s",
+        q / q_b,
+        mean_alive * steps as f64 / wall,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(Run {
+        q,
+        q_over_beverloo: q / q_b,
+        particle_steps_per_s: mean_alive * steps as f64 / wall,
+        wall_s: wall,
+    })
+}
+
+/// silo-mini on `engine` at `dt` from the shared particle file, moved by up to `jitter` [m]
+/// (seeded) when `jitter` > 0.
+fn silo_mini(engine: EngineKind, dt: f64, jitter: f64, seed: u64) -> anyhow::Result<Scenario> {
+    let mut s = Scenario::silo_mini();
+    s.dem.engine = engine;
+    s.dem.time_step = dt;
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/bench/silo-mini/init_particles.csv");
+    if jitter > 0.0 {
+        let grains = silo_dem::particles::read_particle_file(&file)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut text = String::from("id,x,y,z,d\n");
+        for g in &grains {
+            let mut p = g.position;
+            p.x += jitter * (2.0 * rng.random::<f64>() - 1.0);
+            p.y += jitter * (2.0 * rng.random::<f64>() - 1.0);
+            // pulled in by the jitter so that no grain leaves the silo or the floor
+            let rho = (p.x * p.x + p.y * p.y).sqrt();
+            let reach = s.silo.radius - 0.5 * g.diameter;
+            if rho > reach {
+                p.x *= reach / rho;
+                p.y *= reach / rho;
+            }
+            p.z = (p.z + jitter * rng.random::<f64>()).max(0.5 * g.diameter);
+            text.push_str(&format!(
+                "{},{},{},{},{}\n",
+                g.id, p.x, p.y, p.z, g.diameter
+            ));
+        }
+        let path = std::env::temp_dir().join(format!("engines_silo_mini_{seed}.csv"));
+        std::fs::write(&path, text)?;
+        s.dem.particle_file = Some(path);
+    } else {
+        s.dem.particle_file = Some(file);
+    }
+    Ok(s)
+}
+
+/// The hopper case on `engine` at `dt`.
+fn hopper(engine: EngineKind, dt: f64) -> Scenario {
+    let mut s = Scenario::silo_mini();
+    s.name = "hopper".into();
+    s.silo.hopper = Some(Hopper {
+        half_angle_deg: 30.0,
+    });
+    s.dem.grains = Some(4000);
+    s.dem.settle_time = 0.4;
+    s.dem.discharge_time = 0.5;
+    s.dem.engine = engine;
+    s.dem.time_step = dt;
+    s
+}
+
+/// Whether a drop of 250 grains into a closed 12 mm silo stays stable at `dt` on `engine`.
+fn stable(kind: EngineKind, dt: f64) -> anyhow::Result<bool> {
+    let mut s = Scenario::silo_mini();
+    s.silo.radius = 0.006;
+    s.silo.orifice_diameter = 0.010;
+    s.dem.engine = kind;
+    let g = &s.grains;
+    let n = 250;
+    let (pos, radius) = silo_dem::fill::lattice(n, s.silo.radius, g.diameter, 0.0, 7, None);
+    let id = (0..n as u32).collect();
+    let mut state = SoftSphere::initial_state(pos, radius, id, g.density, WALLS);
+    state.wall_on[WALL_PISTON] = false;
+    let material = Material {
+        youngs_modulus: g.youngs_modulus,
+        poisson_ratio: g.poisson_ratio,
+        restitution: g.restitution,
+        friction: g.friction,
+    };
+    let r = 0.5 * g.diameter;
+    let setup = Setup {
+        dt,
+        gravity: nalgebra::Vector3::new(0.0, 0.0, -s.gravity),
+        law: Law::Hertz(HertzMindlin::new(&material)?),
+        walls: vec![
+            Wall::Cylinder {
+                radius: s.silo.radius,
+            },
+            Wall::OrificePlate {
+                z: 0.0,
+                orifice_radius: 0.5 * s.silo.orifice_diameter,
+                outer_radius: s.silo.radius + 2.0 * r,
+            },
+            Wall::Plane {
+                point: nalgebra::Vector3::zeros(),
+                normal: nalgebra::Vector3::z(),
+            },
+            Wall::Plane {
+                point: nalgebra::Vector3::zeros(),
+                normal: -nalgebra::Vector3::z(),
+            },
+        ],
+        skin: s.dem.skin,
+        bottom_z: 0.0,
+        removal_z: -s.dem.removal_depth,
+        threads: 1,
+    };
+    let mut engine: Box<dyn Engine> = match kind {
+        EngineKind::SoftSphere => Box::new(SoftSphere::new(setup, state)?),
+        EngineKind::Rapier => Box::new(RapierEngine::new(&s, setup, state)?),
+    };
+    engine.prime();
+    let t0 = Instant::now();
+    let steps = (0.25 / dt).round() as u64;
+    for k in 0..steps {
+        engine.step();
+        // a grain that leaves the silo (or a blown-up state) ends the test at once: an
+        // exploding soft-sphere packing would spread its grains over a huge cell grid
+        if k % 16 == 0 {
+            let st = engine.state();
+            let out = (0..st.pos.len()).any(|i| {
+                let p = st.pos[i];
+                !(p.iter().all(|x| x.is_finite())
+                    && p.x.abs() < 2.0 * s.silo.radius
+                    && p.y.abs() < 2.0 * s.silo.radius
+                    && p.z > -0.01
+                    && p.z < 1.0)
+            });
+            if out {
+                eprintln!("  {} at {dt:.3e} s: a grain escaped", kind.name());
+                return Ok(false);
+            }
+        }
+    }
+    if !engine.is_finite() || engine.alive_count() != n {
+        eprintln!("  {} at {dt:.3e} s: grains lost", kind.name());
+        return Ok(false);
+    }
+    let st = engine.state();
+    let d = g.diameter;
+    for i in 0..st.pos.len() {
+        let p = st.pos[i];
+        let rho = (p.x * p.x + p.y * p.y).sqrt();
+        if rho + st.radius[i] > s.silo.radius + 0.05 * d || p.z - st.radius[i] < -0.05 * d {
+            eprintln!(
+                "  {} at {dt:.3e} s: a grain crosses a wall (rho + r = {:.4e} m, z - r = {:.3e} m)",
+                kind.name(),
+                rho + st.radius[i],
+                p.z - st.radius[i]
+            );
+            return Ok(false);
+        }
+        for j in i + 1..st.pos.len() {
+            let overlap = st.radius[i] + st.radius[j] - (p - st.pos[j]).norm();
+            if overlap > 0.1 * d {
+                eprintln!(
+                    "  {} at {dt:.3e} s: an overlap of {:.3} d",
+                    kind.name(),
+                    overlap / d
+                );
+                return Ok(false);
+            }
+        }
+    }
+    // at rest: the mean kinetic energy per grain below that of a fall through 1% of d
+    let (kt, kr) = engine.kinetic_energy();
+    let m = g.grain_mass();
+    let calm = (kt + kr) / (n as f64) < 0.01 * m * s.gravity * d;
+    eprintln!(
+        "  {} at {dt:.3e} s: {} ({:.1} s)",
+        kind.name(),
+        if calm { "stable" } else { "not at rest" },
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(calm)
+}
+
+/// The largest stable step between `lo` (stable) and `hi` [s], bisected geometrically.
+fn largest_stable(kind: EngineKind, mut lo: f64, mut hi: f64) -> anyhow::Result<f64> {
+    if !stable(kind, lo)? {
+        anyhow::bail!("{} is not stable at {lo:e} s", kind.name());
+    }
+    if stable(kind, hi)? {
+        eprintln!("{}: still stable at {hi:e} s", kind.name());
+        return Ok(hi);
+    }
+    for _ in 0..6 {
+        let mid = (lo * hi).sqrt();
+        if stable(kind, mid)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        eprintln!("{}: stable in [{lo:.3e}, {hi:.3e}) s", kind.name());
+    }
+    Ok(lo)
+}
+
+fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    let sd = if x.len() > 1 {
+        (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        f64::NAN
+    };
+    (m, sd)
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let started = Instant::now();
+    let window = (0.1, 0.5);
+
+    let (dt_soft, dt_rapier) = if args.skip_stability {
+        (f64::NAN, f64::NAN)
+    } else {
+        (
+            largest_stable(EngineKind::SoftSphere, 1e-5, 1e-3)?,
+            largest_stable(EngineKind::Rapier, 1e-4, 1e-2)?,
+        )
+    };
+
+    let mut soft = Vec::new();
+    let soft_runs = if args.skip_soft {
+        0
+    } else {
+        args.soft_realisations.max(1)
+    };
+    for k in 0..soft_runs {
+        let jitter = if k == 0 { 0.0 } else { 1e-6 };
+        soft.push(discharge(
+            silo_mini(EngineKind::SoftSphere, 1e-5, jitter, k as u64)?,
+            window,
+        )?);
+    }
+    let mut rapier = Vec::new();
+    for k in 0..args.rapier_realisations.max(1) {
+        let jitter = if k == 0 { 0.0 } else { 1e-6 };
+        rapier.push(discharge(
+            silo_mini(EngineKind::Rapier, args.rapier_dt, jitter, k as u64)?,
+            window,
+        )?);
+    }
+    let hoppers = if args.skip_hopper {
+        None
+    } else {
+        let soft = if args.skip_soft {
+            None
+        } else {
+            Some(discharge(hopper(EngineKind::SoftSphere, 1e-5), (0.1, 0.4))?)
+        };
+        Some((
+            soft,
+            discharge(hopper(EngineKind::Rapier, args.rapier_dt), (0.1, 0.4))?,
+        ))
+    };
+
+    let q_soft: Vec<f64> = soft.iter().map(|r| r.q).collect();
+    let q_rapier: Vec<f64> = rapier.iter().map(|r| r.q).collect();
+    let (qs, sd_soft) = mean_sd(&q_soft);
+    let sd_soft = if soft.len() == 1 {
+        SPEC_Q_SPREAD
+    } else {
+        sd_soft
+    };
+    let (qr, sd_rapier) = mean_sd(&q_rapier);
+    let speed =
+        |runs: &[Run]| runs.iter().map(|r| r.particle_steps_per_s).sum::<f64>() / runs.len() as f64;
+    let first = |runs: &[Run], f: fn(&Run) -> f64| runs.first().map_or(f64::NAN, f);
+    let (ps_soft, ps_rapier) = (speed(&soft), speed(&rapier));
+    // simulated discharge time per wall second
+    let sim_rate =
+        |runs: &[Run]| runs.iter().map(|r| 0.6 / r.wall_s).sum::<f64>() / runs.len() as f64;
+    let spread = (sd_soft.powi(2) + sd_rapier.powi(2)).sqrt();
+
+    println!("# silo-mini, Q over [0.1, 0.5] s");
+    println!("soft_realisations = {}", soft.len());
+    println!("rapier_realisations = {}", rapier.len());
+    println!("rapier_dt_s = {:e}", args.rapier_dt);
+    println!(
+        "Q_over_beverloo_soft = {:.4}",
+        first(&soft, |r| r.q_over_beverloo)
+    );
+    println!(
+        "Q_over_beverloo_rapier = {:.4}",
+        first(&rapier, |r| r.q_over_beverloo)
+    );
+    println!(
+        "Q_spread_soft_kg_s = {sd_soft:.6}{}",
+        if soft.len() == 1 {
+            " (SPEC's, 6 LIGGGHTS runs)"
+        } else {
+            ""
+        }
+    );
+    println!("Q_spread_rapier_kg_s = {sd_rapier:.6}");
+    println!("Q_difference_over_spread = {:.2}", (qr - qs) / spread);
+    println!("particle_steps_per_s_soft = {ps_soft:.4e}");
+    println!("particle_steps_per_s_rapier = {ps_rapier:.4e}");
+    println!("simulated_s_per_wall_s_soft = {:.4e}", sim_rate(&soft));
+    println!("simulated_s_per_wall_s_rapier = {:.4e}", sim_rate(&rapier));
+    println!("largest_stable_dt_soft_s = {dt_soft:.3e}");
+    println!("largest_stable_dt_rapier_s = {dt_rapier:.3e}");
+    if let Some((hs, hr)) = &hoppers {
+        println!("# hopper (30 degrees, 4000 grains), Q over [0.1, 0.4] s");
+        let hs = |f: fn(&Run) -> f64| hs.as_ref().map_or(f64::NAN, f);
+        println!("Q_hopper_soft_kg_s = {:.6}", hs(|r| r.q));
+        println!("Q_hopper_rapier_kg_s = {:.6}", hr.q);
+        println!(
+            "Q_over_beverloo_hopper_soft = {:.4}",
+            hs(|r| r.q_over_beverloo)
+        );
+        println!("Q_over_beverloo_hopper_rapier = {:.4}", hr.q_over_beverloo);
+        println!(
+            "particle_steps_per_s_hopper_soft = {:.4e}",
+            hs(|r| r.particle_steps_per_s)
+        );
+        println!(
+            "particle_steps_per_s_hopper_rapier = {:.4e}",
+            hr.particle_steps_per_s
+        );
+    }
+    println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
+    println!("Q_soft_kg_s = {qs:.6}");
+    println!("Q_rapier_kg_s = {qr:.6}");
+    // the soft-sphere engine with silo-mini's walls from STL meshes belongs to the mesh-wall
+    // work (issue 6, part 1), wired in when that lands: not measured here
+    println!("Q_mesh_walls_kg_s = nan");
+    // the same simulated time: discharge wall time of soft-sphere over rapier's
+    let wall = |runs: &[Run]| runs.iter().map(|r| r.wall_s).sum::<f64>() / runs.len() as f64;
+    println!(
+        "speed_rapier_over_soft = {:.3}",
+        wall(&soft) / wall(&rapier)
+    );
+    Ok(())
+}
