@@ -18,8 +18,10 @@
 //!   10% of d and the packing comes to rest. Bisected geometrically between a stable and an
 //!   unstable step (the engines are built directly, past the scenario's own step checks).
 //!
-//! `cargo run --release --example engines` takes about 12 minutes on 2 cores (most of it the
-//! soft-sphere silo-mini); `--skip-hopper` and `--rapier-realisations 1` shorten it.
+//! Runtime: rapier runs about 3.3e4 particle-steps/s here (the soft-sphere engine 3.3e6), so the
+//! full run takes well over the 15 minutes aimed at on 2 cores: rapier's silo-mini alone is about
+//! 35 minutes at dt = 1e-4 s. `--rapier-realisations 1 --skip-hopper` is the shortest full
+//! comparison; `--skip-soft` looks at rapier alone. Not yet run to the end (see the README).
 
 use std::time::Instant;
 
