@@ -79,9 +79,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         sim.settled_bulk_density().unwrap_or(f64::NAN)
     );
     println!("wall_time_s = {wall:.1}");
+    let soft = sim
+        .engine
+        .as_soft_sphere()
+        .ok_or("the mesh loads are measured by the soft-sphere engine only")?;
     for (_, name, m) in sim.mesh_walls() {
-        let mesh = &sim.engine.setup.meshes[m].mesh;
-        let f = sim.engine.mesh_loads(m).expect("loads").mean_force();
+        let mesh = &soft.setup.meshes[m].mesh;
+        let f = soft
+            .mesh_loads(m)
+            .ok_or(format!("no loads for mesh {m}"))?
+            .mean_force();
         let area: f64 = (0..mesh.len()).map(|t| mesh.area(t)).sum();
         let fz: f64 = f.iter().map(|x| x.z).sum();
         let fr: f64 = (0..mesh.len())
