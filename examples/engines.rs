@@ -35,7 +35,7 @@ use silo::silo_dem::rapier_engine::RapierEngine;
 use silo::silo_dem::sim::{WALL_PISTON, WALLS};
 use silo::silo_dem::walls::Wall;
 use silo::silo_dem::{self, Engine, Observer, Phase, Simulation};
-use silo::silo_model::{EngineKind, Hopper, Scenario, beverloo};
+use silo::silo_model::{EngineKind, Hopper, MeshWalls, Scenario, beverloo};
 
 #[derive(Parser)]
 struct Args {
@@ -57,6 +57,17 @@ struct Args {
     /// leave out the time-step bisection
     #[arg(long)]
     skip_stability: bool,
+    /// soft-sphere runs of silo-mini with the cylinder and the bottom as STL meshes (0: none) [-]
+    #[arg(long, default_value_t = 1)]
+    mesh_realisations: usize,
+    /// rapier's silo-mini discharge time [s] (SPEC: 0.6 s); shorter runs are labelled in the
+    /// output
+    #[arg(long, default_value_t = 0.6)]
+    rapier_discharge: f64,
+    /// end of the window over which rapier's silo-mini Q is fitted [s] (SPEC: 0.5 s; the start
+    /// is 0.1 s)
+    #[arg(long, default_value_t = 0.5)]
+    rapier_window_end: f64,
 }
 
 /// SPEC's run-to-run spread of Q over six LIGGGHTS realisations [kg/s].
@@ -87,6 +98,8 @@ struct Run {
     q_over_beverloo: f64,
     particle_steps_per_s: f64,
     wall_s: f64,
+    /// simulated discharge time [s]
+    simulated_s: f64,
 }
 
 /// Settles and discharges `scenario`, Q fitted over `window` [s].
@@ -103,6 +116,7 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
     }
     let wall = t1.elapsed().as_secs_f64();
     let steps = sim.engine.state().step - steps0;
+    let simulated = steps as f64 * sim.engine.dt();
     let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
     let q = sim
         .flow_rate_between(window.0, window.1)
@@ -128,6 +142,7 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
         q_over_beverloo: q / q_b,
         particle_steps_per_s: mean_alive * steps as f64 / wall,
         wall_s: wall,
+        simulated_s: simulated,
     })
 }
 
@@ -166,6 +181,33 @@ fn silo_mini(engine: EngineKind, dt: f64, jitter: f64, seed: u64) -> anyhow::Res
     } else {
         s.dem.particle_file = Some(file);
     }
+    Ok(s)
+}
+
+/// silo-mini's cylinder and bottom as STL meshes in `dir`, as `silo-dem`'s `mesh_walls` example
+/// builds them: the cylinder generated (96 strips x 32 rows up to 0.16 m, faces at R_s, as
+/// `make_geometry.py`'s `cylinder.stl`) and the reference `bottom_annulus.stl` (generated alike
+/// where the shared folder lacks it).
+fn with_mesh_walls(mut s: Scenario, dir: &std::path::Path) -> anyhow::Result<Scenario> {
+    use silo::silo_dem::mesh;
+    std::fs::create_dir_all(dir)?;
+    let cylinder = dir.join("cylinder.stl");
+    mesh::cylinder(s.silo.radius, 0.16, 96, 32).write_stl(&cylinder)?;
+    let reference = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/bench/silo-mini/bottom_annulus.stl");
+    let bottom = if reference.exists() {
+        reference
+    } else {
+        let p = dir.join("bottom_annulus.stl");
+        mesh::annulus(0.0, &[0.0075, 0.0095, 0.0115, 0.0135, 0.0155], 96).write_stl(&p)?;
+        p
+    };
+    s.dem.mesh = Some(MeshWalls {
+        cylinder: Some(cylinder),
+        bottom: Some(bottom),
+        ..MeshWalls::default()
+    });
+    s.name = "silo-mini-mesh".into();
     Ok(s)
 }
 
@@ -360,13 +402,26 @@ fn main() -> anyhow::Result<()> {
             window,
         )?);
     }
+    let mut mesh = Vec::new();
+    let mesh_dir = std::env::temp_dir().join("engines_mesh_walls");
+    for k in 0..args.mesh_realisations {
+        let jitter = if k == 0 { 0.0 } else { 1e-6 };
+        mesh.push(discharge(
+            with_mesh_walls(
+                silo_mini(EngineKind::SoftSphere, 1e-5, jitter, k as u64)?,
+                &mesh_dir,
+            )?,
+            window,
+        )?);
+    }
+    let rapier_window = (window.0, args.rapier_window_end);
+    let rapier_full = args.rapier_discharge >= 0.6 && args.rapier_window_end >= 0.5;
     let mut rapier = Vec::new();
     for k in 0..args.rapier_realisations.max(1) {
         let jitter = if k == 0 { 0.0 } else { 1e-6 };
-        rapier.push(discharge(
-            silo_mini(EngineKind::Rapier, args.rapier_dt, jitter, k as u64)?,
-            window,
-        )?);
+        let mut s = silo_mini(EngineKind::Rapier, args.rapier_dt, jitter, k as u64)?;
+        s.dem.discharge_time = args.rapier_discharge;
+        rapier.push(discharge(s, rapier_window)?);
     }
     let hoppers = if args.skip_hopper {
         None
@@ -396,14 +451,26 @@ fn main() -> anyhow::Result<()> {
     let first = |runs: &[Run], f: fn(&Run) -> f64| runs.first().map_or(f64::NAN, f);
     let (ps_soft, ps_rapier) = (speed(&soft), speed(&rapier));
     // simulated discharge time per wall second
-    let sim_rate =
-        |runs: &[Run]| runs.iter().map(|r| 0.6 / r.wall_s).sum::<f64>() / runs.len() as f64;
+    let sim_rate = |runs: &[Run]| {
+        runs.iter().map(|r| r.simulated_s / r.wall_s).sum::<f64>() / runs.len() as f64
+    };
     let spread = (sd_soft.powi(2) + sd_rapier.powi(2)).sqrt();
 
     println!("# silo-mini, Q over [0.1, 0.5] s");
     println!("soft_realisations = {}", soft.len());
     println!("rapier_realisations = {}", rapier.len());
     println!("rapier_dt_s = {:e}", args.rapier_dt);
+    println!(
+        "rapier_protocol = discharge {} s, Q over [{}, {}] s{}",
+        args.rapier_discharge,
+        rapier_window.0,
+        rapier_window.1,
+        if rapier_full {
+            " (SPEC's)"
+        } else {
+            " (shortened: not SPEC's window)"
+        }
+    );
     println!(
         "Q_over_beverloo_soft = {:.4}",
         first(&soft, |r| r.q_over_beverloo)
@@ -421,7 +488,15 @@ fn main() -> anyhow::Result<()> {
         }
     );
     println!("Q_spread_rapier_kg_s = {sd_rapier:.6}");
-    println!("Q_difference_over_spread = {:.2}", (qr - qs) / spread);
+    println!(
+        "Q_difference_over_spread = {:.2}{}",
+        (qr - qs) / spread,
+        if rapier_full {
+            ""
+        } else {
+            " (rapier's Q over its shortened window)"
+        }
+    );
     println!("particle_steps_per_s_soft = {ps_soft:.4e}");
     println!("particle_steps_per_s_rapier = {ps_rapier:.4e}");
     println!("simulated_s_per_wall_s_soft = {:.4e}", sim_rate(&soft));
@@ -452,12 +527,39 @@ fn main() -> anyhow::Result<()> {
     println!("Q_rapier_kg_s = {qr:.6}");
     // the soft-sphere engine with silo-mini's walls from STL meshes belongs to the mesh-wall
     // work (issue 6, part 1), wired in when that lands: not measured here
-    println!("Q_mesh_walls_kg_s = nan");
-    // the same simulated time: discharge wall time of soft-sphere over rapier's
-    let wall = |runs: &[Run]| runs.iter().map(|r| r.wall_s).sum::<f64>() / runs.len() as f64;
+    let q_mesh: Vec<f64> = mesh.iter().map(|r| r.q).collect();
+    let (qm, sd_mesh) = if mesh.is_empty() {
+        (f64::NAN, f64::NAN)
+    } else {
+        mean_sd(&q_mesh)
+    };
+    // with one run each, the spread of either is SPEC's (LIGGGHTS' six realisations)
+    let sd_mesh = if mesh.len() == 1 {
+        SPEC_Q_SPREAD
+    } else {
+        sd_mesh
+    };
+    println!("mesh_realisations = {}", mesh.len());
+    println!("Q_mesh_walls_kg_s = {qm:.6}");
+    println!("Q_mesh_minus_soft_kg_s = {:.6}", qm - qs);
+    println!("Q_mesh_minus_soft_rel = {:.4}", (qm - qs) / qs);
+    println!(
+        "Q_mesh_difference_over_spread = {:.2}",
+        (qm - qs) / (sd_soft.powi(2) + sd_mesh.powi(2)).sqrt()
+    );
+    println!(
+        "particle_steps_per_s_mesh = {:.4e}",
+        if mesh.is_empty() {
+            f64::NAN
+        } else {
+            speed(&mesh)
+        }
+    );
+    // simulated discharge time per wall second, rapier's over soft-sphere's (the discharges
+    // may differ in length, the rates do not depend on it)
     println!(
         "speed_rapier_over_soft = {:.3}",
-        wall(&soft) / wall(&rapier)
+        sim_rate(&rapier) / sim_rate(&soft)
     );
     Ok(())
 }
