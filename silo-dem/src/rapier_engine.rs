@@ -30,9 +30,14 @@
 //!   its guard against tunnelling; the scenario check keeps a grain at the cap from moving more
 //!   than half its radius per step. Silo flows stay far below it (about sqrt(g D) = 0.4 m/s at
 //!   the orifice); only the fall of the insertion lattice comes near.
-//! * **prediction distance** 2 `max_speed` dt (at least 0.02 d): contacts are generated when two
-//!   surfaces are that close, so no pair closes a gap in one step that the solver did not see
-//!   (speculative contacts), which is what keeps grains from passing through each other.
+//! * **prediction distance** per pair: 0.02 d plus the pair's relative displacement over the
+//!   step at its present velocities (each capped at `max_speed`; rapier's soft-CCD prediction of
+//!   `max_speed` dt on every body): contacts are generated when two surfaces are that close, so
+//!   no pair closes a gap in one step that the solver did not see (speculative contacts), which
+//!   is what keeps grains from passing through each other. A fixed 2 `max_speed` dt for every
+//!   pair (0.3 d at dt = 1e-4 s, what this engine first used) gives the same guarantee but turns
+//!   every neighbour within 0.3 d of a resting grain into a constraint: 1.5 times the contact
+//!   points of a settled packing and twice the work per step, for contacts that cannot close.
 //! * **solver iterations** `dem.rapier.solver_iterations` (default 8): each iteration, warm
 //!   started from the previous step's impulses, carries the column's weight a few contacts
 //!   further down.
@@ -137,42 +142,26 @@ fn revolution(profile: &[(f64, f64)], n: usize) -> Mesh {
     (vertices, indices)
 }
 
-/// The flat annulus r_in <= r <= r_out at height z, facing up.
+/// The flat annulus r_in <= r <= r_out at height z, facing up: one ring of `n` quadrilaterals
+/// from the inner to the outer polygon (the surface is flat, so rings in between would add
+/// triangles, and narrow-phase work, without changing it).
 fn annulus(z: f64, r_in: f64, r_out: f64, n: usize) -> Mesh {
-    let chord = 2.0 * std::f64::consts::PI * r_out / n as f64;
-    let rings = ((r_out - r_in) / chord).ceil().max(1.0) as usize;
-    let mut vertices = Vec::with_capacity((rings + 1) * n);
-    for j in 0..=rings {
-        let r = r_in + (r_out - r_in) * j as f64 / rings as f64;
+    let mut vertices = Vec::with_capacity(2 * n);
+    for r in [r_in, r_out] {
         for k in 0..n {
             let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
             vertices.push(V::new(r * a.cos(), r * a.sin(), z));
         }
     }
-    let mut indices = Vec::with_capacity(2 * n * rings);
-    for j in 0..rings {
-        for k in 0..n {
-            let k1 = (k + 1) % n;
-            let inner0 = (j * n + k) as u32;
-            let inner1 = (j * n + k1) as u32;
-            let outer0 = ((j + 1) * n + k) as u32;
-            let outer1 = ((j + 1) * n + k1) as u32;
-            indices.push([inner0, outer0, outer1]);
-            indices.push([inner0, outer1, inner1]);
-        }
+    let mut indices = Vec::with_capacity(2 * n);
+    for k in 0..n {
+        let k1 = (k + 1) % n;
+        let (inner0, inner1) = (k as u32, k1 as u32);
+        let (outer0, outer1) = ((n + k) as u32, (n + k1) as u32);
+        indices.push([inner0, outer0, outer1]);
+        indices.push([inner0, outer1, inner1]);
     }
     (vertices, indices)
-}
-
-/// Rings from z0 to z1 spaced about `step` apart.
-fn rings(z0: f64, z1: f64, step: f64, r: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
-    let count = ((z1 - z0) / step).ceil().max(1.0) as usize;
-    (0..=count)
-        .map(|j| {
-            let z = z0 + (z1 - z0) * j as f64 / count as f64;
-            (r(z), z)
-        })
-        .collect()
 }
 
 impl RapierEngine {
@@ -223,8 +212,10 @@ impl RapierEngine {
         params.contact_softness = softness;
         params.static_contact_softness = softness;
         params.normalized_max_linear_velocity = rs.max_speed / params.length_unit;
-        params.normalized_prediction_distance =
-            (2.0 * rs.max_speed * setup.dt / params.length_unit).max(0.02);
+        // the margin every pair gets; each grain's motion over the step is added per pair by
+        // its soft-CCD prediction below
+        params.normalized_prediction_distance = 0.02;
+        let soft_ccd = rs.max_speed * setup.dt;
         let mut world = PhysicsWorld {
             gravity: to_rapier(&setup.gravity),
             integration_parameters: params,
@@ -243,6 +234,7 @@ impl RapierEngine {
                 .linvel(to_rapier(&state.vel[i]))
                 .angvel(to_rapier(&state.omega[i]))
                 .can_sleep(false)
+                .soft_ccd_prediction(soft_ccd)
                 .ccd_enabled(false)
                 .enabled(state.alive[i]);
             let collider = material(ColliderBuilder::ball(state.radius[i]))
@@ -275,9 +267,10 @@ impl RapierEngine {
         for (w, wall) in setup.walls.iter().enumerate() {
             let builder = match *wall {
                 Wall::Cylinder { radius } => {
+                    // one strip of triangles over the whole height: the cylinder is straight
+                    // along z, so rings in between would not change the surface
                     let nseg = segments(radius, r_min);
-                    let chord = 2.0 * std::f64::consts::PI * radius / nseg as f64;
-                    let (v, i) = revolution(&rings(cone_top, z_top, chord, |_| radius), nseg);
+                    let (v, i) = revolution(&[(radius, cone_top), (radius, z_top)], nseg);
                     Some(
                         ColliderBuilder::trimesh_with_flags(v, i, flags)
                             .map_err(|e| mesh_error(w, e.to_string()))?,
@@ -300,11 +293,9 @@ impl RapierEngine {
                     r_top,
                     height,
                 } => {
+                    // the cone's generators are straight: one strip from bottom to top
                     let nseg = segments(r_top, r_min);
-                    let chord = 2.0 * std::f64::consts::PI * r_top / nseg as f64;
-                    let slope = (r_top - r_bottom) / height;
-                    let profile = rings(0.0, height, chord, |z| r_bottom + slope * z);
-                    let (v, i) = revolution(&profile, nseg);
+                    let (v, i) = revolution(&[(r_bottom, 0.0), (r_top, height)], nseg);
                     Some(
                         ColliderBuilder::trimesh_with_flags(v, i, flags)
                             .map_err(|e| mesh_error(w, e.to_string()))?,
@@ -343,8 +334,11 @@ impl RapierEngine {
             };
             match builder {
                 Some(b) => {
-                    let body = world
-                        .insert_body(RigidBodyBuilder::kinematic_position_based().can_sleep(false));
+                    let body = world.insert_body(
+                        RigidBodyBuilder::kinematic_position_based()
+                            .can_sleep(false)
+                            .soft_ccd_prediction(soft_ccd),
+                    );
                     let c = material(b)
                         .user_data(WALL_TAG + w as u128)
                         .enabled(state.wall_on[w])
@@ -610,7 +604,7 @@ mod tests {
     #[test]
     fn meshes_face_the_grains() {
         // cylinder: every triangle faces the axis
-        let (v, idx) = revolution(&rings(0.0, 0.05, 0.002, |_| 0.015), 64);
+        let (v, idx) = revolution(&[(0.015, 0.0), (0.015, 0.05)], 64);
         for t in &idx {
             let c = (v[t[0] as usize] + v[t[1] as usize] + v[t[2] as usize]) / 3.0;
             let n = normal(&v, t);
@@ -620,7 +614,7 @@ mod tests {
             );
         }
         // cone: inwards and up
-        let (v, idx) = revolution(&rings(0.0, 0.01, 0.002, |z| 0.0075 + 0.75 * z), 64);
+        let (v, idx) = revolution(&[(0.0075, 0.0), (0.015, 0.01)], 64);
         for t in &idx {
             let c = (v[t[0] as usize] + v[t[1] as usize] + v[t[2] as usize]) / 3.0;
             let n = normal(&v, t);
