@@ -34,8 +34,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use silo::dem_plant::DemPlant;
 use silo::silo_control::{
-    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, MpcConfig, MpcController, Plant,
-    LoopTrace, Sensor, run_loop,
+    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, LoopTrace, MpcConfig, MpcController,
+    Plant, Sensor, run_loop,
 };
 use silo::silo_dem::Simulation;
 use silo::silo_model::{FlowModel, Scenario, Schedule};
@@ -197,10 +197,7 @@ fn main() -> Result<()> {
         .iter()
         .position(|m| *m < 0.15 * m0)
         .unwrap_or(trace.mass.len());
-    let scores: Vec<Score> = WINDOWS
-        .iter()
-        .map(|&w| score(&trace, m0, n, w))
-        .collect();
+    let scores: Vec<Score> = WINDOWS.iter().map(|&w| score(&trace, m0, n, w)).collect();
     let mut csv = String::from(
         "t [s],Q_ref [kg/s],Q_dem [kg/s],Q_dem_0.1s [kg/s],Q_dem_0.2s [kg/s],M [kg],Q_estimated [kg/s],gate [m],amplitude [m]\n",
     );
@@ -235,10 +232,7 @@ fn main() -> Result<()> {
     );
     println!("max_rel_error_after_settling = {:.4}", primary.worst);
     println!("settling_time_s = {:.3}", primary.settle_max);
-    println!(
-        "max_rel_error_after_settling_0.2s = {:.4}",
-        wide.worst
-    );
+    println!("max_rel_error_after_settling_0.2s = {:.4}", wide.worst);
     println!("settling_time_0.2s_s = {:.3}", wide.settle_max);
     println!("violations = {}", trace.violations.total());
     println!("authority_gate_model = {:.6e}", auth.get(Channel::Gate));
