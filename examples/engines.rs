@@ -18,10 +18,14 @@
 //!   10% of d and the packing comes to rest. Bisected geometrically between a stable and an
 //!   unstable step (the engines are built directly, past the scenario's own step checks).
 //!
-//! Runtime: rapier runs about 3.3e4 particle-steps/s here (the soft-sphere engine 3.3e6), so the
-//! full run takes well over the 15 minutes aimed at on 2 cores: rapier's silo-mini alone is about
-//! 35 minutes at dt = 1e-4 s. `--rapier-realisations 1 --skip-hopper` is the shortest full
-//! comparison; `--skip-soft` looks at rapier alone. Not yet run to the end (see the README).
+//! * mesh walls: the soft-sphere engine on silo-mini with the cylinder generated as an STL mesh
+//!   and the reference `bottom_annulus.stl` (`--mesh-realisations`), against the analytic walls.
+//!
+//! Runtime: measured on the loaded 2-core machine with `--rapier-realisations 1
+//! --soft-realisations 2 --mesh-realisations 1 --skip-hopper`: 37 minutes, of which rapier's
+//! silo-mini 21 (4.5e4 particle-steps/s while discharging), each soft-sphere silo-mini 3 to 6.
+//! `--rapier-discharge 0.4 --rapier-window-end 0.3` shortens rapier's run (labelled in the
+//! output); `--skip-soft` looks at rapier alone.
 
 use std::time::Instant;
 
@@ -446,6 +450,12 @@ fn main() -> anyhow::Result<()> {
         sd_soft
     };
     let (qr, sd_rapier) = mean_sd(&q_rapier);
+    // one rapier run measures no spread: SPEC's stands in for it, as for the soft-sphere engine
+    let sd_rapier = if rapier.len() == 1 {
+        SPEC_Q_SPREAD
+    } else {
+        sd_rapier
+    };
     let speed =
         |runs: &[Run]| runs.iter().map(|r| r.particle_steps_per_s).sum::<f64>() / runs.len() as f64;
     let first = |runs: &[Run], f: fn(&Run) -> f64| runs.first().map_or(f64::NAN, f);
@@ -487,7 +497,14 @@ fn main() -> anyhow::Result<()> {
             ""
         }
     );
-    println!("Q_spread_rapier_kg_s = {sd_rapier:.6}");
+    println!(
+        "Q_spread_rapier_kg_s = {sd_rapier:.6}{}",
+        if rapier.len() == 1 {
+            " (SPEC's, 6 LIGGGHTS runs)"
+        } else {
+            ""
+        }
+    );
     println!(
         "Q_difference_over_spread = {:.2}{}",
         (qr - qs) / spread,
