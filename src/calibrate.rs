@@ -878,10 +878,8 @@ pub fn ensembles(
             let mut sum = (0.0, 0.0);
             let mut n = 0.0;
             for m in &members {
-                let (Some(r), Some(b)) = (
-                    row(&m.name),
-                    m.meta.reference.as_deref().and_then(&row),
-                ) else {
+                let (Some(r), Some(b)) = (row(&m.name), m.meta.reference.as_deref().and_then(&row))
+                else {
                     continue;
                 };
                 if b.name == r.name {
