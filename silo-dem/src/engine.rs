@@ -590,33 +590,55 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
                 hist[w] = Vector3::zeros();
                 continue;
             };
-            let nrm = wc.normal;
-            let u = mv.surface_velocity(&(wc.point + mv.offset));
-            let ci = ri - 0.5 * wc.overlap;
-            let vrel = vi - u;
-            let vn_sep = vrel.dot(&nrm);
-            let vt = vrel - nrm * vn_sep - (wi * ci).cross(&nrm);
-            let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, &mut hist[w], env.dt);
-            let f = nrm * c.normal + c.tangential;
-            let fd = nrm * c.damping;
-            o.f += f;
-            o.fd += fd;
-            o.ft += c.tangential;
-            o.torque -= nrm.cross(&c.tangential) * ci;
-            let ws = &mut sums.walls;
-            ws.force[w] += f;
-            ws.power[w] += f.dot(&u);
-            ws.damping_power += fd.dot(&u);
-            ws.tangential_power += c.tangential.dot(&u);
-            sums.elastic_normal += c.elastic_normal;
-            sums.elastic_tangential += c.elastic_tangential;
-            if xi.z > env.bottom {
-                sums.virial_silo += c.normal * (ri - wc.overlap);
-            }
-            sums.contacts += 1;
+            let grain = (xi, ri, vi, mi, wi);
+            let at = (wc.point, wc.normal, wc.overlap);
+            wall_contact(law, env, w, grain, at, &mut hist[w], o, &mut sums);
         }
     }
     sums
+}
+
+/// One contact of a grain with wall `w` at `(point, normal, overlap)` (in the wall's rest
+/// frame), with the tangential history `shear`: the law's forces on the grain (added to `o`)
+/// and the accounts (the wall's force and power, the damping and tangential powers relative to
+/// the wall, elastic energy, the virial, the count). Returns the force on the grain [N].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn wall_contact<L: ContactLaw>(
+    law: &L,
+    env: &Env,
+    w: usize,
+    (xi, ri, vi, mi, wi): GrainView,
+    (point, nrm, overlap): (Vector3<f64>, Vector3<f64>, f64),
+    shear: &mut Vector3<f64>,
+    o: &mut Reaction,
+    sums: &mut ContactSums,
+) -> Vector3<f64> {
+    let mv = &env.motion[w];
+    let u = mv.surface_velocity(&(point + mv.offset));
+    let ci = ri - 0.5 * overlap;
+    let vrel = vi - u;
+    let vn_sep = vrel.dot(&nrm);
+    let vt = vrel - nrm * vn_sep - (wi * ci).cross(&nrm);
+    let c = law.contact(ri, mi, overlap, &nrm, -vn_sep, &vt, shear, env.dt);
+    let f = nrm * c.normal + c.tangential;
+    let fd = nrm * c.damping;
+    o.f += f;
+    o.fd += fd;
+    o.ft += c.tangential;
+    o.torque -= nrm.cross(&c.tangential) * ci;
+    let ws = &mut sums.walls;
+    ws.force[w] += f;
+    ws.power[w] += f.dot(&u);
+    ws.damping_power += fd.dot(&u);
+    ws.tangential_power += c.tangential.dot(&u);
+    sums.elastic_normal += c.elastic_normal;
+    sums.elastic_tangential += c.elastic_tangential;
+    if xi.z > env.bottom {
+        sums.virial_silo += c.normal * (ri - overlap);
+    }
+    sums.contacts += 1;
+    f
 }
 
 /// A grain (centre, radius, velocity, mass, angular velocity) as a wall contact sees it.
@@ -672,30 +694,9 @@ fn mesh_forces<L: ContactLaw>(
     }
     for (k, wc) in set.iter().enumerate() {
         let mut s = shear[k].unwrap_or_else(Vector3::zeros);
-        let nrm = wc.normal;
-        let u = mv.surface_velocity(&(wc.point + mv.offset));
-        let ci = ri - 0.5 * wc.overlap;
-        let vrel = vi - u;
-        let vn_sep = vrel.dot(&nrm);
-        let vt = vrel - nrm * vn_sep - (wi * ci).cross(&nrm);
-        let c = law.contact(ri, mi, wc.overlap, &nrm, -vn_sep, &vt, &mut s, env.dt);
-        let f = nrm * c.normal + c.tangential;
-        let fd = nrm * c.damping;
-        o.f += f;
-        o.fd += fd;
-        o.ft += c.tangential;
-        o.torque -= nrm.cross(&c.tangential) * ci;
-        let ws = &mut sums.walls;
-        ws.force[w] += f;
-        ws.power[w] += f.dot(&u);
-        ws.damping_power += fd.dot(&u);
-        ws.tangential_power += c.tangential.dot(&u);
-        sums.elastic_normal += c.elastic_normal;
-        sums.elastic_tangential += c.elastic_tangential;
-        if xi.z > env.bottom {
-            sums.virial_silo += c.normal * (ri - wc.overlap);
-        }
-        sums.contacts += 1;
+        let grain = (xi, ri, vi, mi, wi);
+        let at = (wc.point, wc.normal, wc.overlap);
+        let f = wall_contact(law, env, w, grain, at, &mut s, o, sums);
         hist.push(MeshShear {
             tri: wc.tri,
             shear: s,
