@@ -519,6 +519,8 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         d.dedup();
         d.len()
     };
+    // the ratio is fitted on the free runs' packing, then held as the flow's own density
+    model.orifice_density = None;
     if orifices >= 2 {
         let params = [
             Param::linear("model.orifice_density_ratio", model.orifice_density_ratio),
@@ -546,6 +548,26 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &|m, v| m.orifice_density_ratio = v[0],
             &mut fitted,
         )?;
+    }
+    // the density at the orifice is the flow's, not the packing's: a packing settled denser
+    // discharges at the same Q in the DEM (drive_sweep's realisations)
+    let rho_b = free
+        .iter()
+        .map(|t| t.scenario.fill.bulk_density)
+        .sum::<f64>()
+        / free.len() as f64;
+    if let Some(r) = fitted
+        .iter()
+        .find(|f| f.name == "model.orifice_density_ratio")
+        .cloned()
+    {
+        model.orifice_density = Some(model.orifice_density_ratio * rho_b);
+        fitted.push(Fitted {
+            name: "model.orifice_density",
+            value: model.orifice_density_ratio * rho_b,
+            stderr: r.stderr * rho_b,
+            ..r
+        });
     }
     // 3. the surcharge's transmission kappa_s (lambda_s kept at Janssen's: within the compared
     //    part of a discharge the DEM's flow cannot tell the two apart; log-parameter, kappa_s > 0)

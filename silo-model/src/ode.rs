@@ -245,7 +245,7 @@ impl FlowModel {
             grain_diameter: scenario.grains.diameter,
             grain_density: scenario.grains.density,
             bulk_density: bulk,
-            orifice_density: m.orifice_density_ratio * bulk,
+            orifice_density: m.orifice_density.unwrap_or(m.orifice_density_ratio * bulk),
             gravity: scenario.gravity,
             alpha: m.alpha,
             beverloo_k: m.beverloo_k,

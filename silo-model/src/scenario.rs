@@ -182,6 +182,11 @@ pub struct ModelParams {
     /// rho_o = rho_b / 2 turns the balance into Beverloo's rule with C = pi sqrt2 / 8.
     #[serde(default = "ModelParams::default_orifice_density_ratio")]
     pub orifice_density_ratio: f64,
+    /// rho_o [kg/m^3], when the density at the orifice is the flow's own rather than a share of
+    /// the packing's: it then overrides `orifice_density_ratio`. On silo-mini packings settled
+    /// 4% denser the DEM discharges at the same Q, so `silo fit` sets it (README, drive_sweep).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orifice_density: Option<f64>,
     /// alpha: the bottom's share of the contact area A = 2 pi R_s z + alpha pi R_s^2 [-]
     /// (fitted to DEM pressure data in the paper: 3.6 +- 0.2)
     #[serde(default = "ModelParams::default_alpha")]
@@ -320,6 +325,7 @@ impl Default for ModelParams {
         Self {
             form: OdeForm::default(),
             orifice_density_ratio: Self::default_orifice_density_ratio(),
+            orifice_density: None,
             alpha: Self::default_alpha(),
             beverloo_k: Self::default_beverloo_k(),
             beverloo_c: Self::default_beverloo_c(),
@@ -596,6 +602,18 @@ impl Scenario {
                 "model.orifice_density_ratio",
                 r,
                 "rho_o / rho_b must lie in (0, 1]",
+            ));
+        }
+        if let Some(rho_o) = m.orifice_density
+            && !(rho_o > 0.0 && rho_o <= self.fill.bulk_density)
+        {
+            return Err(invalid(
+                "model.orifice_density",
+                rho_o,
+                format!(
+                    "rho_o must lie in (0, rho_b = {}] kg/m^3",
+                    self.fill.bulk_density
+                ),
             ));
         }
         require_non_negative("model.alpha", m.alpha)?;

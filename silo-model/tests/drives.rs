@@ -392,3 +392,28 @@ fn inertial_form_under_strong_vibration_stays_arrested_without_backflow() {
     assert!(sol.samples.iter().all(|x| x.q >= 0.0));
     assert!(sol.samples.last().unwrap().discharged > 0.0);
 }
+
+#[test]
+fn an_absolute_orifice_density_is_the_ratio_at_the_calibrated_packing_and_ignores_others() {
+    let base = Scenario::paper();
+    let rho_b = base.fill.bulk_density;
+    let q = |s: &Scenario| {
+        let m = FlowModel::new(s).unwrap();
+        m.quasi_static_flow_under(m.initial_mass, &m.at_rest())
+    };
+    let mut abs = base.clone();
+    abs.model.orifice_density = Some(base.model.orifice_density_ratio * rho_b);
+    assert!((q(&abs) / q(&base) - 1.0).abs() < 1e-12);
+    // a denser packing: the ratio scales the orifice density with it, the absolute one does not
+    let denser = |mut s: Scenario| {
+        s.fill.bulk_density *= 1.04;
+        s
+    };
+    let (r, a) = (q(&denser(base.clone())), q(&denser(abs.clone())));
+    assert!((r / q(&base) - 1.04).abs() < 0.01, "{}", r / q(&base));
+    assert!((a / q(&base) - 1.0).abs() < 0.01, "{}", a / q(&base));
+    // refused beyond the packing's own density, naming the field
+    abs.model.orifice_density = Some(2.0 * rho_b);
+    let e = FlowModel::new(&abs).unwrap_err().to_string();
+    assert!(e.contains("model.orifice_density"), "{e}");
+}
