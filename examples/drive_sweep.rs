@@ -287,12 +287,14 @@ fn main() -> Result<()> {
         // the roles and references are this program's, not the ones stored with the runs
         for dir in calibrate::run_dirs(&args.out).unwrap_or_default() {
             let mut tr = Trace::read(&dir)?;
-            if let Some(spec) = roles.iter().find(|s| s.name == tr.name) {
-                tr.meta = RunMeta {
-                    role: spec.role,
-                    reference: Some(spec.reference.clone()),
-                };
-            }
+            // a run this sweep does not have (another --seeds) is left out
+            let Some(spec) = roles.iter().find(|s| s.name == tr.name) else {
+                continue;
+            };
+            tr.meta = RunMeta {
+                role: spec.role,
+                reference: Some(spec.reference.clone()),
+            };
             traces.push(tr);
         }
     }
