@@ -870,10 +870,11 @@ pub fn ensembles(
             continue;
         }
         // the samples every realisation compares
-        let common: Vec<usize> = members[0]
-            .compared()
-            .into_iter()
-            .filter(|k| members.iter().all(|m| m.compared().contains(k)))
+        let compared: Vec<Vec<usize>> = members.iter().map(|m| m.compared()).collect();
+        let common: Vec<usize> = compared[0]
+            .iter()
+            .copied()
+            .filter(|k| compared.iter().all(|c| c.binary_search(k).is_ok()))
             .collect();
         if common.is_empty() {
             bail!("the realisations of {name} share no compared sample");

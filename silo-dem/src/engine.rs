@@ -1564,27 +1564,38 @@ impl SoftSphere {
 
     /// Translational and rotational kinetic energy of the grains in the simulation [J].
     pub fn kinetic_energy(&self) -> (f64, f64) {
-        let st = &self.state;
+        self.state.kinetic_energy()
+    }
+
+    /// Whether every grain's state is finite (a blown-up integration is caught here).
+    pub fn is_finite(&self) -> bool {
+        self.state.is_finite()
+    }
+}
+
+impl State {
+    /// Translational and rotational kinetic energy of the grains in the simulation [J] (solid
+    /// spheres, I = 2 m r^2 / 5), whichever engine moves them.
+    pub fn kinetic_energy(&self) -> (f64, f64) {
         let mut trans = 0.0;
         let mut rot = 0.0;
-        for i in 0..st.pos.len() {
-            if st.alive[i] {
-                let m = st.mass[i];
-                trans += 0.5 * m * st.vel[i].norm_squared();
-                rot += 0.2 * m * st.radius[i] * st.radius[i] * st.omega[i].norm_squared();
+        for i in 0..self.pos.len() {
+            if self.alive[i] {
+                let m = self.mass[i];
+                trans += 0.5 * m * self.vel[i].norm_squared();
+                rot += 0.2 * m * self.radius[i] * self.radius[i] * self.omega[i].norm_squared();
             }
         }
         (trans, rot)
     }
 
-    /// Whether every grain's state is finite (a blown-up integration is caught here).
+    /// Whether every grain in the simulation has a finite position, velocity and spin.
     pub fn is_finite(&self) -> bool {
-        let st = &self.state;
-        (0..st.pos.len()).all(|i| {
-            !st.alive[i]
-                || (st.pos[i].iter().all(|x| x.is_finite())
-                    && st.vel[i].iter().all(|x| x.is_finite())
-                    && st.omega[i].iter().all(|x| x.is_finite()))
+        (0..self.pos.len()).all(|i| {
+            !self.alive[i]
+                || (self.pos[i].iter().all(|x| x.is_finite())
+                    && self.vel[i].iter().all(|x| x.is_finite())
+                    && self.omega[i].iter().all(|x| x.is_finite()))
         })
     }
 }

@@ -567,25 +567,10 @@ impl Engine for RapierEngine {
         }
     }
     fn kinetic_energy(&self) -> (f64, f64) {
-        let st = &self.state;
-        let (mut trans, mut rot) = (0.0, 0.0);
-        for i in 0..st.pos.len() {
-            if st.alive[i] {
-                let m = st.mass[i];
-                trans += 0.5 * m * st.vel[i].norm_squared();
-                rot += 0.2 * m * st.radius[i] * st.radius[i] * st.omega[i].norm_squared();
-            }
-        }
-        (trans, rot)
+        self.state.kinetic_energy()
     }
     fn is_finite(&self) -> bool {
-        let st = &self.state;
-        (0..st.pos.len()).all(|i| {
-            !st.alive[i]
-                || (st.pos[i].iter().all(|x| x.is_finite())
-                    && st.vel[i].iter().all(|x| x.is_finite())
-                    && st.omega[i].iter().all(|x| x.is_finite()))
-        }) && self.world.quarantine().is_empty()
+        self.state.is_finite() && self.world.quarantine().is_empty()
     }
     fn caveats(&self) -> &'static [Caveat] {
         Self::CAVEATS
