@@ -251,6 +251,12 @@ pub struct SoftSphere {
     /// contact batch of the single-thread pass, and one per chunk for the parallel one
     batch: Batch,
     batches: Vec<Batch>,
+    /// per chunk, the pairs that touched in the last force pass (ascending): the only pairs
+    /// whose history can be non-zero
+    touched: Vec<Vec<u32>>,
+    /// `touched` holds the last pass's pairs of the current list (false until a pass has run
+    /// on it)
+    touched_valid: bool,
     /// packed copies of the grains for the force pass (see [`Grains`])
     xr: Vec<[f64; 4]>,
     vw: Vec<[f64; 8]>,
@@ -319,16 +325,11 @@ impl MeshLoads {
     }
 }
 
-/// What a pair gives its partner (the kernel computes it): the contact force on the grain
-/// (the partner receives minus it), its damping part, its tangential part, and the partner's
-/// lever arm times n x f_t (the partner's torque is minus it).
+/// What a pair gives its partner (the kernel computes it), flat: the contact force on the
+/// grain f (the partner receives minus it), its damping part f_d, its tangential part f_t, and
+/// the partner's lever arm times n x f_t (the partner's torque is minus it), 3 components each.
 #[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct PairOut {
-    pub(crate) f: Vector3<f64>,
-    pub(crate) fd: Vector3<f64>,
-    pub(crate) ft: Vector3<f64>,
-    pub(crate) tq: Vector3<f64>,
-}
+pub(crate) struct PairOut(pub(crate) [f64; 12]);
 
 /// The slices of one chunk of rows in the parallel force pass.
 struct RowUnit<'a> {
@@ -341,6 +342,7 @@ struct RowUnit<'a> {
     mesh_shear: &'a mut [Vec<MeshShear>],
     hits: &'a mut Vec<MeshHit>,
     batch: &'a mut Batch,
+    touched: &'a mut Vec<u32>,
 }
 
 /// Fixed parameters every pass needs.
@@ -380,32 +382,58 @@ fn v3(a: &[f64]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
 }
 
-/// Contact sums of a grain: force, its damping part, its tangential part, and torque.
+/// Contact sums of a grain, flat: force, its damping part, its tangential part, and torque,
+/// 3 components each. Flat, so that every sum into it is the same element-wise loop: a sum
+/// that read back in other pieces than the last one wrote would stall on a failed store
+/// forward.
 #[derive(Debug, Clone, Copy, Default)]
-struct Reaction {
-    f: Vector3<f64>,
-    fd: Vector3<f64>,
-    ft: Vector3<f64>,
-    torque: Vector3<f64>,
-}
+struct Reaction([f64; 12]);
 
 impl Reaction {
     /// Adds the reaction of one pair on its partner.
     #[inline(always)]
     fn add(&mut self, t: &PairOut) {
-        self.f -= t.f;
-        self.fd -= t.fd;
-        self.ft -= t.ft;
-        self.torque -= t.tq;
+        for (s, o) in self.0.iter_mut().zip(&t.0) {
+            *s -= o;
+        }
     }
 
     /// Adds a pair's force on its first grain (`torque` is that grain's lever x (n x f_t)).
     #[inline(always)]
     fn add_own(&mut self, t: &PairOut, torque: &Vector3<f64>) {
-        self.f += t.f;
-        self.fd += t.fd;
-        self.ft += t.ft;
-        self.torque -= torque;
+        self.add_parts(&t.0[..9], torque);
+    }
+
+    /// Adds `plus` to the force, damping and tangential sums and subtracts `minus` from the
+    /// torque.
+    #[inline(always)]
+    fn add_parts(&mut self, plus: &[f64], minus: &Vector3<f64>) {
+        for (s, o) in self.0[..9].iter_mut().zip(plus) {
+            *s += o;
+        }
+        for (s, o) in self.0[9..].iter_mut().zip(minus.iter()) {
+            *s -= o;
+        }
+    }
+
+    /// Adds a wall contact's force `f`, its damping part `fd`, its tangential part `ft`, and
+    /// the torque `-tq`.
+    #[inline(always)]
+    fn add_wall(
+        &mut self,
+        f: &Vector3<f64>,
+        fd: &Vector3<f64>,
+        ft: &Vector3<f64>,
+        tq: &Vector3<f64>,
+    ) {
+        let plus = [f.x, f.y, f.z, fd.x, fd.y, fd.z, ft.x, ft.y, ft.z];
+        self.add_parts(&plus, tq);
+    }
+
+    /// Component `q` (0 force, 1 damping, 2 tangential, 3 torque) as a vector.
+    #[inline(always)]
+    fn part(&self, q: usize) -> Vector3<f64> {
+        Vector3::new(self.0[3 * q], self.0[3 * q + 1], self.0[3 * q + 2])
     }
 }
 
@@ -432,12 +460,10 @@ struct Ctx<'a> {
 
 /// Where the force pass puts the reaction of a pair on its partner.
 trait Sink {
-    /// whether [`Sink::apart`] must be called for the pairs that do not touch
-    const APART: bool;
     /// pair `k` (global index) touches; `j` is the partner, in a later chunk
     fn touch(&mut self, k: usize, j: usize, out: &PairOut);
-    /// pair `k` does not touch
-    fn apart(&mut self, k: usize, j: usize);
+    /// pair `k` has stopped touching (or touches nothing since the list was built)
+    fn apart(&mut self, k: usize);
 }
 
 /// One thread: reactions on partners in later chunks summed straight into them.
@@ -446,33 +472,30 @@ struct SerialSink<'a> {
 }
 
 impl Sink for SerialSink<'_> {
-    const APART: bool = false;
     #[inline(always)]
     fn touch(&mut self, _k: usize, j: usize, out: &PairOut) {
         self.remote[j].add(out);
     }
     #[inline(always)]
-    fn apart(&mut self, _k: usize, _j: usize) {}
+    fn apart(&mut self, _k: usize) {}
 }
 
 /// Several threads: reactions on partners in later chunks left with the pair.
 struct ParallelSink<'a> {
-    chunk_end: usize,
     out: &'a mut [PairOut],
     k0: usize,
 }
 
 impl Sink for ParallelSink<'_> {
-    const APART: bool = true;
     #[inline(always)]
     fn touch(&mut self, k: usize, _j: usize, out: &PairOut) {
         self.out[k - self.k0] = *out;
     }
+    /// Clears the pair's slot (only the slots of pairs with partners in later chunks are
+    /// read; clearing the others costs nothing).
     #[inline(always)]
-    fn apart(&mut self, k: usize, j: usize) {
-        if j >= self.chunk_end {
-            self.out[k - self.k0] = PairOut::default();
-        }
+    fn apart(&mut self, k: usize) {
+        self.out[k - self.k0] = PairOut::default();
     }
 }
 
@@ -494,6 +517,7 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     hits: &mut Vec<MeshHit>,
     local: &mut [Reaction],
     batch: &mut Batch,
+    (prev, valid): (&mut Vec<u32>, bool),
     sink: &mut S,
 ) -> ContactSums {
     let g = &ctx.grains;
@@ -512,21 +536,44 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
                 let d = [xri[0] - xrj[0], xri[1] - xrj[1], xri[2] - xrj[2]];
                 let rsum = xri[3] + xrj[3];
                 let t = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rsum * rsum;
-                // a pair that has just parted loses its history (a pair apart for longer
-                // already holds zero, so the branch is rarely taken)
-                let s = &mut shear[k - k0];
-                if !t & ((s.x != 0.0) | (s.y != 0.0) | (s.z != 0.0)) {
-                    *s = Vector3::zeros();
-                }
-                // written always, kept only if touching: no branch
+                // written always, kept only if touching: no branch (whether a pair touches
+                // is as good as random, and a branch on it would be mispredicted half the time)
                 who[m] = (i as u32, j as u32, k as u32);
                 m += t as usize;
-                if S::APART && !t {
-                    sink.apart(k, j);
-                }
             }
         }
         batch.len = m;
+        // a pair that has just parted loses its history, and leaves nothing for its partner:
+        // the pairs that touched in the last pass (`prev`, ascending) but not in this one. Only
+        // those can hold anything; after a rebuild (`!valid`) every pair not touching is
+        // cleared once.
+        let now = &batch.who[..m];
+        let mut q = 0usize;
+        let mut part = |k: usize| {
+            shear[k - k0] = Vector3::zeros();
+            sink.apart(k);
+        };
+        if valid {
+            for &kp in prev.iter() {
+                let kp = kp as usize;
+                while q < m && (now[q].2 as usize) < kp {
+                    q += 1;
+                }
+                if q == m || now[q].2 as usize != kp {
+                    part(kp);
+                }
+            }
+        } else {
+            for k in k0..ctx.start[rows.end] as usize {
+                if q < m && now[q].2 as usize == k {
+                    q += 1;
+                } else {
+                    part(k);
+                }
+            }
+        }
+        prev.clear();
+        prev.extend(now.iter().map(|w| w.2));
     }
     batch.gather(g.xr, g.vw, shear, k0);
     batch.compute(law, env.dt);
@@ -623,10 +670,7 @@ fn wall_contact<L: ContactLaw>(
     let c = law.contact(ri, mi, overlap, &nrm, -vn_sep, &vt, shear, env.dt);
     let f = nrm * c.normal + c.tangential;
     let fd = nrm * c.damping;
-    o.f += f;
-    o.fd += fd;
-    o.ft += c.tangential;
-    o.torque -= nrm.cross(&c.tangential) * ci;
+    o.add_wall(&f, &fd, &c.tangential, &(nrm.cross(&c.tangential) * ci));
     let ws = &mut sums.walls;
     ws.force[w] += f;
     ws.power[w] += f.dot(&u);
@@ -729,20 +773,26 @@ fn finish(
     torque: &mut Vector3<f64>,
     powers: &mut (f64, f64),
 ) -> bool {
-    let f = remote.f + local.f;
-    let fd = remote.fd + local.fd;
-    let ft = remote.ft + local.ft;
-    let tq = remote.torque + local.torque;
+    let mut sum = [0.0; 12];
+    for (s, (r, l)) in sum.iter_mut().zip(remote.0.iter().zip(&local.0)) {
+        *s = r + l;
+    }
+    let sum = Reaction(sum);
+    let (f, fd, ft, tq) = (sum.part(0), sum.part(1), sum.part(2), sum.part(3));
     *force = f;
     *torque = tq;
     if !kick || !alive {
         return false;
     }
     let dt = env.dt;
-    *vel += (f * inv_m + env.gravity) * (0.5 * dt);
-    *omega += tq * (0.5 * dt * inv_i);
-    powers.0 += fd.dot(vel);
-    powers.1 += ft.dot(vel) + tq.dot(omega);
+    // the new velocities are computed in registers and stored once: reading them back from
+    // memory right after a partial store stalls the pipeline (a failed store forward)
+    let v = *vel + (f * inv_m + env.gravity) * (0.5 * dt);
+    let w = *omega + tq * (0.5 * dt * inv_i);
+    *vel = v;
+    *omega = w;
+    powers.0 += fd.dot(&v);
+    powers.1 += ft.dot(&v) + tq.dot(&w);
     pos.z < env.removal_z
 }
 
@@ -787,6 +837,8 @@ impl SoftSphere {
             inverse: Vec::new(),
             batch: Batch::default(),
             batches: Vec::new(),
+            touched: Vec::new(),
+            touched_valid: false,
             xr: Vec::new(),
             vw: Vec::new(),
             local: Vec::new(),
@@ -1116,6 +1168,7 @@ impl SoftSphere {
             .collect();
         st.dirty = false;
         st.rebuilds += 1;
+        self.touched_valid = false;
         self.refresh_inverse();
     }
 
@@ -1334,6 +1387,10 @@ impl SoftSphere {
         let (remote, local) = (&mut self.remote, &mut self.local);
         let inverse = &self.inverse;
         let batch = &mut self.batch;
+        self.touched.resize_with(n.div_ceil(CHUNK), Vec::new);
+        self.touched.truncate(n.div_ceil(CHUNK));
+        let valid = std::mem::replace(&mut self.touched_valid, true);
+        let touched = &mut self.touched;
         let list = &mut st.list;
         let ctx = Ctx {
             grains: Grains {
@@ -1350,7 +1407,7 @@ impl SoftSphere {
         let ctx_in_start = &list.in_start;
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
-        for c in 0..n.div_ceil(CHUNK) {
+        for (c, prev) in touched.iter_mut().enumerate() {
             let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
             let (k0, k1) = (ctx.start[rows.start] as usize, ctx.start[rows.end] as usize);
             let mut sink = SerialSink { remote };
@@ -1366,6 +1423,7 @@ impl SoftSphere {
                 hits,
                 &mut local[rows.clone()],
                 batch,
+                (prev, valid),
                 &mut sink,
             );
             let mut powers = (0.0f64, 0.0f64);
@@ -1416,6 +1474,8 @@ impl SoftSphere {
         self.local.resize(n, Reaction::default());
         let chunks = n.div_ceil(CHUNK);
         self.batches.resize_with(chunks, Batch::default);
+        self.touched.resize_with(chunks, Vec::new);
+        let valid = std::mem::replace(&mut self.touched_valid, true);
         self.mesh_hits.resize_with(chunks, Vec::new);
         // split the per-pair and per-grain arrays at the chunk boundaries
         let mut units = Vec::with_capacity(chunks);
@@ -1427,6 +1487,7 @@ impl SoftSphere {
             let mut mesh_rest: &mut [Vec<MeshShear>] = &mut st.mesh_shear;
             let mut hits = self.mesh_hits.iter_mut();
             let mut batches = self.batches.iter_mut();
+            let mut touched = self.touched.iter_mut();
             let mut taken = 0usize;
             for c in 0..chunks {
                 let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
@@ -1451,6 +1512,7 @@ impl SoftSphere {
                     mesh_shear: mh,
                     hits: hits.next().expect("one list per chunk"),
                     batch: batches.next().expect("one batch per chunk"),
+                    touched: touched.next().expect("one list per chunk"),
                 });
                 taken = end;
             }
@@ -1469,7 +1531,6 @@ impl SoftSphere {
         };
         let work = |u: RowUnit| {
             let mut sink = ParallelSink {
-                chunk_end: u.rows.end,
                 out: u.out,
                 k0: u.k0,
             };
@@ -1486,6 +1547,7 @@ impl SoftSphere {
                 u.hits,
                 u.local,
                 u.batch,
+                (u.touched, valid),
                 &mut sink,
             )
         };

@@ -181,12 +181,7 @@ impl Results<'_> {
         let o = &self.rows[c];
         let v = |a: usize| Vector3::new(o[a], o[a + 1], o[a + 2]);
         PairResult {
-            out: PairOut {
-                f: v(0),
-                fd: v(3),
-                ft: v(6),
-                tq: v(9),
-            },
+            out: PairOut(o[..12].try_into().expect("12 outputs")),
             torque_i: v(12),
             shear: v(15),
             elastic_normal: o[18],
