@@ -579,11 +579,21 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     batch.compute(law, env.dt);
     let mut sums = ContactSums::default();
     let results = batch.results();
+    // grain i's own contacts are consecutive and come after every reaction it receives from
+    // the chunk (those come from rows < i): its sums are loaded once, summed in registers and
+    // stored once, in the same order as one by one
+    let (mut row, mut own, mut above) = (usize::MAX, Reaction::default(), false);
     for (c, &(i, j, k)) in results.who.iter().enumerate() {
         let (i, j, k) = (i as usize, j as usize, k as usize);
+        if i != row {
+            if row != usize::MAX {
+                local[row - row0] = own;
+            }
+            (row, own, above) = (i, local[i - row0], g.xr[i][2] > env.bottom);
+        }
         let r = results.get(c);
         shear[k - k0] = r.shear;
-        local[i - row0].add_own(&r.out, &r.torque_i);
+        own.add_own(&r.out, &r.torque_i);
         if j < rows_end {
             local[j - row0].add(&r.out);
         } else {
@@ -591,16 +601,24 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         }
         sums.elastic_normal += r.elastic_normal;
         sums.elastic_tangential += r.elastic_tangential;
-        if g.xr[i][2] > env.bottom {
-            sums.virial_silo += r.virial;
-        }
+        // no branch: the sum starts at +0, so adding +0 leaves it bitwise as it was
+        sums.virial_silo += if above { r.virial } else { 0.0 };
         sums.contacts += 1;
+    }
+    if row != usize::MAX {
+        local[row - row0] = own;
     }
     for i in rows {
         let l = i - row0;
         let hist = &mut wall_shear[l * nw..(l + 1) * nw];
         let near = ctx.wall_near[i];
         if !ctx.alive[i] || near == 0 {
+            // a grain with no wall within reach since the last rebuild holds no wall history
+            // once the first pass after the rebuild has cleared it (and a removed grain's was
+            // cleared when it was removed)
+            if valid {
+                continue;
+            }
             for h in hist.iter_mut() {
                 *h = Vector3::zeros();
             }
