@@ -1294,7 +1294,7 @@ impl SoftSphere {
         let ref_pos = &st.list.ref_pos;
         let (mass, alive) = (&st.mass, &st.alive);
         let (force, torque) = (&st.force, &st.torque);
-        let (inverse, radius) = (&self.inverse, &st.radius);
+        let inverse = &self.inverse;
         let work = |(c, (((pos, vel), omega), (xr, vw))): DriftChunk| {
             let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
             for l in 0..pos.len() {
@@ -1319,9 +1319,12 @@ impl SoftSphere {
                     sums.2 += sign * m;
                 }
                 sums.3 = sums.3.max((pos[l] - ref_pos[i]).norm_squared());
+                // the radius and the mass in the packed copies stay as the last rebuild wrote
+                // them
                 let (p, v, w) = (pos[l], vel[l], omega[l]);
-                xr[l] = [p.x, p.y, p.z, radius[i]];
-                vw[l] = [v.x, v.y, v.z, m, w.x, w.y, w.z, 0.0];
+                xr[l][..3].copy_from_slice(&[p.x, p.y, p.z]);
+                vw[l][..3].copy_from_slice(&[v.x, v.y, v.z]);
+                vw[l][4..7].copy_from_slice(&[w.x, w.y, w.z]);
             }
             sums
         };
