@@ -22,7 +22,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
-use crate::kernel::Batch;
+use crate::kernel::{Batch, SUB_BATCH};
 use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
 use crate::neighbours::{CHUNK, NeighbourList};
 use crate::walls::Wall;
@@ -575,35 +575,40 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         prev.clear();
         prev.extend(now.iter().map(|w| w.2));
     }
-    batch.gather(g.xr, g.vw, shear, k0);
-    batch.compute(law, env.dt);
     let mut sums = ContactSums::default();
-    let results = batch.results();
     // grain i's own contacts are consecutive and come after every reaction it receives from
     // the chunk (those come from rows < i): its sums are loaded once, summed in registers and
     // stored once, in the same order as one by one
     let (mut row, mut own, mut above) = (usize::MAX, Reaction::default(), false);
-    for (c, &(i, j, k)) in results.who.iter().enumerate() {
-        let (i, j, k) = (i as usize, j as usize, k as usize);
-        if i != row {
-            if row != usize::MAX {
-                local[row - row0] = own;
+    // the touching pairs go through the kernel in sub-batches small enough that their inputs
+    // and outputs stay in the first-level cache between the gather, the law and the read-back
+    for part in (0..batch.len).step_by(SUB_BATCH) {
+        let part = part..(part + SUB_BATCH).min(batch.len);
+        batch.gather(part.clone(), g.xr, g.vw, shear, k0);
+        batch.compute(part.len(), law, env.dt);
+        let results = batch.results(part);
+        for (c, &(i, j, k)) in results.who.iter().enumerate() {
+            let (i, j, k) = (i as usize, j as usize, k as usize);
+            if i != row {
+                if row != usize::MAX {
+                    local[row - row0] = own;
+                }
+                (row, own, above) = (i, local[i - row0], g.xr[i][2] > env.bottom);
             }
-            (row, own, above) = (i, local[i - row0], g.xr[i][2] > env.bottom);
+            let r = results.get(c);
+            shear[k - k0] = r.shear;
+            own.add_own(&r.out, &r.torque_i);
+            if j < rows_end {
+                local[j - row0].add(&r.out);
+            } else {
+                sink.touch(k, j, &r.out);
+            }
+            sums.elastic_normal += r.elastic_normal;
+            sums.elastic_tangential += r.elastic_tangential;
+            // no branch: the sum starts at +0, so adding +0 leaves it bitwise as it was
+            sums.virial_silo += if above { r.virial } else { 0.0 };
+            sums.contacts += 1;
         }
-        let r = results.get(c);
-        shear[k - k0] = r.shear;
-        own.add_own(&r.out, &r.torque_i);
-        if j < rows_end {
-            local[j - row0].add(&r.out);
-        } else {
-            sink.touch(k, j, &r.out);
-        }
-        sums.elastic_normal += r.elastic_normal;
-        sums.elastic_tangential += r.elastic_tangential;
-        // no branch: the sum starts at +0, so adding +0 leaves it bitwise as it was
-        sums.virial_silo += if above { r.virial } else { 0.0 };
-        sums.contacts += 1;
     }
     if row != usize::MAX {
         local[row - row0] = own;

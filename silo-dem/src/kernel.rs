@@ -14,7 +14,12 @@ const IN: usize = 19;
 /// Outputs per contact.
 const OUT: usize = 21;
 
-/// Structure-of-arrays buffers for the touching pairs of a chunk.
+/// Contacts that go through the kernel at once: their inputs and outputs (40 values each,
+/// 40 kB in all) stay in the first-level cache between the gather, the law and the read-back.
+pub(crate) const SUB_BATCH: usize = 128;
+
+/// The touching pairs of a chunk (`who`), and structure-of-arrays buffers for up to
+/// [`SUB_BATCH`] of them at a time.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
@@ -47,13 +52,14 @@ pub(crate) struct PairResult {
 impl Batch {
     /// Makes room for up to `n` contacts and empties the batch.
     pub(crate) fn reset(&mut self, n: usize) {
+        let sub = n.min(SUB_BATCH);
         for v in self.inp.iter_mut() {
-            if v.len() < n {
-                v.resize(n, 0.0);
+            if v.len() < sub {
+                v.resize(sub, 0.0);
             }
         }
-        if self.out.len() < n {
-            self.out.resize(n, [0.0; OUT]);
+        if self.out.len() < sub {
+            self.out.resize(sub, [0.0; OUT]);
         }
         if self.who.len() < n {
             self.who.resize(n, (0, 0, 0));
@@ -61,18 +67,19 @@ impl Batch {
         self.len = 0;
     }
 
-    /// Copies the touching pairs' data into the input arrays: positions and radii `xr`,
-    /// velocities, masses and angular velocities `vw`, and the stored displacements `shear`
-    /// (indexed by pair minus `k0`).
+    /// Copies the data of the touching pairs `part` (at most [`SUB_BATCH`] of them) into the
+    /// input arrays: positions and radii `xr`, velocities, masses and angular velocities `vw`,
+    /// and the stored displacements `shear` (indexed by pair minus `k0`).
     pub(crate) fn gather(
         &mut self,
+        part: std::ops::Range<usize>,
         xr: &[[f64; 4]],
         vw: &[[f64; 8]],
         shear: &[Vector3<f64>],
         k0: usize,
     ) {
-        let m = self.len;
-        let who = &self.who[..m];
+        let m = part.len();
+        let who = &self.who[part];
         let [
             dx,
             dy,
@@ -145,24 +152,24 @@ impl Batch {
         }
     }
 
-    /// Runs the contact law over the batch, with the widest vectors the processor has: AVX2
+    /// Runs the contact law over the first `m` gathered contacts, with the widest vectors the processor has: AVX2
     /// (four contacts at once) where it is detected at run time, SSE2 otherwise. No fused
     /// multiply-add is enabled, so both give the same bits.
-    pub(crate) fn compute<L: ContactLaw>(&mut self, law: &L, dt: f64) {
+    pub(crate) fn compute<L: ContactLaw>(&mut self, m: usize, law: &L, dt: f64) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor supports AVX2, checked just above
-            unsafe { compute_avx2(self, law, dt) };
+            unsafe { compute_avx2(self, m, law, dt) };
             return;
         }
-        compute_slices(self, law, dt);
+        compute_slices(self, m, law, dt);
     }
 
-    /// The results of every contact (read back in one pass).
-    pub(crate) fn results(&self) -> Results<'_> {
-        let m = self.len;
+    /// The results of the touching pairs `part`, gathered and computed last.
+    pub(crate) fn results(&self, part: std::ops::Range<usize>) -> Results<'_> {
+        let m = part.len();
         Results {
-            who: &self.who[..m],
+            who: &self.who[part],
             rows: &self.out[..m],
         }
     }
@@ -194,8 +201,7 @@ impl Results<'_> {
 /// The contact law over the batch's slices, each a separate argument of
 /// [`contact_loop`], so that the compiler knows they do not overlap and vectorises.
 #[inline(always)]
-fn compute_slices<L: ContactLaw>(batch: &mut Batch, law: &L, dt: f64) {
-    let m = batch.len;
+fn compute_slices<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) {
     let [
         dx,
         dy,
@@ -245,8 +251,8 @@ fn compute_slices<L: ContactLaw>(batch: &mut Batch, law: &L, dt: f64) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn compute_avx2<L: ContactLaw>(batch: &mut Batch, law: &L, dt: f64) {
-    compute_slices(batch, law, dt);
+fn compute_avx2<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) {
+    compute_slices(batch, m, law, dt);
 }
 
 /// The contact law over slices of equal length (see [`Batch`] for their meaning); inlined into
