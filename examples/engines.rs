@@ -21,9 +21,16 @@
 //! * mesh walls: the soft-sphere engine on silo-mini with the cylinder generated as an STL mesh
 //!   and the reference `bottom_annulus.stl` (`--mesh-realisations`), against the analytic walls.
 //!
-//! Runtime: measured on the loaded 2-core machine with `--rapier-realisations 1
-//! --soft-realisations 2 --mesh-realisations 1 --skip-hopper`: 37 minutes, of which rapier's
-//! silo-mini 21 (4.5e4 particle-steps/s while discharging), each soft-sphere silo-mini 3 to 6.
+//! * ensembles: Q of each realisation, the spread of each engine over its own realisations, and
+//!   the difference of the means over its standard error (`Q_mesh_difference_over_standard_error`,
+//!   `Q_rapier_difference_over_standard_error`, NaN with fewer than two runs of either);
+//!   `--first-realisation k` starts at realisation k, to add realisations in a later call.
+//!
+//! Runtime: measured on the 2-core machine (shared) with `--rapier-realisations 1
+//! --soft-realisations 3 --mesh-realisations 3`: 40 minutes, of which rapier's silo-mini 13
+//! (6.2e4 particle-steps/s while discharging) and its hopper 8.5, each soft-sphere silo-mini 2
+//! to 3 with the analytic walls and 3 to 3.6 with the mesh walls, the soft-sphere hopper 1.2,
+//! the step bisections under a minute. The defaults (3 rapier runs) take about 26 minutes more.
 //! `--rapier-discharge 0.4 --rapier-window-end 0.3` shortens rapier's run (labelled in the
 //! output); `--skip-soft` looks at rapier alone.
 
@@ -72,6 +79,14 @@ struct Args {
     /// is 0.1 s)
     #[arg(long, default_value_t = 0.5)]
     rapier_window_end: f64,
+    /// the first realisation's number k (0: the particle file as it is; k > 0: every grain
+    /// moved by up to 1 um, seeded with k), so that later calls add realisations to an
+    /// ensemble [-]
+    #[arg(long, default_value_t = 0)]
+    first_realisation: usize,
+    /// rapier's substeps per step, `dem.rapier.solver_iterations` (default: the scenario's) [-]
+    #[arg(long)]
+    rapier_solver_iterations: Option<usize>,
 }
 
 /// SPEC's run-to-run spread of Q over six LIGGGHTS realisations [kg/s].
@@ -104,6 +119,8 @@ struct Run {
     wall_s: f64,
     /// simulated discharge time [s]
     simulated_s: f64,
+    /// settled bulk density (SPEC's: N m_p / (pi R_s^2 2 <z>)) [kg/m^3]
+    rho_b: f64,
 }
 
 /// Settles and discharges `scenario`, Q fitted over `window` [s].
@@ -147,6 +164,7 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
         particle_steps_per_s: mean_alive * steps as f64 / wall,
         wall_s: wall,
         simulated_s: simulated,
+        rho_b,
     })
 }
 
@@ -379,6 +397,25 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
     (m, sd)
 }
 
+/// The difference of the means of `b` and `a` over its standard error,
+/// sqrt(sd_a^2 / n_a + sd_b^2 / n_b), each sd from its own realisations (NaN with fewer than
+/// two of either).
+fn over_standard_error(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() < 2 || b.len() < 2 {
+        return f64::NAN;
+    }
+    let ((ma, sa), (mb, sb)) = (mean_sd(a), mean_sd(b));
+    (mb - ma) / (sa * sa / a.len() as f64 + sb * sb / b.len() as f64).sqrt()
+}
+
+/// Joins the values of `runs` picked by `f` with commas.
+fn list(runs: &[Run], f: fn(&Run) -> f64, digits: usize) -> String {
+    runs.iter()
+        .map(|r| format!("{:.*}", digits, f(r)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let started = Instant::now();
@@ -399,7 +436,8 @@ fn main() -> anyhow::Result<()> {
     } else {
         args.soft_realisations.max(1)
     };
-    for k in 0..soft_runs {
+    let k0 = args.first_realisation;
+    for k in k0..k0 + soft_runs {
         let jitter = if k == 0 { 0.0 } else { 1e-6 };
         soft.push(discharge(
             silo_mini(EngineKind::SoftSphere, 1e-5, jitter, k as u64)?,
@@ -408,7 +446,7 @@ fn main() -> anyhow::Result<()> {
     }
     let mut mesh = Vec::new();
     let mesh_dir = std::env::temp_dir().join("engines_mesh_walls");
-    for k in 0..args.mesh_realisations {
+    for k in k0..k0 + args.mesh_realisations {
         let jitter = if k == 0 { 0.0 } else { 1e-6 };
         mesh.push(discharge(
             with_mesh_walls(
@@ -421,10 +459,13 @@ fn main() -> anyhow::Result<()> {
     let rapier_window = (window.0, args.rapier_window_end);
     let rapier_full = args.rapier_discharge >= 0.6 && args.rapier_window_end >= 0.5;
     let mut rapier = Vec::new();
-    for k in 0..args.rapier_realisations.max(1) {
+    for k in k0..k0 + args.rapier_realisations.max(1) {
         let jitter = if k == 0 { 0.0 } else { 1e-6 };
         let mut s = silo_mini(EngineKind::Rapier, args.rapier_dt, jitter, k as u64)?;
         s.dem.discharge_time = args.rapier_discharge;
+        if let Some(n) = args.rapier_solver_iterations {
+            s.dem.rapier.solver_iterations = n;
+        }
         rapier.push(discharge(s, rapier_window)?);
     }
     let hoppers = if args.skip_hopper {
@@ -470,6 +511,9 @@ fn main() -> anyhow::Result<()> {
     println!("soft_realisations = {}", soft.len());
     println!("rapier_realisations = {}", rapier.len());
     println!("rapier_dt_s = {:e}", args.rapier_dt);
+    if let Some(n) = args.rapier_solver_iterations {
+        println!("rapier_solver_iterations = {n} (silo-mini only)");
+    }
     println!(
         "rapier_protocol = discharge {} s, Q over [{}, {}] s{}",
         args.rapier_discharge,
@@ -514,6 +558,17 @@ fn main() -> anyhow::Result<()> {
             " (rapier's Q over its shortened window)"
         }
     );
+    println!("Q_each_soft_kg_s = {}", list(&soft, |r| r.q, 6));
+    println!("Q_each_rapier_kg_s = {}", list(&rapier, |r| r.q, 6));
+    println!("rho_b_each_soft_kg_m3 = {}", list(&soft, |r| r.rho_b, 1));
+    println!(
+        "rho_b_each_rapier_kg_m3 = {}",
+        list(&rapier, |r| r.rho_b, 1)
+    );
+    println!(
+        "Q_rapier_difference_over_standard_error = {:.2}",
+        over_standard_error(&q_soft, &q_rapier)
+    );
     println!("particle_steps_per_s_soft = {ps_soft:.4e}");
     println!("particle_steps_per_s_rapier = {ps_rapier:.4e}");
     println!("simulated_s_per_wall_s_soft = {:.4e}", sim_rate(&soft));
@@ -525,6 +580,8 @@ fn main() -> anyhow::Result<()> {
         let hs = |f: fn(&Run) -> f64| hs.as_ref().map_or(f64::NAN, f);
         println!("Q_hopper_soft_kg_s = {:.6}", hs(|r| r.q));
         println!("Q_hopper_rapier_kg_s = {:.6}", hr.q);
+        println!("rho_b_hopper_soft_kg_m3 = {:.1}", hs(|r| r.rho_b));
+        println!("rho_b_hopper_rapier_kg_m3 = {:.1}", hr.rho_b);
         println!(
             "Q_over_beverloo_hopper_soft = {:.4}",
             hs(|r| r.q_over_beverloo)
@@ -542,8 +599,6 @@ fn main() -> anyhow::Result<()> {
     println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
     println!("Q_soft_kg_s = {qs:.6}");
     println!("Q_rapier_kg_s = {qr:.6}");
-    // the soft-sphere engine with silo-mini's walls from STL meshes belongs to the mesh-wall
-    // work (issue 6, part 1), wired in when that lands: not measured here
     let q_mesh: Vec<f64> = mesh.iter().map(|r| r.q).collect();
     let (qm, sd_mesh) = if mesh.is_empty() {
         (f64::NAN, f64::NAN)
@@ -563,6 +618,27 @@ fn main() -> anyhow::Result<()> {
     println!(
         "Q_mesh_difference_over_spread = {:.2}",
         (qm - qs) / (sd_soft.powi(2) + sd_mesh.powi(2)).sqrt()
+    );
+    println!("Q_each_mesh_walls_kg_s = {}", list(&mesh, |r| r.q, 6));
+    println!(
+        "rho_b_each_mesh_walls_kg_m3 = {}",
+        list(&mesh, |r| r.rho_b, 1)
+    );
+    println!("Q_spread_mesh_walls_kg_s = {sd_mesh:.6}");
+    // the ensembles compared: the difference of the means over its standard error (each
+    // engine's own spread over its own realisations)
+    println!(
+        "Q_mesh_difference_over_standard_error = {:.2}",
+        over_standard_error(&q_soft, &q_mesh)
+    );
+    // realisation k of either started from the same perturbed particle file: the mean of the
+    // paired differences over its standard error
+    let paired: Vec<f64> = mesh.iter().zip(&soft).map(|(m, s)| m.q - s.q).collect();
+    let (pm, psd) = mean_sd(&paired);
+    println!(
+        "Q_mesh_paired_difference_kg_s = {pm:.6} (over {} pairs, over its standard error {:.2})",
+        paired.len(),
+        pm / (psd / (paired.len() as f64).sqrt())
     );
     println!(
         "particle_steps_per_s_mesh = {:.4e}",

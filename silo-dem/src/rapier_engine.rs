@@ -15,17 +15,27 @@
 //! not suit:
 //!
 //! * **length unit** = the grain diameter d. Rapier's tolerances are multiples of it: the slop
-//!   0.005 d (10 um for 2 mm grains, the CCD stand-off), the corrective speed cap 3 d/s, the
+//!   0.005 d (10 um for 2 mm grains, the CCD stand-off), the prediction distance 0.02 d, the
 //!   contact-recycling drift. With rapier's 1 m they would be half a grain.
 //! * **contact softness**: `dem.rapier.contact_frequency` (default 1 kHz) and
 //!   `dem.rapier.contact_damping_ratio` (default 1), the same for contacts with the walls
 //!   (rapier's default doubles the frequency against fixed bodies; here the walls are as stiff
-//!   as the grains, as they are on the soft-sphere engine). See [`silo_model::RapierSettings`]
-//!   for why 1 kHz: it keeps a loaded contact's overlap within a few times the Hertz overlap of
-//!   the silo-mini grains.
-//! * **penetration recovery**: at most 3 d/s (rapier's default, in grain diameters), so that a
-//!   deep overlap (at insertion, or when the shutter goes) is pushed out gently instead of
-//!   injecting kinetic energy.
+//!   as the grains, as they are on the soft-sphere engine). A contact under F overlaps by
+//!   F / (m* (2 pi f)^2) at rest (see [`silo_model::RapierSettings`]): 0.25 um for a grain's
+//!   own weight at 1 kHz.
+//! * **penetration recovery** `dem.rapier.max_corrective_speed` (default 0.3 m/s, rapier's
+//!   `max_corrective_velocity`): the fastest an overlap is pushed out. It is also the most
+//!   force a resting contact can hold (its spring acts through this push-out velocity; a contact
+//!   under F needs F / (2 zeta omega m*)), so rapier's default, 3 length units per second
+//!   (6 mm/s here), let loaded contacts creep into each other: silo-mini settled at
+//!   rho_b = 1550 kg/m^3, a solid fraction of 0.77. At 0.3 m/s a 50-layer column settles within
+//!   1% of the soft-sphere engine's density (see [`silo_model::RapierSettings`]), and an overlap
+//!   is still pushed out no faster than the flow's own speeds.
+//! * **substeps** `dem.rapier.solver_iterations` (default 8) and **sweeps**
+//!   `dem.rapier.pgs_iterations` (default 1, rapier's `num_internal_pgs_iterations`): rapier
+//!   0.36 splits each step into `solver_iterations` substeps, each one biased Gauss-Seidel
+//!   solve of `pgs_iterations` sweeps warm started from the previous substep, the positions
+//!   integrated, one unbiased relaxation sweep.
 //! * **velocity cap** `dem.rapier.max_speed` (default 3 m/s): rapier clamps every body's speed,
 //!   its guard against tunnelling; the scenario check keeps a grain at the cap from moving more
 //!   than half its radius per step. Silo flows stay far below it (about sqrt(g D) = 0.4 m/s at
@@ -38,9 +48,6 @@
 //!   pair (0.3 d at dt = 1e-4 s, what this engine first used) gives the same guarantee but turns
 //!   every neighbour within 0.3 d of a resting grain into a constraint: 1.5 times the contact
 //!   points of a settled packing and twice the work per step, for contacts that cannot close.
-//! * **solver iterations** `dem.rapier.solver_iterations` (default 8): each iteration, warm
-//!   started from the previous step's impulses, carries the column's weight a few contacts
-//!   further down.
 //! * **friction model** Coulomb (one friction constraint per contact point): rapier's default
 //!   "simplified" model adds a twisting constraint, a spinning friction the soft-sphere engine
 //!   does not have.
@@ -203,6 +210,7 @@ impl RapierEngine {
             dt: setup.dt,
             length_unit: g.diameter,
             num_solver_iterations: rs.solver_iterations,
+            num_internal_pgs_iterations: rs.pgs_iterations,
             max_ccd_substeps: 0,
             contact_recycling: false,
             friction_model: FrictionModel::Coulomb,
@@ -212,6 +220,7 @@ impl RapierEngine {
         params.contact_softness = softness;
         params.static_contact_softness = softness;
         params.normalized_max_linear_velocity = rs.max_speed / params.length_unit;
+        params.normalized_max_corrective_velocity = rs.max_corrective_speed / params.length_unit;
         // the margin every pair gets; each grain's motion over the step is added per pair by
         // its soft-CCD prediction below
         params.normalized_prediction_distance = 0.02;

@@ -121,6 +121,44 @@ fn a_ball_rests_on_the_floor_at_its_radius() {
 }
 
 #[test]
+fn a_heavily_loaded_ball_rests_at_the_static_overlap_of_its_contact_spring() {
+    // one grain on the floor under 50 g: its contact must hold 50 times its weight at rest,
+    // overlapping by the penetration spring's static overlap g_eff / (2 pi f)^2 (m* = m against
+    // a wall), and must not creep into the floor. The spring holds the load through the
+    // solver's push-out velocity, g_eff / (2 zeta omega) = 0.039 m/s here: rapier's default cap
+    // (6 mm/s at the length unit d) is below it, and the ball would sink on and on.
+    let mut s = small_rapier(1, 0.3, 0.0);
+    s.gravity = 50.0 * 9.81;
+    s.dem.settle_max_time = 0.3;
+    let rs = s.dem.rapier;
+    let omega = 2.0 * std::f64::consts::PI * rs.contact_frequency;
+    assert!(
+        s.gravity / (2.0 * rs.contact_damping_ratio * omega) < rs.max_corrective_speed,
+        "the test needs a load the default cap holds"
+    );
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let r = sim.engine.state().radius[0];
+    sim.settle(&mut ()).unwrap();
+    let z_settled = sim.engine.state().pos[0].z;
+    for _ in 0..500 {
+        sim.engine.step();
+    }
+    let st = sim.engine.state();
+    let overlap = r - st.pos[0].z;
+    let expected = sim.scenario.gravity / (omega * omega);
+    assert!(
+        (overlap - expected).abs() < 0.2 * expected,
+        "overlap {overlap:e} m, the spring's {expected:e} m"
+    );
+    // no creep over the last 0.05 s: less than 1% of the static overlap
+    assert!(
+        (st.pos[0].z - z_settled).abs() < 0.01 * expected,
+        "moved by {:e} m after settling",
+        st.pos[0].z - z_settled
+    );
+}
+
+#[test]
 fn the_engine_switch_parses_and_bad_settings_name_their_field() {
     let base = Scenario::silo_mini().to_toml_string();
     assert!(
@@ -156,6 +194,11 @@ fn the_engine_switch_parses_and_bad_settings_name_their_field() {
             "dem.rapier.contact_damping_ratio",
         ),
         ("max_speed = nan", "dem.rapier.max_speed"),
+        (
+            "max_corrective_speed = 0.0",
+            "dem.rapier.max_corrective_speed",
+        ),
+        ("pgs_iterations = 0", "dem.rapier.pgs_iterations"),
     ] {
         match rapier(setting) {
             Err(ModelError::Invalid { field: f, .. }) => assert_eq!(f, field, "{setting}"),

@@ -106,16 +106,31 @@ impl EngineKind {
 /// static overlap of a contact carrying a force F between grains of reduced mass m* is
 /// F / (m* (2 pi f)^2). Rapier's default (30 Hz, tuned for games at 60 steps per second)
 /// would let the bottom of a 30-layer column sink by more than a grain. At 1 kHz a grain's own
-/// weight gives 0.25 um, and the most loaded contact of a settled 12-layer packing overlaps by
-/// about 5% of d (measured by the `engines` example), a few times the Hertz overlap of the
-/// silo-mini grains (E = 5 MPa) under the same loads: stiffer is closer to Hertz but needs more
-/// solver iterations to carry the load.
+/// weight gives 0.25 um.
+///
+/// The spring holds its force only through the solver's push-out ("bias") velocity, which
+/// rapier caps at `max_corrective_speed`: a contact at rest under F needs a bias of
+/// F / (2 zeta omega m*) (omega = 2 pi f, zeta = `contact_damping_ratio`), 0.016 m/s for a
+/// grain-grain contact of silo-mini carrying ten grains' weight at 1 kHz. Rapier's default cap
+/// (3 length units per second, 6 mm/s with the length unit d = 2 mm) is below that, and an
+/// over-loaded contact does not come to rest: it creeps at the difference, until enough
+/// neighbours share the load. That is what packed silo-mini to rho_b = 1550 kg/m^3 (solid
+/// fraction 0.77, past any packing of rigid spheres). The `rapier_packing` example's 50-layer
+/// column (R = 7.5 mm, 1500 grains, settled 0.5 s) measures it against the cap: rho_b 1307.6
+/// kg/m^3 at 6 mm/s (largest overlap 0.57 d), 1085.7 at 0.1 m/s (0.053 d), 1083.9 at 0.3 m/s
+/// (0.024 d), against 1092.3 on the soft-sphere engine. At the 0.3 m/s default (about 20 times
+/// the bias of a contact carrying ten grains' weight, far below `max_speed`) silo-mini settles
+/// to rho_b = 1117.7 kg/m^3, 0.6% below the soft-sphere engine's 1124.5 (the `engines`
+/// example). The cap still does its other job: no overlap is pushed out faster than 0.3 m/s,
+/// the order of the flow's own speeds at the orifice (sqrt(g D) = 0.38 m/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RapierSettings {
-    /// projected Gauss-Seidel iterations per step [-]: a column's weight is carried to the
-    /// bottom through a chain of contacts, and each iteration (with the previous step's
-    /// impulses as the warm start) carries it a few contacts further
+    /// solver iterations per step [-] (rapier's `num_solver_iterations`): in rapier 0.36 these
+    /// are substeps of dt / n, each a biased Gauss-Seidel solve of `pgs_iterations` sweeps
+    /// (warm started from the previous substep's impulses), the positions integrated, and one
+    /// unbiased relaxation sweep. A column's weight is carried to the bottom through a chain of
+    /// contacts, and each substep carries it a few contacts further
     #[serde(default = "RapierSettings::default_solver_iterations")]
     pub solver_iterations: usize,
     /// natural frequency of the contact's penetration spring f [Hz] (see the type's docs)
@@ -130,6 +145,18 @@ pub struct RapierSettings {
     /// the insertion height); a grain may move at most half its radius per step at this speed
     #[serde(default = "RapierSettings::default_max_speed")]
     pub max_speed: f64,
+    /// cap on the speed at which the solver pushes an overlap out [m/s] (rapier's
+    /// `max_corrective_velocity`). It also caps the force a contact can hold: a contact at rest
+    /// under a force F needs a push-out bias of F / (2 zeta omega m*) (omega = 2 pi f, zeta the
+    /// damping ratio, m* the reduced mass), and above the cap the overlap creeps instead of
+    /// coming to rest. The default 0.3 m/s is measured in the type's docs; rapier's own
+    /// default, 3 length units (grain diameters) per second, compressed silo-mini by 38%
+    #[serde(default = "RapierSettings::default_max_corrective_speed")]
+    pub max_corrective_speed: f64,
+    /// projected Gauss-Seidel sweeps over the contacts within each substep [-] (rapier's
+    /// `num_internal_pgs_iterations`; `solver_iterations` is the number of substeps)
+    #[serde(default = "RapierSettings::default_pgs_iterations")]
+    pub pgs_iterations: usize,
 }
 
 impl RapierSettings {
@@ -144,6 +171,12 @@ impl RapierSettings {
     }
     fn default_max_speed() -> f64 {
         3.0
+    }
+    fn default_max_corrective_speed() -> f64 {
+        0.3
+    }
+    fn default_pgs_iterations() -> usize {
+        1
     }
 
     /// Whether every setting is its default (then a written scenario leaves the table out).
@@ -168,6 +201,15 @@ impl RapierSettings {
             self.contact_damping_ratio,
         )?;
         require_positive("dem.rapier.max_speed", self.max_speed)?;
+        require_positive("dem.rapier.max_corrective_speed", self.max_corrective_speed)?;
+        let n = self.pgs_iterations;
+        if !(1..=100).contains(&n) {
+            return Err(invalid(
+                "dem.rapier.pgs_iterations",
+                n as f64,
+                "must lie in [1, 100]",
+            ));
+        }
         Ok(())
     }
 }
@@ -189,6 +231,8 @@ impl Default for RapierSettings {
             contact_frequency: Self::default_contact_frequency(),
             contact_damping_ratio: Self::default_contact_damping_ratio(),
             max_speed: Self::default_max_speed(),
+            max_corrective_speed: Self::default_max_corrective_speed(),
+            pgs_iterations: Self::default_pgs_iterations(),
         }
     }
 }
