@@ -776,6 +776,14 @@ fn mesh_forces<L: ContactLaw>(
     }
 }
 
+/// Sizes the per-chunk touching lists (`SoftSphere::touched`) for a pass over `chunks` chunks,
+/// and returns whether they hold the last pass on the current list (`valid`; after this pass
+/// they will).
+fn start_touched(touched: &mut Vec<Vec<u32>>, valid: &mut bool, chunks: usize) -> bool {
+    touched.resize_with(chunks, Vec::new);
+    std::mem::replace(valid, true)
+}
+
 /// Completes a grain: the reactions from other chunks (`remote`) plus the sums from its own
 /// chunk (`local`), always added in that order; then (if `kick`) the second half kick, the
 /// powers of its damping and tangential forces at the full-step velocity, and whether it has
@@ -1413,9 +1421,11 @@ impl SoftSphere {
         let (remote, local) = (&mut self.remote, &mut self.local);
         let inverse = &self.inverse;
         let batch = &mut self.batch;
-        self.touched.resize_with(n.div_ceil(CHUNK), Vec::new);
-        self.touched.truncate(n.div_ceil(CHUNK));
-        let valid = std::mem::replace(&mut self.touched_valid, true);
+        let valid = start_touched(
+            &mut self.touched,
+            &mut self.touched_valid,
+            n.div_ceil(CHUNK),
+        );
         let touched = &mut self.touched;
         let list = &mut st.list;
         let ctx = Ctx {
@@ -1500,8 +1510,7 @@ impl SoftSphere {
         self.local.resize(n, Reaction::default());
         let chunks = n.div_ceil(CHUNK);
         self.batches.resize_with(chunks, Batch::default);
-        self.touched.resize_with(chunks, Vec::new);
-        let valid = std::mem::replace(&mut self.touched_valid, true);
+        let valid = start_touched(&mut self.touched, &mut self.touched_valid, chunks);
         self.mesh_hits.resize_with(chunks, Vec::new);
         // split the per-pair and per-grain arrays at the chunk boundaries
         let mut units = Vec::with_capacity(chunks);

@@ -48,21 +48,13 @@ fn grain_count_is_conserved_through_a_discharge() {
     assert_eq!(sim.engine.kind(), EngineKind::Rapier);
     let mut keep = Keep::default();
     sim.run(&mut keep, None).unwrap();
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
-            total,
-            "grain count at t = {}",
-            smp.t
-        );
-    }
+    assert_grains_conserved(&sim, &keep);
     assert_eq!(sim.grains_in_simulation(), sim.engine.alive_count());
     let last = keep.0.last().unwrap();
     assert!(last.removed > 10, "only {} grains out", last.removed);
     // the mass out is the removed grains' mass
     let m = sim.scenario.grains.grain_mass();
-    assert!((last.mass_out - last.removed as f64 * m).abs() < 1e-9 * m * total as f64);
+    assert!((last.mass_out - last.removed as f64 * m).abs() < 1e-9 * m * sim.total_grains() as f64);
     // what rapier cannot measure is NaN and said so
     assert!(last.budget.elastic.is_nan() && last.budget.residual().is_nan());
     assert!(last.budget.gravity > 0.0 && last.budget.gravity.is_finite());
@@ -299,15 +291,7 @@ fn mesh_walls_hold_and_discharge_the_grains_on_rapier() {
     assert_eq!(sim.mesh_walls().len(), 2);
     let mut keep = Keep::default();
     sim.run(&mut keep, None).unwrap();
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
-            total,
-            "grain count at t = {}",
-            smp.t
-        );
-    }
+    assert_grains_conserved(&sim, &keep);
     // the meshes hold the grains in: none beyond the cylinder's faces, and every grain below
     // the floor is falling (none resting under it)
     let st = sim.engine.state();
@@ -325,4 +309,17 @@ fn mesh_walls_hold_and_discharge_the_grains_on_rapier() {
     assert!(last.removed > 10, "only {} grains out", last.removed);
     // rapier measures no loads per triangle: no wall files
     assert!(sim.write_mesh_walls(dir.path()).unwrap().is_empty());
+}
+
+/// In the silo + falling + removed - reinserted = all grains, at every sample.
+fn assert_grains_conserved(sim: &Simulation, keep: &Keep) {
+    let total = sim.total_grains() as u64;
+    for smp in &keep.0 {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
+            total,
+            "grain count at t = {}",
+            smp.t
+        );
+    }
 }
