@@ -87,6 +87,13 @@ struct Args {
     /// rapier's substeps per step, `dem.rapier.solver_iterations` (default: the scenario's) [-]
     #[arg(long)]
     rapier_solver_iterations: Option<usize>,
+    /// also run the drives on both engines: silo-mini undriven, with the gate stepped and
+    /// under a surcharge (6 discharges of 0.45 s)
+    #[arg(long)]
+    drives: bool,
+    /// run the drive comparison only (implies --drives)
+    #[arg(long)]
+    drives_only: bool,
 }
 
 /// SPEC's run-to-run spread of Q over six LIGGGHTS realisations [kg/s].
@@ -113,7 +120,10 @@ impl Observer for Counter {
 
 /// What one discharge measured.
 struct Run {
+    /// Q over the first window [kg/s]
     q: f64,
+    /// Q over each window [kg/s]
+    q_windows: Vec<f64>,
     q_over_beverloo: f64,
     particle_steps_per_s: f64,
     wall_s: f64,
@@ -125,6 +135,11 @@ struct Run {
 
 /// Settles and discharges `scenario`, Q fitted over `window` [s].
 fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
+    discharge_windows(scenario, &[window])
+}
+
+/// Settles and discharges `scenario`, Q fitted over each of `windows` [s] (the first is `q`).
+fn discharge_windows(scenario: Scenario, windows: &[(f64, f64)]) -> anyhow::Result<Run> {
     let name = format!("{} on {}", scenario.name, scenario.dem.engine.name());
     let mut sim = Simulation::new(scenario, 1).with_context(|| name.clone())?;
     let mut obs = Counter::default();
@@ -139,9 +154,14 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
     let steps = sim.engine.state().step - steps0;
     let simulated = steps as f64 * sim.engine.dt();
     let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;
-    let q = sim
-        .flow_rate_between(window.0, window.1)
-        .context("too few samples for Q")?;
+    let q_windows = windows
+        .iter()
+        .map(|w| {
+            sim.flow_rate_between(w.0, w.1)
+                .with_context(|| format!("too few samples for Q over {w:?} s"))
+        })
+        .collect::<anyhow::Result<Vec<f64>>>()?;
+    let q = q_windows[0];
     let rho_b = sim.settled_bulk_density().context("never settled")?;
     let s = &sim.scenario;
     let q_b = beverloo::flow_rate(
@@ -160,6 +180,7 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
     );
     Ok(Run {
         q,
+        q_windows,
         q_over_beverloo: q / q_b,
         particle_steps_per_s: mean_alive * steps as f64 / wall,
         wall_s: wall,
@@ -246,6 +267,80 @@ fn hopper(engine: EngineKind, dt: f64) -> Scenario {
     s.dem.engine = engine;
     s.dem.time_step = dt;
     s
+}
+
+/// The windows of the drive comparison [s]: the gate at 15, 11 and again 15 mm (each 40 ms
+/// after its 10 ms ramp), the same windows for the surcharge and the undriven run.
+const DRIVE_WINDOWS: [(f64, f64); 3] = [(0.05, 0.15), (0.20, 0.30), (0.35, 0.45)];
+
+/// The drive runs on `engine` at `dt`: silo-mini from the particle file undriven, with the gate
+/// stepped 15 -> 11 -> 15 mm, and under a force piston holding 2 rho_b g D_s (as drive_sweep's
+/// `surcharge-2`), each discharged for 0.45 s; Q over each of [`DRIVE_WINDOWS`].
+fn drive_runs(engine: EngineKind, dt: f64) -> anyhow::Result<[Run; 3]> {
+    use silo::silo_model::{Drives, Gate, Piston, Schedule};
+    let base = |name: &str, drive: Drives| -> anyhow::Result<Scenario> {
+        let mut s = silo_mini(engine, dt, 0.0, 0)?;
+        s.name = format!("silo-mini-{name}");
+        s.dem.discharge_time = 0.45;
+        s.drive = drive;
+        Ok(s)
+    };
+    let gate = Drives {
+        gate: Some(Gate {
+            diameter: Schedule::Points(vec![
+                [0.15, 0.015],
+                [0.16, 0.011],
+                [0.30, 0.011],
+                [0.31, 0.015],
+            ]),
+        }),
+        ..Drives::default()
+    };
+    let s = Scenario::silo_mini();
+    let unit = s.fill.bulk_density * s.gravity * 2.0 * s.silo.radius;
+    let piston = Drives {
+        piston: Some(Piston::Force {
+            pressure: Schedule::Constant(2.0 * unit),
+            mass: 0.005,
+            preload_time: 0.05,
+        }),
+        ..Drives::default()
+    };
+    Ok([
+        discharge_windows(base("free", Drives::default())?, &DRIVE_WINDOWS)?,
+        discharge_windows(base("gate", gate)?, &DRIVE_WINDOWS)?,
+        discharge_windows(base("surcharge", piston)?, &DRIVE_WINDOWS)?,
+    ])
+}
+
+/// Prints the drive comparison: Q per window on either engine and each drive's effect (Q over
+/// the undriven run's Q in the same window, from the same start).
+fn print_drives(soft: &Option<[Run; 3]>, rapier: &[Run; 3]) {
+    println!(
+        "# drives on silo-mini (gate 15 -> 11 -> 15 mm; surcharge 2 rho_b g D_s), Q over {DRIVE_WINDOWS:?} s"
+    );
+    let names = ["free", "gate", "surcharge"];
+    for (k, name) in names.iter().enumerate() {
+        let soft_q = soft.as_ref().map(|r| r[k].q_windows.clone());
+        for (w, &(a, b)) in DRIVE_WINDOWS.iter().enumerate() {
+            let qs = soft_q.as_ref().map_or(f64::NAN, |q| q[w]);
+            let qr = rapier[k].q_windows[w];
+            println!(
+                "drive_{name}_window_{a}_{b}: Q_soft_kg_s = {qs:.6}, Q_rapier_kg_s = {qr:.6}, rapier_over_soft = {:.3}",
+                qr / qs
+            );
+        }
+    }
+    for (k, name) in names.iter().enumerate().skip(1) {
+        for (w, &(a, b)) in DRIVE_WINDOWS.iter().enumerate() {
+            let effect = |r: &[Run; 3]| r[k].q_windows[w] / r[0].q_windows[w];
+            println!(
+                "drive_{name}_effect_window_{a}_{b}: soft = {:.3}, rapier = {:.3}",
+                soft.as_ref().map_or(f64::NAN, effect),
+                effect(rapier)
+            );
+        }
+    }
 }
 
 /// Whether a drop of 250 grains into a closed 12 mm silo stays stable at `dt` on `engine`.
@@ -420,6 +515,19 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let started = Instant::now();
     let window = (0.1, 0.5);
+    if args.drives || args.drives_only {
+        let soft = if args.skip_soft {
+            None
+        } else {
+            Some(drive_runs(EngineKind::SoftSphere, 1e-5)?)
+        };
+        let rapier = drive_runs(EngineKind::Rapier, args.rapier_dt)?;
+        print_drives(&soft, &rapier);
+        if args.drives_only {
+            println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
+            return Ok(());
+        }
+    }
 
     let (dt_soft, dt_rapier) = if args.skip_stability {
         (f64::NAN, f64::NAN)

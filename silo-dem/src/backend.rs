@@ -12,6 +12,7 @@ use nalgebra::Vector3;
 use silo_model::EngineKind;
 
 use crate::engine::{Removed, SoftSphere, State};
+use crate::error::DemError;
 use crate::walls::Wall;
 
 /// How far a measurement of an engine can be trusted.
@@ -82,6 +83,9 @@ pub trait Engine: Send + Sync {
         velocity: Vector3<f64>,
         radial_rate: f64,
     );
+    /// Gives wall `w` a new rest shape `wall` that lies `travel` [m] from the old one (the
+    /// gate's plate with another aperture); an engine that cannot reshape that wall says so.
+    fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError>;
     /// Grains in the simulation [-].
     fn alive_count(&self) -> usize {
         self.state().alive.iter().filter(|a| **a).count()
@@ -94,7 +98,7 @@ pub trait Engine: Send + Sync {
     fn caveats(&self) -> &'static [Caveat] {
         &[]
     }
-    /// The soft-sphere engine, for what only it has (checkpoints, the gate, the Verlet skin).
+    /// The soft-sphere engine, for what only it has (checkpoints, the Verlet skin).
     fn as_soft_sphere(&self) -> Option<&SoftSphere> {
         None
     }
@@ -143,6 +147,10 @@ impl Engine for SoftSphere {
         radial_rate: f64,
     ) {
         SoftSphere::move_wall(self, w, offset, velocity, radial_rate)
+    }
+    fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError> {
+        SoftSphere::reshape_wall(self, w, wall, travel);
+        Ok(())
     }
     fn alive_count(&self) -> usize {
         SoftSphere::alive_count(self)

@@ -5,6 +5,18 @@
 //! moved as kinematic bodies by the silo's vibration. The loads per triangle of a mesh wall are
 //! not measured on rapier (no `wall_<name>.vtp` is written).
 //!
+//! The drives run as on the soft-sphere engine, through the same driver:
+//! * **vibration**: the silo's walls are kinematic bodies on the prescribed path;
+//! * **gate**: the orifice plate's mesh is rebuilt at each change of the aperture
+//!   ([`Engine::reshape_wall`]; a closed gate is the whole disk), and its material's radial
+//!   motion reaches the grains as the target tangential velocity of the plate's contacts
+//!   ([`RimHook`]);
+//! * **piston**: a kinematic slab above its face, placed on the column and then moved by the
+//!   driver's servo (velocity Verlet on the piston's mass, or the prescribed velocity), which
+//!   reads the grains' force on it from the contact impulses: on a column at rest it carries
+//!   its load within 1% (`tests/rapier.rs`), but the force is flagged unreliable with the other
+//!   impulse-based measurements.
+//!
 //! # What rapier computes, and the settings that matter for granular flow
 //!
 //! Rapier has no contact law: a contact is a velocity constraint (the grains may not approach
@@ -73,13 +85,13 @@
 //! dissipation terms and the budget's residual are NaN. The contact stress (pressure, inertial
 //! number) and the walls' forces and work are computed from the solver's contact impulses
 //! (normal impulse / dt): reported, but flagged unreliable (see [`RapierEngine::CAVEATS`]).
-//! Not supported, and refused by the scenario check: the piston, the gate, a contact law, and
-//! checkpoints.
+//! Not supported, and refused by the scenario check: a contact law, and checkpoints.
 
 use nalgebra::Vector3;
 use rapier3d_f64::prelude::{
-    CoefficientCombineRule, ColliderBuilder, ColliderHandle, FrictionModel, IntegrationParameters,
-    PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, SpringCoefficients, TriMeshFlags,
+    ActiveHooks, CoefficientCombineRule, ColliderBuilder, ColliderHandle,
+    ContactModificationContext, FrictionModel, IntegrationParameters, PhysicsHooks, PhysicsWorld,
+    RigidBodyBuilder, RigidBodyHandle, SharedShape, SpringCoefficients, TriMeshFlags,
 };
 use silo_model::{EngineKind, Scenario};
 
@@ -108,10 +120,14 @@ pub struct RapierEngine {
     world: PhysicsWorld,
     /// body of each grain (same index as the state's arrays, which are never renumbered)
     grain: Vec<RigidBodyHandle>,
-    /// the kinematic body of each wall (none for the piston, which rapier does not run)
+    /// the kinematic body of each wall
     wall_body: Vec<Option<RigidBodyHandle>>,
     /// the colliders of each wall
     wall_colliders: Vec<Vec<ColliderHandle>>,
+    /// whether wall `w`'s next move places it (it was switched off until now)
+    jump: Vec<bool>,
+    /// segments around the axis of the orifice plate's polygons (kept when the gate reshapes it)
+    plate_segments: usize,
 }
 
 /// Triangles of a generated wall: vertices [m] and index triples.
@@ -151,16 +167,26 @@ fn revolution(profile: &[(f64, f64)], n: usize) -> Mesh {
 
 /// The flat annulus r_in <= r <= r_out at height z, facing up: one ring of `n` quadrilaterals
 /// from the inner to the outer polygon (the surface is flat, so rings in between would add
-/// triangles, and narrow-phase work, without changing it).
+/// triangles, and narrow-phase work, without changing it). A closed gate (r_in = 0) is the
+/// whole disk, a fan around the centre.
 fn annulus(z: f64, r_in: f64, r_out: f64, n: usize) -> Mesh {
-    let mut vertices = Vec::with_capacity(2 * n);
-    for r in [r_in, r_out] {
-        for k in 0..n {
+    let ring = |r: f64| {
+        (0..n).map(move |k| {
             let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
-            vertices.push(V::new(r * a.cos(), r * a.sin(), z));
-        }
-    }
+            V::new(r * a.cos(), r * a.sin(), z)
+        })
+    };
     let mut indices = Vec::with_capacity(2 * n);
+    if r_in <= 0.0 {
+        let mut vertices = vec![V::new(0.0, 0.0, z)];
+        vertices.extend(ring(r_out));
+        for k in 0..n {
+            let (o0, o1) = (1 + k as u32, 1 + ((k + 1) % n) as u32);
+            indices.push([0, o0, o1]);
+        }
+        return (vertices, indices);
+    }
+    let vertices: Vec<V> = ring(r_in).chain(ring(r_out)).collect();
     for k in 0..n {
         let k1 = (k + 1) % n;
         let (inner0, inner1) = (k as u32, k1 as u32);
@@ -169,6 +195,44 @@ fn annulus(z: f64, r_in: f64, r_out: f64, n: usize) -> Mesh {
         indices.push([inner0, outer1, inner1]);
     }
     (vertices, indices)
+}
+
+/// The gate's rim as rapier sees it. The soft-sphere engine moves an iris's material radially
+/// at [`WallMotion::radial_rate`] (the grains on the plate feel it through their tangential
+/// contact force); a rigid collider's surface cannot move within the body, so this hook gives
+/// every contact of the orifice plate the plate's radial surface velocity as the contact's
+/// target tangential velocity (rapier's conveyor-belt velocity), projected on the contact's
+/// tangent plane. The aperture itself is the plate's mesh, rebuilt at each change of the
+/// gate's diameter ([`Engine::reshape_wall`]).
+struct RimHook {
+    /// `user_data` of the plate's collider
+    plate: u128,
+    /// the plate's motion this step
+    motion: WallMotion,
+}
+
+impl PhysicsHooks for RimHook {
+    fn modify_solver_contacts(&self, ctx: &mut ContactModificationContext) {
+        let tag = |h| ctx.colliders.get(h).map(|c| c.user_data);
+        let plate_first = tag(ctx.collider1) == Some(self.plate);
+        if !plate_first && tag(ctx.collider2) != Some(self.plate) {
+            return;
+        }
+        let Some(m) = ctx.rigid_mut() else {
+            return;
+        };
+        let n = from_rapier(*m.normal);
+        let axis_velocity = self.motion.velocity;
+        for c in m.solver_contacts.iter_mut() {
+            // the contact point on the plate (world space inside the hook)
+            let p = from_rapier(if plate_first { c.anchor1 } else { c.anchor2 });
+            let u = self.motion.surface_velocity(&p) - axis_velocity;
+            let u = u - n * n.dot(&u);
+            // rapier's target is the velocity of collider 2 relative to collider 1: the grain
+            // moves with the plate's material
+            c.tangent_velocity = to_rapier(&if plate_first { u } else { -u });
+        }
+    }
 }
 
 impl RapierEngine {
@@ -187,9 +251,17 @@ impl RapierEngine {
             reason: "rigid bodies hold no elastic energy and rapier keeps no account of what its contact constraints dissipate",
         },
         Caveat {
-            columns: &["P [Pa]", "I [-]", "W_walls [J]", "P_walls [W]"],
+            columns: &[
+                "P [Pa]",
+                "I [-]",
+                "W_walls [J]",
+                "P_walls [W]",
+                "W_piston [J]",
+                "P_piston [W]",
+                "piston_force [N]",
+            ],
             quality: Quality::Unreliable,
-            reason: "computed from the solver's normal contact impulses over dt (friction impulses left out); projected Gauss-Seidel does not converge them to the contact forces",
+            reason: "computed from the solver's normal contact impulses over dt (friction impulses left out); projected Gauss-Seidel does not converge them to the contact forces (the piston's servo runs on this force)",
         },
     ];
 
@@ -263,6 +335,14 @@ impl RapierEngine {
             engine: "rapier",
             message: format!("cannot build wall {w}: {e}"),
         };
+        let plate_segments = setup
+            .walls
+            .iter()
+            .find_map(|w| match w {
+                Wall::OrificePlate { outer_radius, .. } => Some(segments(*outer_radius, r_min)),
+                _ => None,
+            })
+            .unwrap_or(32);
         let mut wall_body = Vec::with_capacity(setup.walls.len());
         let mut wall_colliders = Vec::with_capacity(setup.walls.len());
         let cone_top = setup
@@ -290,12 +370,15 @@ impl RapierEngine {
                     orifice_radius,
                     outer_radius,
                 } => {
-                    let nseg = segments(outer_radius, r_min);
-                    let (v, i) = annulus(z, orifice_radius, outer_radius, nseg);
-                    Some(
-                        ColliderBuilder::trimesh_with_flags(v, i, flags)
-                            .map_err(|e| mesh_error(w, e.to_string()))?,
-                    )
+                    let (v, i) = annulus(z, orifice_radius, outer_radius, plate_segments);
+                    let b = ColliderBuilder::trimesh_with_flags(v, i, flags)
+                        .map_err(|e| mesh_error(w, e.to_string()))?;
+                    // the gate's rim moves radially (see RimHook)
+                    Some(if scenario.drive.gate.is_some() {
+                        b.active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS)
+                    } else {
+                        b
+                    })
                 }
                 Wall::Cone {
                     r_bottom,
@@ -332,8 +415,19 @@ impl RapierEngine {
                         point.z - t,
                     )))
                 }
-                // the piston's face: the piston is refused with rapier, so it has no body
-                Wall::Plane { .. } if w == crate::sim::WALL_PISTON => None,
+                // the piston's face, facing down: a slab above the plane, its body at the
+                // face's height (the driver moves it there, [`Engine::move_wall`])
+                Wall::Plane { point, normal }
+                    if normal.z < -0.5 && w == crate::sim::WALL_PISTON =>
+                {
+                    let half = scenario.silo.radius + 4.0 * r_max;
+                    let t = 2.0 * r_max;
+                    Some(ColliderBuilder::cuboid(half, half, t).translation(V::new(
+                        point.x,
+                        point.y,
+                        point.z + t,
+                    )))
+                }
                 ref other => {
                     return Err(DemError::Engine {
                         engine: "rapier",
@@ -369,6 +463,7 @@ impl RapierEngine {
         state.wall_near = Vec::new();
         state.mesh_shear = Vec::new();
         state.dirty = false;
+        let jump = state.wall_on.iter().map(|on| !on).collect();
         Ok(RapierEngine {
             setup,
             state,
@@ -376,6 +471,8 @@ impl RapierEngine {
             grain,
             wall_body,
             wall_colliders,
+            jump,
+            plate_segments,
         })
     }
 
@@ -504,7 +601,17 @@ impl Engine for RapierEngine {
         self.state.contact.elastic_tangential = f64::NAN;
     }
     fn step(&mut self) -> Removed {
-        self.world.step();
+        let plate = crate::sim::WALL_BOTTOM;
+        let motion = self.state.wall_motion[plate];
+        if motion.radial_rate != 0.0 {
+            let hook = RimHook {
+                plate: WALL_TAG + plate as u128,
+                motion,
+            };
+            self.world.step_with_events(&hook, &());
+        } else {
+            self.world.step();
+        }
         self.mirror();
         self.measure_contacts();
         let st = &self.state;
@@ -550,6 +657,9 @@ impl Engine for RapierEngine {
         b.set_angvel(V::ZERO, true);
     }
     fn set_wall(&mut self, w: usize, on: bool) {
+        if on && !self.state.wall_on[w] {
+            self.jump[w] = true;
+        }
         self.state.wall_on[w] = on;
         for &h in &self.wall_colliders[w] {
             if let Some(c) = self.world.colliders.get_mut(h) {
@@ -572,8 +682,47 @@ impl Engine for RapierEngine {
             travel: 0.0,
         };
         if let Some(h) = self.wall_body[w] {
-            self.world.bodies[h].set_next_kinematic_translation(to_rapier(&offset));
+            let b = &mut self.world.bodies[h];
+            if std::mem::take(&mut self.jump[w]) {
+                // a wall just switched on (the piston put on the column) is placed, not
+                // swept there at the velocity of the jump
+                b.set_translation(to_rapier(&offset), true);
+            } else {
+                b.set_next_kinematic_translation(to_rapier(&offset));
+            }
         }
+    }
+    fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError> {
+        let Wall::OrificePlate {
+            z,
+            orifice_radius,
+            outer_radius,
+        } = wall
+        else {
+            return Err(DemError::Engine {
+                engine: "rapier",
+                message: format!(
+                    "wall {w} cannot be reshaped into {wall:?} (only the orifice plate can)"
+                ),
+            });
+        };
+        let (v, i) = annulus(z, orifice_radius, outer_radius, self.plate_segments);
+        let shape = SharedShape::trimesh_with_flags(v, i, TriMeshFlags::FIX_INTERNAL_EDGES)
+            .map_err(|e| DemError::Engine {
+                engine: "rapier",
+                message: format!(
+                    "cannot build the orifice plate of radius {orifice_radius} m: {e}"
+                ),
+            })?;
+        for &h in &self.wall_colliders[w] {
+            if let Some(c) = self.world.colliders.get_mut(h) {
+                c.set_shape(shape.clone());
+            }
+        }
+        self.setup.walls[w] = wall;
+        // rapier finds the contacts of the new shape by itself: no list to invalidate
+        let _ = travel;
+        Ok(())
     }
     fn kinetic_energy(&self) -> (f64, f64) {
         self.state.kinetic_energy()

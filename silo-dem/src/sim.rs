@@ -502,7 +502,7 @@ impl Simulation {
                 self.open_shutter();
             }
         }
-        self.drive_before_step();
+        self.drive_before_step()?;
         let removed = self.engine.step();
         self.drive_after_step();
         if self.scenario.dem.reinsert && !removed.is_empty() {
@@ -574,8 +574,7 @@ impl Simulation {
     }
 
     /// Changes the orifice diameter (the plate's hole; the settled packing above it is kept)
-    /// [m]. Checked like the scenario field. Soft-sphere engine only (rapier's walls are built
-    /// once).
+    /// [m]. Checked like the scenario field; a rapier engine rebuilds the plate's mesh.
     pub fn set_orifice_diameter(&mut self, diameter: f64) -> Result<(), DemError> {
         if let Wall::Mesh { .. } = self.engine.walls()[WALL_BOTTOM] {
             return Err(DemError::Scenario(silo_model::ModelError::Invalid {
@@ -588,18 +587,23 @@ impl Simulation {
         let mut scenario = self.scenario.clone();
         scenario.silo.orifice_diameter = diameter;
         scenario.validate_dem()?;
-        let Some(soft) = self.engine.as_soft_sphere_mut() else {
-            return Err(DemError::Engine {
-                engine: "rapier",
-                message: "the orifice of a built silo cannot be changed".into(),
-            });
-        };
+        let r_max = self
+            .engine
+            .state()
+            .radius
+            .iter()
+            .copied()
+            .fold(0.0, f64::max);
+        let wall = bottom_wall(&scenario, r_max);
+        let travel = 0.5 * (diameter - self.orifice_diameter());
+        self.engine.reshape_wall(WALL_BOTTOM, wall, travel)?;
         self.scenario = scenario;
-        let r_max = soft.state.radius.iter().copied().fold(0.0, f64::max);
-        soft.setup.walls[WALL_BOTTOM] = bottom_wall(&self.scenario, r_max);
-        let on = soft.state.wall_on[WALL_BOTTOM];
-        soft.set_wall(WALL_BOTTOM, on);
-        soft.state.dirty = true;
+        if let Some(soft) = self.engine.as_soft_sphere_mut() {
+            // the plate's contact histories start again, and the lists see the new rim
+            let on = soft.state.wall_on[WALL_BOTTOM];
+            soft.set_wall(WALL_BOTTOM, on);
+            soft.state.dirty = true;
+        }
         Ok(())
     }
 
@@ -889,7 +893,7 @@ impl Simulation {
     /// Sets every moving wall for the step about to be taken (its positions are those at the
     /// end of the step): the silo's vibration, the gate's rim, and the first half of the
     /// piston's velocity-Verlet step.
-    fn drive_before_step(&mut self) {
+    fn drive_before_step(&mut self) -> Result<(), DemError> {
         let dt = self.engine.dt();
         let discharging = self.driver.phase == Phase::Discharging;
         let t = self.time() + dt;
@@ -905,22 +909,18 @@ impl Simulation {
                 self.engine.move_wall(w, s, u, 0.0);
             }
         }
-        // the gate is refused on rapier by the scenario check
-        if discharging
-            && let Some(gate) = &drive.gate
-            && let Some(soft) = self.engine.as_soft_sphere_mut()
-        {
+        if discharging && let Some(gate) = &drive.gate {
             let d = gate.diameter.value(t);
             let rate = gate.diameter.rate(t);
             if let Wall::OrificePlate {
                 z,
                 orifice_radius,
                 outer_radius,
-            } = soft.setup.walls[WALL_BOTTOM]
+            } = self.engine.walls()[WALL_BOTTOM]
             {
                 let r = 0.5 * d;
                 if r != orifice_radius {
-                    soft.reshape_wall(
+                    self.engine.reshape_wall(
                         WALL_BOTTOM,
                         Wall::OrificePlate {
                             z,
@@ -928,13 +928,13 @@ impl Simulation {
                             outer_radius,
                         },
                         r - orifice_radius,
-                    );
+                    )?;
                 }
-                soft.move_wall(WALL_BOTTOM, s, u, 0.5 * rate);
+                self.engine.move_wall(WALL_BOTTOM, s, u, 0.5 * rate);
             }
         }
         let Some(mut p) = self.driver.piston else {
-            return;
+            return Ok(());
         };
         match (drive.piston.as_ref(), discharging) {
             (Some(Piston::Velocity { speed, .. }), true) => {
@@ -960,6 +960,7 @@ impl Simulation {
             0.0,
         );
         self.driver.piston = Some(p);
+        Ok(())
     }
 
     /// The second half of the piston's step: the grains' force on it, the servo's (or its

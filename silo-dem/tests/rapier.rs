@@ -1,6 +1,7 @@
 //! The rapier engine on small systems: grain-count conservation through a discharge, results
 //! independent of the thread count, a ball resting on the floor at the right height, the
-//! scenario switch and the refusal of bad rapier settings.
+//! scenario switch and the refusal of bad rapier settings; the drives (vibration, gate, piston)
+//! as kinematic bodies.
 
 mod common;
 
@@ -217,17 +218,6 @@ fn the_engine_switch_parses_and_bad_settings_name_their_field() {
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("a checkpointed rapier run started"),
     }
-    let mut s = small_rapier(10, 0.01, 0.01);
-    s.drive.gate = Some(silo_model::Gate {
-        diameter: silo_model::Schedule::Constant(0.008),
-    });
-    match Simulation::new(s, 1) {
-        Err(DemError::Scenario(ModelError::Invalid { field, .. })) => {
-            assert_eq!(field, "drive.gate.diameter")
-        }
-        Err(e) => panic!("{e}"),
-        Ok(_) => panic!("a gate ran on rapier"),
-    }
 }
 
 #[test]
@@ -322,4 +312,183 @@ fn assert_grains_conserved(sim: &Simulation, keep: &Keep) {
             smp.t
         );
     }
+}
+
+/// Samples one grain's centre through a run: (time [s], x [m]).
+#[derive(Default)]
+struct Track(Vec<(f64, nalgebra::Vector3<f64>)>);
+
+impl Observer for Track {
+    fn sample(&mut self, sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
+        if s.phase == silo_dem::Phase::Discharging {
+            self.0.push((s.t, sim.engine.state().pos[0]));
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_closing_gate_drags_a_grain_on_its_plate_at_two_sevenths_of_its_rim_speed_on_both_engines() {
+    // one grain on the orifice plate, away from the rim, while the iris closes: the plate's
+    // material moves inwards at half the diameter's rate, and a ball it carries by friction
+    // alone rolls without slipping, its centre at 2/7 of the surface's speed (the friction
+    // impulse J changes the contact point's velocity by J/m + r^2 J/I = 7 J / (2 m))
+    use silo_model::{Gate, Schedule};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("one.csv");
+    std::fs::write(&path, "id,x,y,z,d\n1,0.006,0,0.00102,0.002\n").unwrap();
+    let rate = -0.04; // d D_o / dt [m/s]
+    let run = |engine: EngineKind| {
+        let mut s = common::small(1, 0.05, 0.06);
+        s.silo.radius = 0.010;
+        s.silo.orifice_diameter = 0.006;
+        s.dem.particle_file = Some(path.clone());
+        s.dem.sample_interval = 0.002;
+        s.drive.gate = Some(Gate {
+            diameter: Schedule::Points(vec![[0.0, 0.006], [0.1, 0.006 + 0.1 * rate]]),
+        });
+        if engine == EngineKind::Rapier {
+            s.dem.engine = engine;
+            s.dem.time_step = 1e-4;
+        }
+        let mut sim = Simulation::new(s, 1).unwrap();
+        let mut track = Track::default();
+        sim.run(&mut track, None).unwrap();
+        track.0
+    };
+    for engine in [EngineKind::SoftSphere, EngineKind::Rapier] {
+        let t = run(engine);
+        // after the first 20 ms (the contact takes up the rim's motion), the mean velocity
+        let (t0, x0) = t[t.len() / 3];
+        let (t1, x1) = *t.last().unwrap();
+        let v = (x1 - x0) / (t1 - t0);
+        let expected = 2.0 / 7.0 * 0.5 * rate;
+        assert!(
+            (v.x / expected - 1.0).abs() < 0.1,
+            "{engine:?}: radial velocity {} m/s, expected {expected} m/s",
+            v.x
+        );
+        // it moves along the radius only, and stays on the plate
+        assert!(v.y.abs() < 1e-3 * expected.abs(), "{engine:?}: {v:?}");
+        assert!((x1.z - 0.001).abs() < 2e-5, "{engine:?}: z = {}", x1.z);
+    }
+}
+
+#[test]
+fn a_gate_throttles_and_stops_the_flow_on_rapier() {
+    use silo_model::{Gate, Schedule};
+    let run = |gate: Schedule| {
+        let mut s = small_rapier(250, 0.15, 0.2);
+        s.silo.radius = 0.008;
+        s.silo.orifice_diameter = 0.008;
+        s.drive.gate = Some(Gate { diameter: gate });
+        let mut sim = Simulation::new(s, 1).unwrap();
+        let mut keep = Keep::default();
+        sim.run(&mut keep, None).unwrap();
+        assert_grains_conserved(&sim, &keep);
+        (sim, keep.0)
+    };
+    let (_, open) = run(Schedule::Constant(0.008));
+    // closed from 8 mm to nothing over 40 ms, from 0.04 s
+    let (sim, closing) = run(Schedule::Points(vec![[0.04, 0.008], [0.08, 0.0]]));
+    let discharging = |k: &[DemSample]| -> Vec<DemSample> {
+        k.iter()
+            .filter(|x| x.phase == silo_dem::Phase::Discharging)
+            .copied()
+            .collect()
+    };
+    let (open, closing) = (discharging(&open), discharging(&closing));
+    let at = |k: &[DemSample], t: f64| *k.iter().find(|x| x.t >= t - 1e-9).unwrap();
+    // the same flow until the gate starts to close (the same packing, the same walls)
+    assert_eq!(at(&open, 0.03).mass_out, at(&closing, 0.03).mass_out);
+    // the aperture follows the schedule
+    assert!((at(&closing, 0.06).orifice_diameter - 0.004).abs() < 1e-4);
+    assert_eq!(at(&closing, 0.1).orifice_diameter, 0.0);
+    // closed, it holds the column: nothing more crosses the plate once the grains below it
+    // have fallen out (0.06 s after closing is ample for a fall of the removal depth)
+    let (a, b) = (at(&closing, 0.14), *closing.last().unwrap());
+    assert_eq!(a.removed, b.removed, "grains still leave a closed silo");
+    assert!(
+        b.in_silo > 100,
+        "the closed gate holds {} grains",
+        b.in_silo
+    );
+    let st = sim.engine.state();
+    for i in (0..st.pos.len()).filter(|&i| st.alive[i]) {
+        assert!(
+            st.pos[i].z > 0.0 || st.vel[i].z < -0.05,
+            "grain {i} rests below the closed gate at {:?}",
+            st.pos[i]
+        );
+    }
+    // and the open silo went on flowing
+    let open_last = open.last().unwrap();
+    assert!(
+        open_last.removed > b.removed + 10,
+        "open {} against closed {}",
+        open_last.removed,
+        b.removed
+    );
+}
+
+#[test]
+fn piston_work_is_the_integral_of_its_force_and_it_carries_its_load_on_rapier() {
+    use silo_model::{Piston, Schedule};
+    let mut s = small_rapier(250, 0.15, 0.08);
+    let a_s = s.silo.section_area();
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Points(vec![[0.0, 200.0], [0.04, 400.0]]),
+        mass: 0.002,
+        preload_time: 0.03,
+    });
+    s.dem.sample_interval = s.dem.time_step;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    assert_grains_conserved(&sim, &keep);
+    let d: Vec<&DemSample> = keep
+        .0
+        .iter()
+        .filter(|x| x.phase == silo_dem::Phase::Discharging)
+        .collect();
+    assert!(d.len() > 700);
+    let mut integral = 0.0;
+    for w in d.windows(2) {
+        integral -= 0.5 * (w[0].piston_force + w[1].piston_force) * (w[1].piston_z - w[0].piston_z);
+    }
+    let last = d.last().unwrap();
+    let work = last.budget.piston - d[0].budget.piston;
+    assert!(work > 0.0, "the piston pushes the column down: {work}");
+    assert!(
+        (integral / work - 1.0).abs() < 0.01,
+        "integral of F dz {integral:e} J, work {work:e} J"
+    );
+    assert!(last.piston_z < d[0].piston_z);
+    assert!((last.surcharge - 400.0).abs() < 1e-9);
+    // on the column at rest (the last 5 ms of the preload, the shutter closed, after the
+    // piston has pressed the packing 0.7 mm together) it carries its load: the grains' force
+    // on it is sigma_0 A_s, and it no longer moves
+    let rest: Vec<&DemSample> = keep
+        .0
+        .iter()
+        .filter(|x| x.phase == silo_dem::Phase::Loading && x.t > -0.005)
+        .collect();
+    assert!(rest.len() > 40);
+    let mean_f: f64 = rest.iter().map(|x| x.piston_force).sum::<f64>() / rest.len() as f64;
+    let load = 200.0 * a_s;
+    assert!(
+        (mean_f / load - 1.0).abs() < 0.05,
+        "force {mean_f} N against the load {load} N"
+    );
+    let creep = rest[0].piston_z - rest.last().unwrap().piston_z;
+    assert!(
+        creep.abs() < 2e-5,
+        "the loaded piston moved {creep} m in 5 ms"
+    );
+    // and the piston's force is flagged as the impulse-based figure it is
+    assert!(
+        sim.caveats()
+            .iter()
+            .any(|c| c.quality == Quality::Unreliable && c.columns.contains(&"piston_force [N]"))
+    );
 }

@@ -748,9 +748,7 @@ impl Scenario {
 }
 
 impl Scenario {
-    /// What the rapier engine cannot run, refused rather than ignored: the piston (its servo
-    /// needs the wall's contact force every step), the gate (its rim is a wall whose material
-    /// moves radially, which a rigid collider cannot do), a contact law (rapier has none: its
+    /// What the rapier engine cannot run, refused rather than ignored: a contact law (rapier has none: its
     /// contacts are constraints, see [`crate::RapierSettings`]) and checkpoints (rapier's
     /// solver state is not serialised here). Its time step is bounded by the speed cap: a
     /// grain at `dem.rapier.max_speed` moves at most half the smallest radius per step.
@@ -765,20 +763,6 @@ impl Scenario {
                 format!("{what} is not supported with dem.engine = \"rapier\""),
             )
         };
-        if let Some(p) = &self.drive.piston {
-            return Err(unsupported(
-                "drive.piston",
-                p.mass(),
-                "the piston (its servo needs the wall's contact force each step)",
-            ));
-        }
-        if let Some(g) = &self.drive.gate {
-            return Err(unsupported(
-                "drive.gate.diameter",
-                g.diameter.value(0.0),
-                "the gate (a rim moving radially is no rigid collider)",
-            ));
-        }
         if self.dem.contact != crate::ContactModel::HertzMindlin {
             return Err(unsupported(
                 "dem.contact",
