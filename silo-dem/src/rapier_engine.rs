@@ -10,7 +10,7 @@
 //! * **gate**: the orifice plate's mesh is rebuilt at each change of the aperture
 //!   ([`Engine::reshape_wall`]; a closed gate is the whole disk), and its material's radial
 //!   motion reaches the grains as the target tangential velocity of the plate's contacts
-//!   ([`RimHook`]);
+//!   (`RimHook`);
 //! * **piston**: a kinematic slab above its face, placed on the column and then moved by the
 //!   driver's servo (velocity Verlet on the piston's mass, or the prescribed velocity), which
 //!   reads the grains' force on it from the contact impulses: on a column at rest it carries
