@@ -153,10 +153,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     if let Some(bar) = &obs.bar {
         bar.finish_and_clear();
     }
-    // rapier runs cannot be checkpointed (the scenario check refuses checkpoint_interval)
-    if sim.engine.as_soft_sphere().is_some() {
-        sim.save_checkpoint(dir.join("checkpoint.bin"))?;
-    }
+    sim.save_checkpoint(dir.join("checkpoint.bin"))?;
     // the mesh walls ([dem.mesh]) with the grains' loads on their triangles
     sim.write_mesh_walls(dir)?;
 

@@ -106,6 +106,10 @@ pub trait Engine: Send + Sync {
     fn as_soft_sphere_mut(&mut self) -> Option<&mut SoftSphere> {
         None
     }
+    /// The rapier engine, for its checkpoint.
+    fn as_rapier(&self) -> Option<&crate::rapier_engine::RapierEngine> {
+        None
+    }
 }
 
 impl Engine for SoftSphere {

@@ -4,7 +4,8 @@
 //! the body is bincode (serde), chosen over a hand-written format because it round-trips every
 //! f64 exactly and follows the state's types as they change. A run with mesh walls appends the
 //! grains' histories with the triangles (bincode too) after the body, so that the files of runs
-//! without meshes keep their format.
+//! without meshes keep their format. A rapier run's file has its own magic line and rapier's
+//! whole world after the body (rapier's serde snapshot, bincode too).
 
 use std::io::{Read, Write};
 use std::path::Path;
@@ -17,6 +18,9 @@ use crate::error::DemError;
 use crate::sim::{Driver, Simulation};
 
 const MAGIC: &[u8; 16] = b"silo-dem ckpt v2";
+/// A rapier run's checkpoint: the same body, then rapier's world
+/// ([`crate::rapier_engine::Snapshot`]).
+const MAGIC_RAPIER: &[u8; 16] = b"silo-dem rapr v1";
 
 #[derive(Serialize, Deserialize)]
 struct Body {
@@ -30,7 +34,7 @@ fn config() -> bincode::config::Configuration {
 }
 
 impl Simulation {
-    /// Writes a checkpoint to `path` (soft-sphere engine only; through a temporary file renamed into place, so that an
+    /// Writes a checkpoint to `path` (through a temporary file renamed into place, so that an
     /// interrupted write never destroys the previous checkpoint).
     pub fn save_checkpoint(&self, path: impl AsRef<Path>) -> Result<(), DemError> {
         let path = path.as_ref();
@@ -38,41 +42,46 @@ impl Simulation {
             path: path.display().to_string(),
             message: e.to_string(),
         };
-        let Some(soft) = self.engine.as_soft_sphere() else {
+        let encode = |what: &dyn erased::Encode| {
+            what.encode().map_err(|e| DemError::Checkpoint {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })
+        };
+        let (magic, bytes, tail) = if let Some(soft) = self.engine.as_soft_sphere() {
+            let body = Body {
+                scenario: self.scenario.to_toml_string(),
+                state: soft.state.clone(),
+                driver: self.driver.clone(),
+            };
+            let mesh = if soft.setup.meshes.is_empty() {
+                Vec::new()
+            } else {
+                encode(&soft.state.mesh_shear)?
+            };
+            (MAGIC, encode(&body)?, mesh)
+        } else if let Some(rapier) = self.engine.as_rapier() {
+            let body = Body {
+                scenario: self.scenario.to_toml_string(),
+                state: self.engine.state().clone(),
+                driver: self.driver.clone(),
+            };
+            (MAGIC_RAPIER, encode(&body)?, encode(&rapier.snapshot())?)
+        } else {
             return Err(DemError::Checkpoint {
                 path: path.display().to_string(),
                 message: format!(
-                    "the {} engine cannot save checkpoints (its solver state is rapier's own)",
+                    "the {} engine cannot save checkpoints",
                     self.engine.kind().name()
                 ),
             });
         };
-        let body = Body {
-            scenario: self.scenario.to_toml_string(),
-            state: soft.state.clone(),
-            driver: self.driver.clone(),
-        };
-        let bytes =
-            bincode::serde::encode_to_vec(&body, config()).map_err(|e| DemError::Checkpoint {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
-        let mesh = if soft.setup.meshes.is_empty() {
-            Vec::new()
-        } else {
-            bincode::serde::encode_to_vec(&soft.state.mesh_shear, config()).map_err(|e| {
-                DemError::Checkpoint {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                }
-            })?
-        };
         let tmp = path.with_extension("tmp");
         {
             let mut f = std::fs::File::create(&tmp).map_err(io)?;
-            f.write_all(MAGIC).map_err(io)?;
+            f.write_all(magic).map_err(io)?;
             f.write_all(&bytes).map_err(io)?;
-            f.write_all(&mesh).map_err(io)?;
+            f.write_all(&tail).map_err(io)?;
             f.sync_all().map_err(io)?;
         }
         std::fs::rename(&tmp, path).map_err(io)
@@ -108,14 +117,25 @@ impl Simulation {
             path: name.clone(),
             message: e.to_string(),
         })?;
-        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        let magic = bytes.get(..MAGIC.len());
+        let rapier = magic == Some(&MAGIC_RAPIER[..]);
+        if !rapier && magic != Some(&MAGIC[..]) {
             return Err(bad("not a silo-dem checkpoint (wrong magic line)".into()));
         }
         let (mut body, used): (Body, usize) =
             bincode::serde::decode_from_slice(&bytes[MAGIC.len()..], config())
                 .map_err(|e| bad(format!("corrupt or truncated: {e}")))?;
         let rest = &bytes[MAGIC.len() + used..];
-        if !rest.is_empty() {
+        let mut snapshot = None;
+        if rapier {
+            let (world, used): (crate::rapier_engine::Snapshot, usize) =
+                bincode::serde::decode_from_slice(rest, config())
+                    .map_err(|e| bad(format!("corrupt or truncated rapier world: {e}")))?;
+            if used != rest.len() {
+                return Err(bad("trailing bytes after the rapier world".into()));
+            }
+            snapshot = Some(world);
+        } else if !rest.is_empty() {
             let (mesh, used): (Vec<Vec<crate::mesh::MeshShear>>, usize) =
                 bincode::serde::decode_from_slice(rest, config()).map_err(|e| {
                     bad(format!(
@@ -136,6 +156,13 @@ impl Simulation {
             ));
         }
         scenario.validate_dem()?;
+        if rapier != (scenario.dem.engine == silo_model::EngineKind::Rapier) {
+            return Err(bad(format!(
+                "the checkpoint is a {} run's; the scenario's dem.engine is \"{}\"",
+                if rapier { "rapier" } else { "soft-sphere" },
+                scenario.dem.engine.name()
+            )));
+        }
         let n = body.state.pos.len();
         let consistent = [
             body.state.vel.len(),
@@ -149,10 +176,12 @@ impl Simulation {
         ]
         .iter()
         .all(|&l| l == n)
-            && body.state.wall_shear.len() == crate::sim::WALLS * n
             && body.state.wall_on.len() == crate::sim::WALLS
             && body.state.wall_motion.len() == crate::sim::WALLS
-            && body.state.list.start.len() == n + 1;
+            // the soft-sphere engine's own parts (rapier's state leaves them empty)
+            && (rapier
+                || (body.state.wall_shear.len() == crate::sim::WALLS * n
+                    && body.state.list.start.len() == n + 1));
         if !consistent {
             return Err(bad("array lengths disagree".into()));
         }
@@ -166,6 +195,18 @@ impl Simulation {
                 body.state.mesh_shear.len().checked_div(n).unwrap_or(0)
             )));
         }
-        Simulation::assemble(scenario, body.state, Some(body.driver), threads)
+        Simulation::assemble(scenario, body.state, Some((body.driver, snapshot)), threads)
+    }
+}
+
+/// Bincode encoding behind one object-safe call, for the parts of a checkpoint.
+mod erased {
+    pub(super) trait Encode {
+        fn encode(&self) -> Result<Vec<u8>, bincode::error::EncodeError>;
+    }
+    impl<T: serde::Serialize> Encode for T {
+        fn encode(&self) -> Result<Vec<u8>, bincode::error::EncodeError> {
+            bincode::serde::encode_to_vec(self, super::config())
+        }
     }
 }

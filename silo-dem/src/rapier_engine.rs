@@ -85,7 +85,8 @@
 //! dissipation terms and the budget's residual are NaN. The contact stress (pressure, inertial
 //! number) and the walls' forces and work are computed from the solver's contact impulses
 //! (normal impulse / dt): reported, but flagged unreliable (see [`RapierEngine::CAVEATS`]).
-//! Not supported, and refused by the scenario check: a contact law, and checkpoints.
+//! Checkpoints hold rapier's whole world (`Snapshot`): a resumed run goes on bitwise as the
+//! uninterrupted one. Not supported, and refused by the scenario check: a contact law.
 
 use nalgebra::Vector3;
 use rapier3d_f64::prelude::{
@@ -93,6 +94,7 @@ use rapier3d_f64::prelude::{
     ContactModificationContext, FrictionModel, IntegrationParameters, PhysicsHooks, PhysicsWorld,
     RigidBodyBuilder, RigidBodyHandle, SharedShape, SpringCoefficients, TriMeshFlags,
 };
+use serde::{Deserialize, Serialize};
 use silo_model::{EngineKind, Scenario};
 
 use crate::backend::{Caveat, Engine, Quality};
@@ -128,6 +130,34 @@ pub struct RapierEngine {
     jump: Vec<bool>,
     /// segments around the axis of the orifice plate's polygons (kept when the gate reshapes it)
     plate_segments: usize,
+}
+
+/// What a checkpoint keeps of a rapier run besides the driver's [`State`]: rapier's whole world
+/// (bodies, colliders, the broad and the narrow phase with every contact's warm-start
+/// impulses, the islands; rapier's pipelines are scratch space and start empty) and the
+/// engine's handles into it, so that a resumed run goes on bitwise as the uninterrupted one.
+#[derive(Serialize)]
+pub(crate) struct SnapshotRef<'a> {
+    world: &'a PhysicsWorld,
+    grain: &'a [RigidBodyHandle],
+    wall_body: &'a [Option<RigidBodyHandle>],
+    wall_colliders: &'a [Vec<ColliderHandle>],
+    jump: &'a [bool],
+    plate_segments: usize,
+    /// the orifice plate's aperture in the world's mesh [m]
+    plate_radius: f64,
+}
+
+/// A [`SnapshotRef`] read back.
+#[derive(Deserialize)]
+pub(crate) struct Snapshot {
+    world: PhysicsWorld,
+    grain: Vec<RigidBodyHandle>,
+    wall_body: Vec<Option<RigidBodyHandle>>,
+    wall_colliders: Vec<Vec<ColliderHandle>>,
+    jump: Vec<bool>,
+    plate_segments: usize,
+    plate_radius: f64,
 }
 
 /// Triangles of a generated wall: vertices [m] and index triples.
@@ -373,12 +403,9 @@ impl RapierEngine {
                     let (v, i) = annulus(z, orifice_radius, outer_radius, plate_segments);
                     let b = ColliderBuilder::trimesh_with_flags(v, i, flags)
                         .map_err(|e| mesh_error(w, e.to_string()))?;
-                    // the gate's rim moves radially (see RimHook)
-                    Some(if scenario.drive.gate.is_some() {
-                        b.active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS)
-                    } else {
-                        b
-                    })
+                    // the gate's rim moves radially (see RimHook; on every plate, so that a
+                    // run resumed with a gate has it)
+                    Some(b.active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS))
                 }
                 Wall::Cone {
                     r_bottom,
@@ -474,6 +501,70 @@ impl RapierEngine {
             jump,
             plate_segments,
         })
+    }
+
+    /// The aperture of the orifice plate as the world holds it (NaN without a plate) [m].
+    fn plate_radius(&self) -> f64 {
+        match self.setup.walls.get(crate::sim::WALL_BOTTOM) {
+            Some(Wall::OrificePlate { orifice_radius, .. }) => *orifice_radius,
+            _ => f64::NAN,
+        }
+    }
+
+    /// What a checkpoint keeps of this engine besides its state (see [`SnapshotRef`]).
+    pub(crate) fn snapshot(&self) -> SnapshotRef<'_> {
+        SnapshotRef {
+            world: &self.world,
+            grain: &self.grain,
+            wall_body: &self.wall_body,
+            wall_colliders: &self.wall_colliders,
+            jump: &self.jump,
+            plate_segments: self.plate_segments,
+            plate_radius: self.plate_radius(),
+        }
+    }
+
+    /// The engine of a checkpoint: `setup` from its scenario, its `state` and its `snapshot`.
+    /// A plate whose aperture differs from the world's (a resumed run with another orifice or
+    /// gate) is rebuilt.
+    pub(crate) fn restore(
+        setup: Setup,
+        state: State,
+        snapshot: Snapshot,
+    ) -> Result<RapierEngine, DemError> {
+        let n = state.pos.len();
+        let walls = setup.walls.len();
+        if snapshot.grain.len() != n
+            || snapshot.wall_body.len() != walls
+            || snapshot.wall_colliders.len() != walls
+            || snapshot.jump.len() != walls
+            || snapshot
+                .grain
+                .iter()
+                .any(|h| snapshot.world.bodies.get(*h).is_none())
+        {
+            return Err(DemError::Engine {
+                engine: "rapier",
+                message: "the checkpoint's rapier world does not match its grains and walls".into(),
+            });
+        }
+        let mut engine = RapierEngine {
+            setup,
+            state,
+            world: snapshot.world,
+            grain: snapshot.grain,
+            wall_body: snapshot.wall_body,
+            wall_colliders: snapshot.wall_colliders,
+            jump: snapshot.jump,
+            plate_segments: snapshot.plate_segments,
+        };
+        let wanted = engine.setup.walls[crate::sim::WALL_BOTTOM];
+        if let Wall::OrificePlate { orifice_radius, .. } = wanted
+            && orifice_radius != snapshot.plate_radius
+        {
+            engine.reshape_wall(crate::sim::WALL_BOTTOM, wanted, 0.0)?;
+        }
+        Ok(engine)
     }
 
     /// Copies the bodies into the state, accounting the work of gravity and the crossings of the
@@ -732,6 +823,9 @@ impl Engine for RapierEngine {
     }
     fn caveats(&self) -> &'static [Caveat] {
         Self::CAVEATS
+    }
+    fn as_rapier(&self) -> Option<&RapierEngine> {
+        Some(self)
     }
 }
 

@@ -378,11 +378,25 @@ impl Simulation {
     pub(crate) fn assemble(
         scenario: Scenario,
         state: State,
-        driver: Option<Driver>,
+        resumed: Option<(Driver, Option<crate::rapier_engine::Snapshot>)>,
         threads: usize,
     ) -> Result<Simulation, DemError> {
-        let setup = setup_of(&scenario, &state, threads)?;
+        let (driver, snapshot) = match resumed {
+            Some((d, s)) => (Some(d), s),
+            None => (None, None),
+        };
+        let mut setup = setup_of(&scenario, &state, threads)?;
         let dt = setup.dt;
+        // a run resumed mid-discharge gets its gate's aperture back (the wall shapes are not
+        // part of the state; the motions are)
+        if let Some(d) = &driver
+            && d.phase == Phase::Discharging
+            && let Some(gate) = &scenario.drive.gate
+            && let Wall::OrificePlate { orifice_radius, .. } = &mut setup.walls[WALL_BOTTOM]
+        {
+            let now = state.step.saturating_sub(d.phase_start) as f64 * dt;
+            *orifice_radius = 0.5 * gate.diameter.value(now);
+        }
         let engine: Box<dyn Engine> = match scenario.dem.engine {
             EngineKind::SoftSphere => {
                 Box::new(
@@ -392,16 +406,16 @@ impl Simulation {
                     })?,
                 )
             }
-            EngineKind::Rapier => {
-                if driver.is_some() {
+            EngineKind::Rapier => match snapshot {
+                Some(world) => Box::new(RapierEngine::restore(setup, state, world)?),
+                None if driver.is_some() => {
                     return Err(DemError::Engine {
                         engine: "rapier",
-                        message: "a run cannot be resumed on it (checkpoints are not supported)"
-                            .into(),
+                        message: "a rapier run resumes from a rapier checkpoint only".into(),
                     });
                 }
-                Box::new(RapierEngine::new(&scenario, setup, state)?)
-            }
+                None => Box::new(RapierEngine::new(&scenario, setup, state)?),
+            },
         };
         let d = &scenario.dem;
         let steps = Steps {
@@ -429,23 +443,12 @@ impl Simulation {
             settled_mass: None,
             piston: None,
         });
-        let mut sim = Simulation {
+        Ok(Simulation {
             scenario,
             engine,
             driver,
             steps,
-        };
-        // a run resumed mid-discharge gets its gate's aperture back (the wall shapes are not
-        // part of the state; the motions are)
-        let now = sim.time();
-        if sim.driver.phase == Phase::Discharging
-            && let Some(gate) = &sim.scenario.drive.gate
-            && let Some(soft) = sim.engine.as_soft_sphere_mut()
-            && let Wall::OrificePlate { orifice_radius, .. } = &mut soft.setup.walls[WALL_BOTTOM]
-        {
-            *orifice_radius = 0.5 * gate.diameter.value(now);
-        }
-        Ok(sim)
+        })
     }
 
     fn reference_now(&self) -> Reference {

@@ -209,26 +209,55 @@ fn the_engine_switch_parses_and_bad_settings_name_their_field() {
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("a step past the speed cap ran"),
     }
-    let mut s = small_rapier(10, 0.01, 0.01);
-    s.dem.checkpoint_interval = 0.01;
-    match Simulation::new(s, 1) {
-        Err(DemError::Scenario(ModelError::Invalid { field, .. })) => {
-            assert_eq!(field, "dem.checkpoint_interval")
-        }
-        Err(e) => panic!("{e}"),
-        Ok(_) => panic!("a checkpointed rapier run started"),
-    }
 }
 
 #[test]
-fn a_rapier_run_refuses_a_checkpoint() {
-    let mut sim = Simulation::new(small_rapier(10, 0.01, 0.01), 1).unwrap();
-    sim.settle(&mut ()).unwrap();
+fn a_driven_rapier_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
+    use silo_model::{Direction, Gate, Piston, Schedule, Vibration};
+    let mut s = small_rapier(200, 0.03, 0.04);
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Points(vec![[0.0, 100.0], [0.04, 300.0]]),
+        mass: 0.002,
+        preload_time: 0.01,
+    });
+    s.drive.vibration = Some(Vibration {
+        direction: Direction::Horizontal,
+        frequency: 50.0,
+        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, 2e-4]]),
+    });
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
+    });
+    let mut straight = Simulation::new(s.clone(), 1).unwrap();
+    straight.run(&mut (), None).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    match sim.save_checkpoint(dir.path().join("c.bin")) {
-        Err(DemError::Checkpoint { message, .. }) => assert!(message.contains("rapier")),
-        other => panic!("{other:?}"),
-    }
+    let path = dir.path().join("ckpt.bin");
+    let mut first = Simulation::new(s.clone(), 1).unwrap();
+    // stop while the piston loads, then again mid-discharge while the gate closes
+    first.run(&mut (), Some(350)).unwrap();
+    assert_eq!(first.driver.phase, silo_dem::Phase::Loading);
+    first.save_checkpoint(&path).unwrap();
+    let mut second = Simulation::resume(&path, 2).unwrap();
+    assert_eq!(second.engine.kind(), EngineKind::Rapier);
+    second.run(&mut (), Some(250)).unwrap();
+    assert_eq!(second.driver.phase, silo_dem::Phase::Discharging);
+    assert!(second.orifice_diameter() < 0.010);
+    second.save_checkpoint(&path).unwrap();
+    let mut third = Simulation::resume(&path, 1).unwrap();
+    third.run(&mut (), None).unwrap();
+    assert_eq!(fingerprint(&third), fingerprint(&straight));
+    assert_eq!(third.driver.piston, straight.driver.piston);
+    // the accounts hold NaN where rapier measures nothing: compared bit for bit
+    let bits = |sim: &Simulation| format!("{:?}", sim.engine.state().accounts);
+    assert_eq!(bits(&third), bits(&straight));
+    // grains flowed out through the closing gate (none has fallen to the removal depth yet)
+    assert!(straight.engine.state().accounts.orifice_mass > 0.0);
+    // a rapier checkpoint does not resume on the other engine
+    let e = Simulation::resume_with(&path, 1, |s| s.dem.engine = EngineKind::SoftSphere)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("rapier"), "{e}");
 }
 
 #[test]

@@ -748,9 +748,8 @@ impl Scenario {
 }
 
 impl Scenario {
-    /// What the rapier engine cannot run, refused rather than ignored: a contact law (rapier has none: its
-    /// contacts are constraints, see [`crate::RapierSettings`]) and checkpoints (rapier's
-    /// solver state is not serialised here). Its time step is bounded by the speed cap: a
+    /// What the rapier engine cannot run, refused rather than ignored: a contact law (rapier has
+    /// none: its contacts are constraints, see [`crate::RapierSettings`]). Its time step is bounded by the speed cap: a
     /// grain at `dem.rapier.max_speed` moves at most half the smallest radius per step.
     fn validate_dem_engine(&self) -> Result<()> {
         if self.dem.engine != crate::EngineKind::Rapier {
@@ -768,13 +767,6 @@ impl Scenario {
                 "dem.contact",
                 f64::NAN,
                 "a contact law (rapier's contacts are constraints set by dem.rapier)",
-            ));
-        }
-        if self.dem.checkpoint_interval > 0.0 {
-            return Err(unsupported(
-                "dem.checkpoint_interval",
-                self.dem.checkpoint_interval,
-                "a checkpoint (rapier's solver state is not saved)",
             ));
         }
         let dt = self.dem.time_step;
