@@ -422,32 +422,7 @@ fn main() -> Result<()> {
     let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
     if !ens.is_empty() {
         println!();
-        println!("ensembles (realisations on other packings, compared as means):");
-        println!(
-            "{:<22} {:<9} {:>3} {:>7} {:>15} {:>15}",
-            "run", "role", "n", "rms", "early dem/ode", "late dem/ode"
-        );
-        let pct = |e: (f64, f64)| {
-            if e.0.is_nan() {
-                "ref".to_string()
-            } else {
-                format!("{:+.1}%/{:+.1}%", 100.0 * e.0, 100.0 * e.1)
-            }
-        };
-        for e in &ens {
-            println!(
-                "{:<22} {:<9} {:>3} {:>6.1}% {:>15} {:>15}",
-                e.name,
-                match e.role {
-                    Role::Calibrate => "calibr.",
-                    Role::Validate => "valid.",
-                },
-                e.members.len(),
-                100.0 * e.rms_error,
-                pct(e.early_effect),
-                pct(e.late_effect)
-            );
-        }
+        print!("{}", calibrate::ensemble_table(&ens));
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows
@@ -455,20 +430,7 @@ fn main() -> Result<()> {
         .filter(|r| r.role == Role::Validate && !r.drive.starts_with("none"))
         .map(|r| r.rms_error)
         .fold(0.0, f64::max);
-    let mut val: Vec<(String, f64)> = Vec::new();
-    for r in rows.iter().filter(|r| r.role == Role::Validate) {
-        let name = calibrate::ensemble_name(&r.name);
-        if val.iter().any(|(n, _)| n == name) {
-            continue;
-        }
-        let e = ens.iter().find(|e| e.name == name);
-        // an ensemble of a calibration run (its other realisations validate only the
-        // references) is not a validation run
-        if e.is_some_and(|e| e.role == Role::Calibrate) {
-            continue;
-        }
-        val.push((name.to_string(), e.map_or(r.rms_error, |e| e.rms_error)));
-    }
+    let val = calibrate::validation_errors(&rows, &ens);
     let worst = val.iter().map(|v| v.1).fold(0.0, f64::max);
     println!();
     println!("wall_s = {:.1}", started.elapsed().as_secs_f64());

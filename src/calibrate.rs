@@ -847,6 +847,77 @@ pub struct Ensemble {
     pub early_effect: (f64, f64),
     /// see `early_effect`
     pub late_effect: (f64, f64),
+    /// standard error of the mean DEM effect over the realisations, early and late [-] (NaN
+    /// for a reference run): the DEM's own uncertainty on the effect the model is judged by
+    pub effect_stderr: (f64, f64),
+}
+
+/// The validation runs' RMS errors, an ensemble counted once by its ensemble-mean error and a
+/// single run by its own: (run, error) in the order of `rows`. An ensemble whose first
+/// realisation calibrates is no validation run (its other realisations validate only the
+/// reference runs).
+pub fn validation_errors(rows: &[Validation], ensembles: &[Ensemble]) -> Vec<(String, f64)> {
+    let mut val: Vec<(String, f64)> = Vec::new();
+    for r in rows.iter().filter(|r| r.role == Role::Validate) {
+        let name = ensemble_name(&r.name);
+        if val.iter().any(|(n, _)| n == name) {
+            continue;
+        }
+        let e = ensembles.iter().find(|e| e.name == name);
+        if e.is_some_and(|e| e.role == Role::Calibrate) {
+            continue;
+        }
+        val.push((name.to_string(), e.map_or(r.rms_error, |e| e.rms_error)));
+    }
+    val
+}
+
+/// The ensembles as a table: run, role, realisations, the ensemble-mean RMS error, and each
+/// drive's mean effect early and late, DEM (with its standard error over the realisations)
+/// against the ODE.
+pub fn ensemble_table(ensembles: &[Ensemble]) -> String {
+    use std::fmt::Write;
+    let mut t = String::new();
+    if ensembles.is_empty() {
+        return t;
+    }
+    let _ = writeln!(
+        t,
+        "ensembles (realisations on other packings, compared as means; DEM effect +- its standard error):"
+    );
+    let _ = writeln!(
+        t,
+        "{:<22} {:<9} {:>3} {:>7} {:>24} {:>24}",
+        "run", "role", "n", "rms", "early dem/ode", "late dem/ode"
+    );
+    let pct = |e: (f64, f64), se: f64| {
+        if e.0.is_nan() {
+            "ref".to_string()
+        } else {
+            format!(
+                "{:+.1}+-{:.1}%/{:+.1}%",
+                100.0 * e.0,
+                100.0 * se,
+                100.0 * e.1
+            )
+        }
+    };
+    for e in ensembles {
+        let _ = writeln!(
+            t,
+            "{:<22} {:<9} {:>3} {:>6.1}% {:>24} {:>24}",
+            e.name,
+            match e.role {
+                Role::Calibrate => "calibr.",
+                Role::Validate => "valid.",
+            },
+            e.members.len(),
+            100.0 * e.rms_error,
+            pct(e.early_effect, e.effect_stderr.0),
+            pct(e.late_effect, e.effect_stderr.1)
+        );
+    }
+    t
 }
 
 /// The ensembles of runs with two or more realisations among `traces` (whose
@@ -897,35 +968,47 @@ pub fn ensembles(
             / dem.len() as f64)
             .sqrt();
         // effects: each realisation against its own reference run
-        let effect = |pick: fn(&Validation) -> (f64, f64)| -> (f64, f64) {
-            let mut sum = (0.0, 0.0);
-            let mut n = 0.0;
+        // the mean effects (DEM, ODE) and the DEM effect's standard error
+        let effect = |pick: fn(&Validation) -> (f64, f64)| -> ((f64, f64), f64) {
+            let nan = ((f64::NAN, f64::NAN), f64::NAN);
+            let mut each = Vec::new();
             for m in &members {
                 let (Some(r), Some(b)) = (row(&m.name), m.meta.reference.as_deref().and_then(&row))
                 else {
                     continue;
                 };
                 if b.name == r.name {
-                    return (f64::NAN, f64::NAN);
+                    return nan;
                 }
                 let ((d, o), (bd, bo)) = (pick(r), pick(b));
-                sum.0 += d / bd - 1.0;
-                sum.1 += o / bo - 1.0;
-                n += 1.0;
+                each.push((d / bd - 1.0, o / bo - 1.0));
             }
-            if n == 0.0 {
-                (f64::NAN, f64::NAN)
+            if each.is_empty() {
+                return nan;
+            }
+            let n = each.len() as f64;
+            let mean = (
+                each.iter().map(|e| e.0).sum::<f64>() / n,
+                each.iter().map(|e| e.1).sum::<f64>() / n,
+            );
+            let se = if each.len() < 2 {
+                f64::NAN
             } else {
-                (sum.0 / n, sum.1 / n)
-            }
+                let var = each.iter().map(|e| (e.0 - mean.0).powi(2)).sum::<f64>() / (n - 1.0);
+                (var / n).sqrt()
+            };
+            (mean, se)
         };
+        let (early, early_se) = effect(|r| (r.early_dem, r.early_ode));
+        let (late, late_se) = effect(|r| (r.late_dem, r.late_ode));
         out.push(Ensemble {
             name: name.to_string(),
             role: members[0].meta.role,
             members: members.iter().map(|m| m.name.clone()).collect(),
             rms_error: rms,
-            early_effect: effect(|r| (r.early_dem, r.early_ode)),
-            late_effect: effect(|r| (r.late_dem, r.late_ode)),
+            early_effect: early,
+            late_effect: late,
+            effect_stderr: (early_se, late_se),
         });
     }
     Ok(out)

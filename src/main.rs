@@ -365,13 +365,26 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
             .num(&format!("{}_stderr", f.name), f.stderr)
             .text(&format!("{}_runs", f.name), f.runs);
     }
-    let val: Vec<_> = rows.iter().filter(|r| r.role == Role::Validate).collect();
+    // realisations of one run (drive_sweep's `s<N>-` tags) are judged by their ensemble mean
+    let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
+    let val = calibrate::validation_errors(&rows, &ens);
+    let single: Vec<_> = rows
+        .iter()
+        .filter(|r| r.role == Role::Validate && !r.drive.starts_with("none"))
+        .collect();
     summary
-        .text("calibration_runs", rows.len() - val.len())
+        .text(
+            "calibration_runs",
+            rows.iter().filter(|r| r.role == Role::Calibrate).count(),
+        )
         .text("validation_runs", val.len())
         .num(
             "max_validation_rms_error",
-            val.iter().map(|r| r.rms_error).fold(0.0, f64::max),
+            val.iter().map(|v| v.1).fold(0.0, f64::max),
+        )
+        .num(
+            "max_validation_rms_error_single_runs",
+            single.iter().map(|r| r.rms_error).fold(0.0, f64::max),
         );
     std::fs::write(
         dir.join("calibrated_model.toml"),
@@ -412,6 +425,10 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
     w.flush()?;
     summary.write(&dir.join("summary.txt"))?;
     print!("{}", calibrate::table(&rows, &traces));
+    if !ens.is_empty() {
+        println!();
+        print!("{}", calibrate::ensemble_table(&ens));
+    }
     print!("{}", summary.render());
     println!("output = {}", dir.display());
     Ok(())

@@ -177,4 +177,15 @@ fn realisations_are_compared_as_ensemble_means() {
         load.late_effect.0 > 0.0,
         "a top load speeds the end: {load:?}"
     );
+    // two identical realisations: the DEM effect's standard error is zero (NaN for the
+    // reference, which has no effect)
+    assert!(load.effect_stderr.0.abs() < 1e-12 && load.effect_stderr.1.abs() < 1e-12);
+    assert!(ens[0].effect_stderr.0.is_nan());
+    // the validation runs: the ensemble once, by its mean error, and the single run by its own
+    let val = calibrate::validation_errors(&rows, &ens);
+    let names: Vec<&str> = val.iter().map(|v| v.0.as_str()).collect();
+    assert_eq!(names, ["base", "load", "alone"]);
+    assert_eq!(val[1].1, load.rms_error);
+    let table = calibrate::ensemble_table(&ens);
+    assert!(table.contains("load") && table.contains("+-"), "{table}");
 }
