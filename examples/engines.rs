@@ -87,8 +87,8 @@ struct Args {
     /// rapier's substeps per step, `dem.rapier.solver_iterations` (default: the scenario's) [-]
     #[arg(long)]
     rapier_solver_iterations: Option<usize>,
-    /// also run the drives on both engines: silo-mini undriven, with the gate stepped and
-    /// under a surcharge (6 discharges of 0.45 s)
+    /// also run the drives on both engines: silo-mini settled once on each, then discharged
+    /// undriven, with the gate stepped and under a surcharge (0.35 s each)
     #[arg(long)]
     drives: bool,
     /// run the drive comparison only (implies --drives)
@@ -142,9 +142,20 @@ fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
 fn discharge_windows(scenario: Scenario, windows: &[(f64, f64)]) -> anyhow::Result<Run> {
     let name = format!("{} on {}", scenario.name, scenario.dem.engine.name());
     let mut sim = Simulation::new(scenario, 1).with_context(|| name.clone())?;
-    let mut obs = Counter::default();
     let t0 = Instant::now();
-    sim.settle(&mut obs)?;
+    sim.settle(&mut ())?;
+    discharge_settled(sim, windows, t0)
+}
+
+/// Discharges the settled `sim`, Q fitted over each of `windows` [s] (the first is `q`);
+/// `t0` is when its run began.
+fn discharge_settled(
+    mut sim: Simulation,
+    windows: &[(f64, f64)],
+    t0: Instant,
+) -> anyhow::Result<Run> {
+    let name = format!("{} on {}", sim.scenario.name, sim.scenario.dem.engine.name());
+    let mut obs = Counter::default();
     let steps0 = sim.engine.state().step;
     let t1 = Instant::now();
     while sim.driver.phase != Phase::Done {
@@ -173,7 +184,7 @@ fn discharge_windows(scenario: Scenario, windows: &[(f64, f64)]) -> anyhow::Resu
         s.grains.diameter,
     );
     eprintln!(
-        "{name}: Q = {q:.5} kg/s, Q/Q_B = {:.3}, rho_b = {rho_b:.1} kg/m^3, {:.3e} particle-steps/s, discharge {wall:.1} s, all {:.1} s",
+        "{name}: Q = {q:.5} kg/s (over {windows:?} s: {q_windows:.5?}), Q/Q_B = {:.3}, rho_b = {rho_b:.1} kg/m^3, {:.3e} particle-steps/s, discharge {wall:.1} s, all {:.1} s",
         q / q_b,
         mean_alive * steps as f64 / wall,
         t0.elapsed().as_secs_f64()
@@ -270,34 +281,42 @@ fn hopper(engine: EngineKind, dt: f64) -> Scenario {
 }
 
 /// The windows of the drive comparison [s]: the gate at 15, 11 and again 15 mm (each 40 ms
-/// after its 10 ms ramp), the same windows for the surcharge and the undriven run.
-const DRIVE_WINDOWS: [(f64, f64); 3] = [(0.05, 0.15), (0.20, 0.30), (0.35, 0.45)];
+/// after its 25 ms ramp), the same windows for the surcharge and the undriven run.
+const DRIVE_WINDOWS: [(f64, f64); 3] = [(0.03, 0.10), (0.165, 0.225), (0.29, 0.35)];
 
-/// The drive runs on `engine` at `dt`: silo-mini from the particle file undriven, with the gate
-/// stepped 15 -> 11 -> 15 mm, and under a force piston holding 2 rho_b g D_s (as drive_sweep's
-/// `surcharge-2`), each discharged for 0.45 s; Q over each of [`DRIVE_WINDOWS`].
+/// The drive runs on `engine` at `dt`: silo-mini from the particle file, settled once (a
+/// checkpoint), then discharged for 0.35 s undriven, with the gate stepped 15 -> 11 -> 15 mm
+/// (25 ms ramps: the rim at 0.08 m/s, within the DEM's 1% of a radius per step at rapier's
+/// 1e-4 s), and under a force piston holding 2 rho_b g D_s (as drive_sweep's `surcharge-2`,
+/// rho_b = SPEC's 1124 kg/m^3); Q over each of [`DRIVE_WINDOWS`].
 fn drive_runs(engine: EngineKind, dt: f64) -> anyhow::Result<[Run; 3]> {
     use silo::silo_model::{Drives, Gate, Piston, Schedule};
-    let base = |name: &str, drive: Drives| -> anyhow::Result<Scenario> {
-        let mut s = silo_mini(engine, dt, 0.0, 0)?;
-        s.name = format!("silo-mini-{name}");
-        s.dem.discharge_time = 0.45;
-        s.drive = drive;
-        Ok(s)
-    };
+    let t0 = Instant::now();
+    let mut s = silo_mini(engine, dt, 0.0, 0)?;
+    s.name = "silo-mini-free".into();
+    s.dem.discharge_time = 0.35;
+    let mut sim = Simulation::new(s, 1)?;
+    sim.settle(&mut ())?;
+    let path = std::env::temp_dir().join(format!("engines_drives_{}.ckpt", engine.name()));
+    sim.save_checkpoint(&path)?;
+    eprintln!(
+        "silo-mini on {} settled in {:.1} s",
+        engine.name(),
+        t0.elapsed().as_secs_f64()
+    );
     let gate = Drives {
         gate: Some(Gate {
             diameter: Schedule::Points(vec![
-                [0.15, 0.015],
-                [0.16, 0.011],
-                [0.30, 0.011],
-                [0.31, 0.015],
+                [0.100, 0.015],
+                [0.125, 0.011],
+                [0.225, 0.011],
+                [0.250, 0.015],
             ]),
         }),
         ..Drives::default()
     };
-    let s = Scenario::silo_mini();
-    let unit = s.fill.bulk_density * s.gravity * 2.0 * s.silo.radius;
+    let base = Scenario::silo_mini();
+    let unit = base.fill.bulk_density * base.gravity * 2.0 * base.silo.radius;
     let piston = Drives {
         piston: Some(Piston::Force {
             pressure: Schedule::Constant(2.0 * unit),
@@ -306,11 +325,18 @@ fn drive_runs(engine: EngineKind, dt: f64) -> anyhow::Result<[Run; 3]> {
         }),
         ..Drives::default()
     };
-    Ok([
-        discharge_windows(base("free", Drives::default())?, &DRIVE_WINDOWS)?,
-        discharge_windows(base("gate", gate)?, &DRIVE_WINDOWS)?,
-        discharge_windows(base("surcharge", piston)?, &DRIVE_WINDOWS)?,
-    ])
+    let mut runs = Vec::new();
+    for (name, drive) in [("free", Drives::default()), ("gate", gate), ("surcharge", piston)] {
+        let t = Instant::now();
+        let sim = Simulation::resume_with(&path, 1, |s| {
+            s.name = format!("silo-mini-{name}");
+            s.drive = drive.clone();
+        })?;
+        runs.push(discharge_settled(sim, &DRIVE_WINDOWS, t)?);
+    }
+    let _ = std::fs::remove_file(&path);
+    runs.try_into()
+        .map_err(|_| anyhow::anyhow!("three drive runs"))
 }
 
 /// Prints the drive comparison: Q per window on either engine and each drive's effect (Q over
