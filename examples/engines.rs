@@ -154,7 +154,11 @@ fn discharge_settled(
     windows: &[(f64, f64)],
     t0: Instant,
 ) -> anyhow::Result<Run> {
-    let name = format!("{} on {}", sim.scenario.name, sim.scenario.dem.engine.name());
+    let name = format!(
+        "{} on {}",
+        sim.scenario.name,
+        sim.scenario.dem.engine.name()
+    );
     let mut obs = Counter::default();
     let steps0 = sim.engine.state().step;
     let t1 = Instant::now();
@@ -326,7 +330,11 @@ fn drive_runs(engine: EngineKind, dt: f64) -> anyhow::Result<[Run; 3]> {
         ..Drives::default()
     };
     let mut runs = Vec::new();
-    for (name, drive) in [("free", Drives::default()), ("gate", gate), ("surcharge", piston)] {
+    for (name, drive) in [
+        ("free", Drives::default()),
+        ("gate", gate),
+        ("surcharge", piston),
+    ] {
         let t = Instant::now();
         let sim = Simulation::resume_with(&path, 1, |s| {
             s.name = format!("silo-mini-{name}");

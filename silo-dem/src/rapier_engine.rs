@@ -120,6 +120,12 @@ pub struct RapierEngine {
     setup: Setup,
     state: State,
     world: PhysicsWorld,
+    h: Handles,
+}
+
+/// The engine's handles into rapier's world.
+#[derive(Serialize, Deserialize)]
+pub(crate) struct Handles {
     /// body of each grain (same index as the state's arrays, which are never renumbered)
     grain: Vec<RigidBodyHandle>,
     /// the kinematic body of each wall
@@ -134,31 +140,15 @@ pub struct RapierEngine {
 
 /// What a checkpoint keeps of a rapier run besides the driver's [`State`]: rapier's whole world
 /// (bodies, colliders, the broad and the narrow phase with every contact's warm-start
-/// impulses, the islands; rapier's pipelines are scratch space and start empty) and the
-/// engine's handles into it, so that a resumed run goes on bitwise as the uninterrupted one.
+/// impulses, the islands; rapier's pipelines are scratch space and start empty), the engine's
+/// handles into it, and the orifice plate's aperture in the world's mesh [m], so that a
+/// resumed run goes on bitwise as the uninterrupted one.
 #[derive(Serialize)]
-pub(crate) struct SnapshotRef<'a> {
-    world: &'a PhysicsWorld,
-    grain: &'a [RigidBodyHandle],
-    wall_body: &'a [Option<RigidBodyHandle>],
-    wall_colliders: &'a [Vec<ColliderHandle>],
-    jump: &'a [bool],
-    plate_segments: usize,
-    /// the orifice plate's aperture in the world's mesh [m]
-    plate_radius: f64,
-}
+pub(crate) struct SnapshotRef<'a>(&'a PhysicsWorld, &'a Handles, f64);
 
 /// A [`SnapshotRef`] read back.
 #[derive(Deserialize)]
-pub(crate) struct Snapshot {
-    world: PhysicsWorld,
-    grain: Vec<RigidBodyHandle>,
-    wall_body: Vec<Option<RigidBodyHandle>>,
-    wall_colliders: Vec<Vec<ColliderHandle>>,
-    jump: Vec<bool>,
-    plate_segments: usize,
-    plate_radius: f64,
-}
+pub(crate) struct Snapshot(PhysicsWorld, Handles, f64);
 
 /// Triangles of a generated wall: vertices [m] and index triples.
 type Mesh = (Vec<V>, Vec<[u32; 3]>);
@@ -495,11 +485,13 @@ impl RapierEngine {
             setup,
             state,
             world,
-            grain,
-            wall_body,
-            wall_colliders,
-            jump,
-            plate_segments,
+            h: Handles {
+                grain,
+                wall_body,
+                wall_colliders,
+                jump,
+                plate_segments,
+            },
         })
     }
 
@@ -513,15 +505,7 @@ impl RapierEngine {
 
     /// What a checkpoint keeps of this engine besides its state (see [`SnapshotRef`]).
     pub(crate) fn snapshot(&self) -> SnapshotRef<'_> {
-        SnapshotRef {
-            world: &self.world,
-            grain: &self.grain,
-            wall_body: &self.wall_body,
-            wall_colliders: &self.wall_colliders,
-            jump: &self.jump,
-            plate_segments: self.plate_segments,
-            plate_radius: self.plate_radius(),
-        }
+        SnapshotRef(&self.world, &self.h, self.plate_radius())
     }
 
     /// The engine of a checkpoint: `setup` from its scenario, its `state` and its `snapshot`.
@@ -532,16 +516,13 @@ impl RapierEngine {
         state: State,
         snapshot: Snapshot,
     ) -> Result<RapierEngine, DemError> {
-        let n = state.pos.len();
+        let Snapshot(world, h, plate_radius) = snapshot;
         let walls = setup.walls.len();
-        if snapshot.grain.len() != n
-            || snapshot.wall_body.len() != walls
-            || snapshot.wall_colliders.len() != walls
-            || snapshot.jump.len() != walls
-            || snapshot
-                .grain
-                .iter()
-                .any(|h| snapshot.world.bodies.get(*h).is_none())
+        if h.grain.len() != state.pos.len()
+            || h.wall_body.len() != walls
+            || h.wall_colliders.len() != walls
+            || h.jump.len() != walls
+            || h.grain.iter().any(|g| world.bodies.get(*g).is_none())
         {
             return Err(DemError::Engine {
                 engine: "rapier",
@@ -551,16 +532,12 @@ impl RapierEngine {
         let mut engine = RapierEngine {
             setup,
             state,
-            world: snapshot.world,
-            grain: snapshot.grain,
-            wall_body: snapshot.wall_body,
-            wall_colliders: snapshot.wall_colliders,
-            jump: snapshot.jump,
-            plate_segments: snapshot.plate_segments,
+            world,
+            h,
         };
         let wanted = engine.setup.walls[crate::sim::WALL_BOTTOM];
         if let Wall::OrificePlate { orifice_radius, .. } = wanted
-            && orifice_radius != snapshot.plate_radius
+            && orifice_radius != plate_radius
         {
             engine.reshape_wall(crate::sim::WALL_BOTTOM, wanted, 0.0)?;
         }
@@ -577,7 +554,7 @@ impl RapierEngine {
             if !st.alive[i] {
                 continue;
             }
-            let b = &self.world.bodies[self.grain[i]];
+            let b = &self.world.bodies[self.h.grain[i]];
             let x = from_rapier(b.translation());
             let v = from_rapier(b.linvel());
             let w = from_rapier(b.angvel());
@@ -729,7 +706,7 @@ impl Engine for RapierEngine {
         st.alive[i] = false;
         st.vel[i] = Vector3::zeros();
         st.omega[i] = Vector3::zeros();
-        self.world.bodies[self.grain[i]].set_enabled(false);
+        self.world.bodies[self.h.grain[i]].set_enabled(false);
     }
     fn revive(&mut self, i: usize, x: Vector3<f64>) {
         let st = &mut self.state;
@@ -741,7 +718,7 @@ impl Engine for RapierEngine {
         st.vel[i] = Vector3::zeros();
         st.omega[i] = Vector3::zeros();
         st.accounts.reinserted += 1;
-        let b = &mut self.world.bodies[self.grain[i]];
+        let b = &mut self.world.bodies[self.h.grain[i]];
         b.set_enabled(true);
         b.set_translation(to_rapier(&x), true);
         b.set_linvel(V::ZERO, true);
@@ -749,10 +726,10 @@ impl Engine for RapierEngine {
     }
     fn set_wall(&mut self, w: usize, on: bool) {
         if on && !self.state.wall_on[w] {
-            self.jump[w] = true;
+            self.h.jump[w] = true;
         }
         self.state.wall_on[w] = on;
-        for &h in &self.wall_colliders[w] {
+        for &h in &self.h.wall_colliders[w] {
             if let Some(c) = self.world.colliders.get_mut(h) {
                 c.set_enabled(on);
             }
@@ -772,9 +749,9 @@ impl Engine for RapierEngine {
             radial_rate,
             travel: 0.0,
         };
-        if let Some(h) = self.wall_body[w] {
+        if let Some(h) = self.h.wall_body[w] {
             let b = &mut self.world.bodies[h];
-            if std::mem::take(&mut self.jump[w]) {
+            if std::mem::take(&mut self.h.jump[w]) {
                 // a wall just switched on (the piston put on the column) is placed, not
                 // swept there at the velocity of the jump
                 b.set_translation(to_rapier(&offset), true);
@@ -797,7 +774,7 @@ impl Engine for RapierEngine {
                 ),
             });
         };
-        let (v, i) = annulus(z, orifice_radius, outer_radius, self.plate_segments);
+        let (v, i) = annulus(z, orifice_radius, outer_radius, self.h.plate_segments);
         let shape = SharedShape::trimesh_with_flags(v, i, TriMeshFlags::FIX_INTERNAL_EDGES)
             .map_err(|e| DemError::Engine {
                 engine: "rapier",
@@ -805,7 +782,7 @@ impl Engine for RapierEngine {
                     "cannot build the orifice plate of radius {orifice_radius} m: {e}"
                 ),
             })?;
-        for &h in &self.wall_colliders[w] {
+        for &h in &self.h.wall_colliders[w] {
             if let Some(c) = self.world.colliders.get_mut(h) {
                 c.set_shape(shape.clone());
             }

@@ -42,27 +42,10 @@ fn piston_work_is_the_integral_of_its_force_over_its_travel() {
     });
     s.dem.sample_interval = s.dem.time_step; // every step: the trapezoid is then exact enough
     let (_sim, keep) = run(s);
-    let d: Vec<&DemSample> = keep
-        .0
-        .iter()
-        .filter(|x| x.phase == Phase::Discharging)
-        .collect();
-    assert!(d.len() > 1000);
-    let mut integral = 0.0;
-    for w in d.windows(2) {
-        // work on the grains: minus the grains' force on the piston times its displacement
-        integral -= 0.5 * (w[0].piston_force + w[1].piston_force) * (w[1].piston_z - w[0].piston_z);
-    }
+    let d = common::assert_piston_work_is_its_force_integral(&keep.0, 400.0);
     let last = d.last().unwrap();
-    let work = last.budget.piston - d[0].budget.piston;
-    assert!(work > 0.0, "the piston pushes the column down: {work}");
-    assert!(
-        (integral / work - 1.0).abs() < 0.01,
-        "integral of F dz {integral:e} J, work {work:e} J"
-    );
-    // the piston went down, and the servo's surcharge followed the schedule
-    assert!(last.piston_z < d[0].piston_z);
-    assert!((last.surcharge - 400.0).abs() < 1e-9 && (d[0].surcharge - 200.0).abs() < 1.0);
+    // the servo's surcharge followed the schedule from its start
+    assert!((d[0].surcharge - 200.0).abs() < 1.0);
     // on average the grains carry the load: the piston's force is near sigma_0 A_s
     let mean_f: f64 = d.iter().map(|x| x.piston_force).sum::<f64>() / d.len() as f64;
     let mean_load: f64 = d.iter().map(|x| x.surcharge * a_s).sum::<f64>() / d.len() as f64;
@@ -269,19 +252,7 @@ fn drives_too_fast_for_the_time_step_are_refused() {
 #[test]
 fn a_driven_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
     let mut s = common::small(200, 0.03, 0.04);
-    s.drive.piston = Some(Piston::Force {
-        pressure: Schedule::Points(vec![[0.0, 100.0], [0.04, 300.0]]),
-        mass: 0.002,
-        preload_time: 0.01,
-    });
-    s.drive.vibration = Some(Vibration {
-        direction: Direction::Horizontal,
-        frequency: 50.0,
-        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, 2e-4]]),
-    });
-    s.drive.gate = Some(Gate {
-        diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
-    });
+    common::all_drives(&mut s);
     let (straight, _) = run(s.clone());
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ckpt.bin");

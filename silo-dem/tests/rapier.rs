@@ -213,21 +213,8 @@ fn the_engine_switch_parses_and_bad_settings_name_their_field() {
 
 #[test]
 fn a_driven_rapier_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
-    use silo_model::{Direction, Gate, Piston, Schedule, Vibration};
     let mut s = small_rapier(200, 0.03, 0.04);
-    s.drive.piston = Some(Piston::Force {
-        pressure: Schedule::Points(vec![[0.0, 100.0], [0.04, 300.0]]),
-        mass: 0.002,
-        preload_time: 0.01,
-    });
-    s.drive.vibration = Some(Vibration {
-        direction: Direction::Horizontal,
-        frequency: 50.0,
-        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, 2e-4]]),
-    });
-    s.drive.gate = Some(Gate {
-        diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
-    });
+    common::all_drives(&mut s);
     let mut straight = Simulation::new(s.clone(), 1).unwrap();
     straight.run(&mut (), None).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -475,25 +462,7 @@ fn piston_work_is_the_integral_of_its_force_and_it_carries_its_load_on_rapier() 
     let mut keep = Keep::default();
     sim.run(&mut keep, None).unwrap();
     assert_grains_conserved(&sim, &keep);
-    let d: Vec<&DemSample> = keep
-        .0
-        .iter()
-        .filter(|x| x.phase == silo_dem::Phase::Discharging)
-        .collect();
-    assert!(d.len() > 700);
-    let mut integral = 0.0;
-    for w in d.windows(2) {
-        integral -= 0.5 * (w[0].piston_force + w[1].piston_force) * (w[1].piston_z - w[0].piston_z);
-    }
-    let last = d.last().unwrap();
-    let work = last.budget.piston - d[0].budget.piston;
-    assert!(work > 0.0, "the piston pushes the column down: {work}");
-    assert!(
-        (integral / work - 1.0).abs() < 0.01,
-        "integral of F dz {integral:e} J, work {work:e} J"
-    );
-    assert!(last.piston_z < d[0].piston_z);
-    assert!((last.surcharge - 400.0).abs() < 1e-9);
+    common::assert_piston_work_is_its_force_integral(&keep.0, 400.0);
     // on the column at rest (the last 5 ms of the preload, the shutter closed, after the
     // piston has pressed the packing 0.7 mm together) it carries its load: the grains' force
     // on it is sigma_0 A_s, and it no longer moves

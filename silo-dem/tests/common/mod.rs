@@ -16,3 +16,54 @@ pub fn small(n: usize, settle: f64, discharge: f64) -> Scenario {
     s.dem.sample_interval = 0.005;
     s
 }
+
+/// The discharge samples of a piston run: the piston's work over them equals the integral of
+/// F dz it reports (trapezoids over every step, to 1%), it pushed the column down, and its
+/// servo ended at `final_surcharge` [Pa]. Returns the samples.
+#[allow(dead_code)] // not every test crate has a piston
+pub fn assert_piston_work_is_its_force_integral(
+    samples: &[silo_dem::DemSample],
+    final_surcharge: f64,
+) -> Vec<&silo_dem::DemSample> {
+    let d: Vec<&silo_dem::DemSample> = samples
+        .iter()
+        .filter(|x| x.phase == silo_dem::Phase::Discharging)
+        .collect();
+    assert!(d.len() > 700, "{} samples", d.len());
+    let mut integral = 0.0;
+    for w in d.windows(2) {
+        // work on the grains: minus the grains' force on the piston times its displacement
+        integral -= 0.5 * (w[0].piston_force + w[1].piston_force) * (w[1].piston_z - w[0].piston_z);
+    }
+    let last = d.last().unwrap();
+    let work = last.budget.piston - d[0].budget.piston;
+    assert!(work > 0.0, "the piston pushes the column down: {work}");
+    assert!(
+        (integral / work - 1.0).abs() < 0.01,
+        "integral of F dz {integral:e} J, work {work:e} J"
+    );
+    assert!(last.piston_z < d[0].piston_z);
+    assert!((last.surcharge - final_surcharge).abs() < 1e-9);
+    d
+}
+
+/// Every drive at once, for the checkpoint tests: a force piston (100 to 300 Pa over the
+/// discharge, 10 ms preload), a horizontal vibration ramped to 0.2 mm at 50 Hz, and a gate
+/// closing from 10 to 8 mm between 0.01 and 0.03 s.
+#[allow(dead_code)] // not every test crate drives its silo
+pub fn all_drives(s: &mut Scenario) {
+    use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Points(vec![[0.0, 100.0], [0.04, 300.0]]),
+        mass: 0.002,
+        preload_time: 0.01,
+    });
+    s.drive.vibration = Some(Vibration {
+        direction: Direction::Horizontal,
+        frequency: 50.0,
+        amplitude: Schedule::Points(vec![[0.0, 0.0], [0.02, 2e-4]]),
+    });
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
+    });
+}
