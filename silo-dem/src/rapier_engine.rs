@@ -393,9 +393,12 @@ impl RapierEngine {
                     let (v, i) = annulus(z, orifice_radius, outer_radius, plate_segments);
                     let b = ColliderBuilder::trimesh_with_flags(v, i, flags)
                         .map_err(|e| mesh_error(w, e.to_string()))?;
-                    // the gate's rim moves radially (see RimHook; on every plate, so that a
-                    // run resumed with a gate has it)
-                    Some(b.active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS))
+                    // the gate's rim moves radially (see RimHook)
+                    Some(if scenario.drive.gate.is_some() {
+                        b.active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS)
+                    } else {
+                        b
+                    })
                 }
                 Wall::Cone {
                     r_bottom,
@@ -512,6 +515,7 @@ impl RapierEngine {
     /// A plate whose aperture differs from the world's (a resumed run with another orifice or
     /// gate) is rebuilt.
     pub(crate) fn restore(
+        scenario: &Scenario,
         setup: Setup,
         state: State,
         snapshot: Snapshot,
@@ -535,6 +539,18 @@ impl RapierEngine {
             world,
             h,
         };
+        // a run resumed with a gate its checkpoint did not have gets the rim's hook
+        if scenario.drive.gate.is_some() {
+            for &c in &engine.h.wall_colliders[crate::sim::WALL_BOTTOM] {
+                if let Some(c) = engine.world.colliders.get_mut(c)
+                    && !c
+                        .active_hooks()
+                        .contains(ActiveHooks::MODIFY_SOLVER_CONTACTS)
+                {
+                    c.set_active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS);
+                }
+            }
+        }
         let wanted = engine.setup.walls[crate::sim::WALL_BOTTOM];
         if let Wall::OrificePlate { orifice_radius, .. } = wanted
             && orifice_radius != plate_radius

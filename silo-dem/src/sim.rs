@@ -407,7 +407,7 @@ impl Simulation {
                 )
             }
             EngineKind::Rapier => match snapshot {
-                Some(world) => Box::new(RapierEngine::restore(setup, state, world)?),
+                Some(world) => Box::new(RapierEngine::restore(&scenario, setup, state, world)?),
                 None if driver.is_some() => {
                     return Err(DemError::Engine {
                         engine: "rapier",
