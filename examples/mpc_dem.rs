@@ -34,8 +34,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use silo::dem_plant::DemPlant;
 use silo::silo_control::{
-    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, LoopTrace, MpcConfig, MpcController,
-    Plant, Sensor, run_loop,
+    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, LoopTrace, MassTracking, MpcConfig,
+    MpcController, Plant, Sensor, run_loop,
 };
 use silo::silo_dem::Simulation;
 use silo::silo_model::{FlowModel, Scenario, Schedule};
@@ -65,6 +65,21 @@ struct Args {
     /// the load cell's noise seed (another seed is another realisation of the closed loop)
     #[arg(long, default_value_t = 20261212)]
     seed: u64,
+    /// weight of the MPC's mass tracking (silo-control's `MassTracking`) [-]; 0: flow
+    /// tracking alone
+    #[arg(long, default_value_t = 0.0)]
+    mass_weight: f64,
+    /// the mass tracking's time scale T_m [s]
+    #[arg(long, default_value_t = 0.1)]
+    mass_time: f64,
+    /// the mass tracking's memory T_f [s] (default: none, the error is kept until the next
+    /// setpoint step)
+    #[arg(long)]
+    mass_memory: Option<f64>,
+    /// random-walk intensity of the estimator's mass [kg/sqrt(s)] (the DEM's flow fluctuates
+    /// from sample to sample; 0: the mass follows the model between readings)
+    #[arg(long, default_value_t = 0.0)]
+    mass_walk: f64,
 }
 
 /// Sample period [s].
@@ -166,12 +181,19 @@ fn main() -> Result<()> {
     ]);
     let estimator = EstimatorConfig {
         disturbance_walk: args.walk,
+        mass_walk: args.mass_walk,
         ..EstimatorConfig::for_sensor(&sensor)
     };
+    let mass_tracking = (args.mass_weight > 0.0).then(|| MassTracking {
+        time_scale: args.mass_time,
+        memory: args.mass_memory,
+        ..MassTracking::new(args.mass_weight)
+    });
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,
         preview: args.preview,
+        mass_tracking,
         ..MpcConfig::new(q0)
     };
     let first = plant.read()?.mass;

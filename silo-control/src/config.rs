@@ -43,7 +43,7 @@ use crate::actuators::{ActuatorSet, Actuators};
 use crate::error::{ControlError, Result, invalid, require_positive};
 use crate::estimator::EstimatorConfig;
 use crate::model::CycleModel;
-use crate::mpc::{MoveBlocking, MpcConfig, MpcController, SafeAction};
+use crate::mpc::{MassTracking, MoveBlocking, MpcConfig, MpcController, SafeAction};
 use crate::pid::{PidConfig, PidController, PidGains, Split};
 use crate::plant::{LoadCell, Measurement, Sensor};
 use crate::{Controller, Input};
@@ -134,6 +134,11 @@ pub struct MpcSettings {
     /// present setpoint
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preview: Option<bool>,
+    /// tracking of the discharged mass beside the flow, e.g. `{ weight = 4.0 }` (with
+    /// `time_scale` [s], `reset_step` [-], `memory` [s]: see [`crate::mpc::MassTracking`]);
+    /// default none
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_tracking: Option<MassTracking>,
 }
 
 fn default_derivative_filter() -> f64 {
@@ -408,6 +413,7 @@ impl ControlConfig {
             time_limit: s.time_limit.unwrap_or(defaults.time_limit),
             move_blocking: s.move_blocking.clone().unwrap_or(defaults.move_blocking),
             preview: s.preview.unwrap_or(defaults.preview),
+            mass_tracking: s.mass_tracking.clone().or(defaults.mass_tracking),
         };
         mpc.validate().map_err(under)?;
         let pid = self.pid.as_ref().map(|p| PidConfig {

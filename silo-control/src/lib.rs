@@ -43,7 +43,9 @@ pub use closed_loop::{LoopTrace, run_loop};
 pub use config::{ControlConfig, ControllerKind, PlantKind};
 pub use error::{ControlError, Result};
 pub use estimator::{Disturbance, Ekf, Estimate, EstimatorConfig, FlowCorrection};
-pub use mpc::{Authority, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction};
+pub use mpc::{
+    Authority, MassTracking, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction,
+};
 pub use pid::{Pid, PidConfig, PidController, PidGains};
 pub use plant::{LoadCell, LoadCellLine, Measurement, OdePlant, Plant, PlantTruth, Sensor};
 pub use serve::{ServeOptions, Server, Sessions};

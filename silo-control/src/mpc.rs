@@ -18,6 +18,21 @@
 //! with `Q_s` = `flow_scale`, `R_j = max_j - min_j`, `u_(-1)` the input applied last and r the
 //! reference over the horizon (held at its last value if shorter than N).
 //!
+//! **Mass tracking** ([`MpcConfig::mass_tracking`], off by default) adds
+//! `w_m ((M_(k+1) - Mref_(k+1)) / (Q_s T_m))^2` per tracked sample, with `M_(k+1)` the
+//! predicted mass at the end of sample k and `Mref_(k+1) = Mref_0 - dt (r_0 + ... + r_k)`.
+//! `Mref_0`, the mass reference now, is carried from sample to sample (less `dt r_0` each), so
+//! that `M - Mref` is the mass the plant discharged beyond what the reference asked since the
+//! reference was last restarted: at the first sample, at every step of the present setpoint by
+//! more than `reset_step` of `Q_s`, and after [`Mpc::hold_from`], and then at every sample until
+//! the estimated flow has arrived within `arrival` of the setpoint (the transient of a step,
+//! which the rate limits make, is not paid back); with a `memory` T_f the error decays by
+//! `exp(-dt / T_f)` per sample. The flow term lets a surge that the estimator's
+//! slowly walking disturbance has not yet seen pass; its mass, measured by the load cell at
+//! every sample, is then paid back, which is what a flow averaged over a window needs. The
+//! masses at the ends of the samples are affine in their block's start mass and input, like
+//! the flows, so the term adds no entry to the QP's pattern.
+//!
 //! **Constraints**, on every active actuator: `min_j <= u_kj <= max_j` on every sample of the
 //! horizon and `|u_kj - u_(k-1)j| <= rate_j dt` on the input applied (and, blocked, on the
 //! plan: see below), and `M >= 0` at the end of every input block (within a block the input is
@@ -269,6 +284,78 @@ pub struct MpcConfig {
     /// a window sees as an early departure.
     #[serde(default = "default_preview")]
     pub preview: bool,
+    /// tracking of the discharged mass beside the flow (none by default; see
+    /// [`MassTracking`] and the module's notes)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_tracking: Option<MassTracking>,
+}
+
+fn default_mass_time_scale() -> f64 {
+    0.1
+}
+fn default_mass_reset_step() -> f64 {
+    0.05
+}
+fn default_mass_arrival() -> f64 {
+    0.05
+}
+
+/// Tracking of the discharged mass: a cost on the predicted mass in the silo against a mass
+/// reference, the mass at the last setpoint change less the integral of the reference since.
+/// A flow error that the flow term alone would let pass (a surge the plant had and the model
+/// does not) leaves a mass error, which the MPC then pays back: the flow averaged over a window
+/// is held rather than the flow of each sample (integral action on the flow, from the load cell's
+/// own mass). See the module's notes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MassTracking {
+    /// weight w_m of the term `((M_k - M_ref,k) / (Q_s T_m))^2` per sample [-], against the
+    /// flow's `tracking_weight`
+    pub weight: f64,
+    /// T_m [s]: a mass error of `Q_s T_m` costs as much as a flow error of `Q_s` (default
+    /// 0.1 s: a window of the flow)
+    #[serde(default = "default_mass_time_scale")]
+    pub time_scale: f64,
+    /// the mass reference restarts at the estimated mass when the present setpoint moves by
+    /// more than this fraction of `flow_scale` from one sample to the next [-] (default 0.05:
+    /// a step, not a ramp)
+    #[serde(default = "default_mass_reset_step")]
+    pub reset_step: f64,
+    /// after a restart, the reference keeps restarting at the estimate until the estimated
+    /// flow has arrived within this fraction of the setpoint [-] (default 0.05): the transient
+    /// of a step, which the rate limits make, is not paid back
+    #[serde(default = "default_mass_arrival")]
+    pub arrival: f64,
+    /// T_f [s]: if given, the mass error decays by `exp(-dt / T_f)` per sample (an error
+    /// older than T_f is mostly forgotten); if absent, it is kept until the next reset
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory: Option<f64>,
+}
+
+impl MassTracking {
+    /// Mass tracking of weight `weight` with the defaults (T_m = 0.1 s, reset on 5% steps, no
+    /// forgetting).
+    pub fn new(weight: f64) -> Self {
+        Self {
+            weight,
+            time_scale: default_mass_time_scale(),
+            reset_step: default_mass_reset_step(),
+            arrival: default_mass_arrival(),
+            memory: None,
+        }
+    }
+
+    /// Checks the ranges; fields are named under `mpc.mass_tracking`.
+    pub fn validate(&self) -> Result<()> {
+        require_non_negative("mpc.mass_tracking.weight", self.weight)?;
+        require_positive("mpc.mass_tracking.time_scale", self.time_scale)?;
+        require_non_negative("mpc.mass_tracking.reset_step", self.reset_step)?;
+        require_non_negative("mpc.mass_tracking.arrival", self.arrival)?;
+        if let Some(t) = self.memory {
+            require_positive("mpc.mass_tracking.memory", t)?;
+        }
+        Ok(())
+    }
 }
 
 /// How the inputs over the horizon are parametrised. An input block holds one value over
@@ -357,6 +444,7 @@ impl MpcConfig {
             time_limit: 0.0,
             move_blocking: MoveBlocking::default(),
             preview: default_preview(),
+            mass_tracking: None,
         }
     }
 
@@ -388,6 +476,9 @@ impl MpcConfig {
         }
         require_non_negative("mpc.time_limit", self.time_limit)?;
         self.move_blocking.lengths(self.horizon)?;
+        if let Some(m) = &self.mass_tracking {
+            m.validate()?;
+        }
         Ok(())
     }
 }
@@ -492,6 +583,15 @@ struct Linear {
     alpha: Vec<f64>,
     beta: Vec<f64>,
     gamma: Vec<f64>,
+    /// mass-tracking weight of sample k (`w_m (dt / T_m)^2` on scaled masses; 0 without mass
+    /// tracking and from the end of the discharge on)
+    wm: Vec<f64>,
+    /// the scaled mass reference at the end of sample k
+    mref: Vec<f64>,
+    /// the end mass of sample k condensed like the flow: `mc_k + ma_k S_b + mg_k . u~_b`
+    mc: Vec<f64>,
+    ma: Vec<f64>,
+    mg: Vec<f64>,
 }
 
 impl Linear {
@@ -507,6 +607,11 @@ impl Linear {
             alpha: vec![1.0; blocks],
             beta: vec![0.0; blocks * nu],
             gamma: vec![0.0; blocks],
+            wm: vec![0.0; n],
+            mref: vec![0.0; n],
+            mc: vec![0.0; n],
+            ma: vec![0.0; n],
+            mg: vec![0.0; n * nu],
         }
     }
 
@@ -537,6 +642,15 @@ impl Linear {
                 for (jj, bj) in beta.iter_mut().enumerate() {
                     *bj = (1.0 - a) * *bj - self.g[k * nu + jj];
                 }
+                // the mass at the end of the sample
+                let (mut mc, mut ma) = (gamma, alpha);
+                if b == 0 {
+                    mc += ma * m0;
+                    ma = 0.0;
+                }
+                self.mc[k] = mc;
+                self.ma[k] = ma;
+                self.mg[k * nu..(k + 1) * nu].copy_from_slice(&beta);
             }
             self.alpha[b] = alpha;
             self.gamma[b] = gamma;
@@ -564,7 +678,10 @@ fn p_entries(l: &Layout, w: &Weights, lin: &Linear, out: &mut Vec<(usize, usize,
                 // the tracking of every sample of the block
                 let mut v: f64 = samples
                     .clone()
-                    .map(|k| 2.0 * lin.wt[k] * lin.hg[k * nu + ll] * lin.hg[k * nu + jj])
+                    .map(|k| {
+                        2.0 * (lin.wt[k] * lin.hg[k * nu + ll] * lin.hg[k * nu + jj]
+                            + lin.wm[k] * lin.mg[k * nu + ll] * lin.mg[k * nu + jj])
+                    })
                     .sum();
                 if ll == jj {
                     // a move into this block, and one out of it unless it is the last
@@ -585,12 +702,17 @@ fn p_entries(l: &Layout, w: &Weights, lin: &Linear, out: &mut Vec<(usize, usize,
             for jj in 0..nu {
                 let v: f64 = samples
                     .clone()
-                    .map(|k| 2.0 * lin.wt[k] * lin.ha[k] * lin.hg[k * nu + jj])
+                    .map(|k| {
+                        2.0 * (lin.wt[k] * lin.ha[k] * lin.hg[k * nu + jj]
+                            + lin.wm[k] * lin.ma[k] * lin.mg[k * nu + jj])
+                    })
                     .sum();
                 out.push((l.v(b, jj), l.m(b - 1), v));
             }
             let v: f64 = samples
-                .map(|k| 2.0 * lin.wt[k] * lin.ha[k] * lin.ha[k])
+                .map(|k| {
+                    2.0 * (lin.wt[k] * lin.ha[k] * lin.ha[k] + lin.wm[k] * lin.ma[k] * lin.ma[k])
+                })
                 .sum();
             out.push((l.m(b - 1), l.m(b - 1), v));
         }
@@ -764,6 +886,13 @@ pub struct Mpc {
     tracked: Vec<bool>,
     /// per block: M >= 0 enforced at its end
     block_tracked: Vec<bool>,
+    /// the mass reference now [kg] (None until the first sample, and after a restart)
+    mass_reference: Option<f64>,
+    /// the present setpoint of the last sample [kg/s]
+    last_setpoint: Option<f64>,
+    /// whether the estimated flow has come within `arrival` of the setpoint since the last
+    /// restart of the mass reference
+    arrived: bool,
 }
 
 impl Mpc {
@@ -772,6 +901,9 @@ impl Mpc {
     pub fn hold_from(&mut self, input: Input) {
         self.last = input;
         self.plan.iter_mut().for_each(|u| *u = input);
+        // the mass that left during the gap is not paid back
+        self.mass_reference = None;
+        self.arrived = false;
     }
 
     /// The controller of `model` moving `actuators`, whose last input was `initial` (the
@@ -860,6 +992,9 @@ impl Mpc {
             linear: Linear::zeros(n, nu, blocks),
             tracked: vec![true; n],
             block_tracked: vec![true; blocks],
+            mass_reference: None,
+            last_setpoint: None,
+            arrived: false,
             config,
             actuators,
             active,
@@ -875,6 +1010,12 @@ impl Mpc {
     /// The actuators.
     pub fn actuators(&self) -> &ActuatorSet {
         &self.actuators
+    }
+
+    /// The mass reference for the start of the next sample, with mass tracking [kg] (None
+    /// without it, before the first sample and after a restart).
+    pub fn mass_reference(&self) -> Option<f64> {
+        self.mass_reference
     }
 
     /// The input applied last.
@@ -910,6 +1051,32 @@ impl Mpc {
         let empty = self.model.model.empty_mass;
         let finite_estimate = estimate.mass.is_finite() && c.gain.is_finite() && c.bias.is_finite();
         let r_at = |k: usize| reference[k.min(reference.len() - 1)];
+        // the mass reference now: restarted at the estimate on the first sample and after a
+        // setpoint step, its error decaying with the memory
+        let mass_reference = match &self.config.mass_tracking {
+            Some(mt) if finite_estimate => {
+                let stepped = self
+                    .last_setpoint
+                    .is_none_or(|prev| (reference[0] - prev).abs() > mt.reset_step * qs);
+                if stepped {
+                    self.arrived = false;
+                }
+                self.arrived |= (estimate.flow - reference[0]).abs() <= mt.arrival * reference[0];
+                Some(match self.mass_reference {
+                    Some(anchor) if self.arrived => {
+                        let keep = mt.memory.map_or(1.0, |t| (-dt / t).exp());
+                        estimate.mass + keep * (anchor - estimate.mass)
+                    }
+                    _ => estimate.mass,
+                })
+            }
+            _ => None,
+        };
+        let wm = self
+            .config
+            .mass_tracking
+            .as_ref()
+            .map_or(0.0, |mt| mt.weight * (dt / mt.time_scale).powi(2));
 
         // the linearisation trajectory: the previous plan shifted by one sample, simulated
         // from the estimate
@@ -960,6 +1127,14 @@ impl Mpc {
             } else {
                 0.0
             };
+            self.linear.wm[k] = if holds && mass_reference.is_some() {
+                wm
+            } else {
+                0.0
+            };
+            // the reference less the mass the reference asks for up to the end of sample k
+            self.linear.mref[k] =
+                mass_reference.map_or(0.0, |m| (m - (self.trajectory[0] - asked)) / ms);
             let ubar = self.plan[k].to_array();
             let mut rhs = j.q;
             self.linear.a[k] = 0.0;
@@ -1042,6 +1217,9 @@ impl Mpc {
         }
         let solve_time = qp_start.elapsed();
         self.last = input;
+        // the mass reference at the start of the next sample
+        self.mass_reference = mass_reference.map(|m| m - dt * r_at(0));
+        self.last_setpoint = Some(r_at(0));
         Ok(StepResult {
             input,
             safe,
@@ -1073,11 +1251,12 @@ impl Mpc {
             for k in layout.starts[blk]..layout.starts[blk + 1] {
                 let r = reference[k.min(reference.len() - 1)] / qs;
                 let err = 2.0 * lin.wt[k] * (lin.hc[k] - r);
+                let err_m = 2.0 * lin.wm[k] * (lin.mc[k] - lin.mref[k]);
                 if blk >= 1 {
-                    q[layout.m(blk - 1)] += err * lin.ha[k];
+                    q[layout.m(blk - 1)] += err * lin.ha[k] + err_m * lin.ma[k];
                 }
                 for jj in 0..nu {
-                    q[layout.v(blk, jj)] += err * lin.hg[k * nu + jj];
+                    q[layout.v(blk, jj)] += err * lin.hg[k * nu + jj] + err_m * lin.mg[k * nu + jj];
                 }
             }
             b[layout.row_mass(blk)] =

@@ -211,6 +211,8 @@ pub struct OdePlant {
     interval_flow: f64,
     violations: Violations,
     substeps: usize,
+    /// a factor on the flow over time, which the controller's model does not have
+    flow_gain: Option<silo_model::Schedule>,
 }
 
 impl OdePlant {
@@ -245,7 +247,28 @@ impl OdePlant {
             interval_flow: 0.0,
             violations: Violations::default(),
             substeps: Self::DEFAULT_SUBSTEPS,
+            flow_gain: None,
         })
+    }
+
+    /// The same plant with its flow multiplied by `gain(t)` [-] (t since the orifice opened
+    /// [s]): a disturbance no model has, e.g. a surge of the flow over an interval, for tests of
+    /// its rejection. The gain must be finite and >= 0 at every point; an invalid one is
+    /// refused, naming `plant.flow_gain`.
+    pub fn with_flow_gain(mut self, gain: silo_model::Schedule) -> Result<Self> {
+        gain.validate("plant.flow_gain", |field, v| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(silo_model::ModelError::Invalid {
+                    field: field.to_string(),
+                    value: v,
+                    reason: "a flow gain must be a finite number >= 0".into(),
+                })
+            }
+        })?;
+        self.flow_gain = Some(gain);
+        Ok(self)
     }
 
     /// The same plant with `n` (at least 1) RK4 steps per sample.
@@ -305,11 +328,12 @@ impl OdePlant {
         self.cell.deliver(self.time)
     }
 
-    /// ds/dt for s = sqrt(M) under the applied input.
-    fn rate(&self, s: f64) -> f64 {
+    /// ds/dt for s = sqrt(M) under the applied input, at time `t` [s].
+    fn rate(&self, s: f64, t: f64) -> f64 {
         let floor = 1e-3 * self.model.model.empty_mass.sqrt();
         let s = s.max(floor);
-        -0.5 * self.model.flow(s * s, &self.input) / s
+        let gain = self.flow_gain.as_ref().map_or(1.0, |g| g.value(t));
+        -0.5 * gain * self.model.flow(s * s, &self.input) / s
     }
 }
 
@@ -326,15 +350,16 @@ impl Plant for OdePlant {
         let empty = self.model.model.empty_mass;
         let h = dt / self.substeps as f64;
         let mut s = self.mass.max(0.0).sqrt();
-        for _ in 0..self.substeps {
+        for i in 0..self.substeps {
             if s * s <= empty {
                 s = 0.0;
                 break;
             }
-            let k1 = self.rate(s);
-            let k2 = self.rate(s + 0.5 * h * k1);
-            let k3 = self.rate(s + 0.5 * h * k2);
-            let k4 = self.rate(s + h * k3);
+            let t = self.time + i as f64 * h;
+            let k1 = self.rate(s, t);
+            let k2 = self.rate(s + 0.5 * h * k1, t + 0.5 * h);
+            let k3 = self.rate(s + 0.5 * h * k2, t + 0.5 * h);
+            let k4 = self.rate(s + h * k3, t + h);
             s = (s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)).max(0.0);
         }
         // less than a grain left: the silo is empty

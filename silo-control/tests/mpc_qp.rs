@@ -4,8 +4,8 @@
 
 use nalgebra::{DMatrix, DVector};
 use silo_control::{
-    Actuator, Actuators, Channel, Estimate, FlowCorrection, Input, MoveBlocking, Mpc, MpcConfig,
-    QpStatus, SafeAction,
+    Actuator, Actuators, Channel, Estimate, FlowCorrection, Input, MassTracking, MoveBlocking, Mpc,
+    MpcConfig, QpStatus, SafeAction,
 };
 
 use silo_model::{FlowModel, PressureLaw, Scenario};
@@ -57,6 +57,8 @@ fn analytic_first_move(
     // dM_k = psi_k . du, dQ_k = phi_k . du
     let mut psi = DVector::<f64>::zeros(n * nu).transpose();
     let mut phi = DMatrix::<f64>::zeros(n, n * nu);
+    // dM_(k+1) = chi_k . du
+    let mut chi = DMatrix::<f64>::zeros(n, n * nu);
     for k in 0..n {
         let mut row = psi.clone() * (c.gain * jac[k].dq_dm);
         for (jj, (ch, _)) in channels.iter().enumerate() {
@@ -64,10 +66,13 @@ fn analytic_first_move(
         }
         phi.set_row(k, &row);
         psi -= row * dt;
+        chi.set_row(k, &psi);
     }
     let qbar: Vec<f64> = jac.iter().map(|j| c.gain * j.q + c.bias).collect();
-    // least squares rows: sqrt(w) (A du - y)
-    let rows = n + 2 * n * nu;
+    // least squares rows: sqrt(w) (A du - y); with mass tracking, n more rows: the mass at the
+    // end of each sample against the estimate less the reference's integral
+    let tracking = config.mass_tracking.as_ref();
+    let rows = n + 2 * n * nu + if tracking.is_some() { n } else { 0 };
     let mut a = DMatrix::<f64>::zeros(rows, n * nu);
     let mut y = DVector::<f64>::zeros(rows);
     let qs = config.flow_scale;
@@ -95,6 +100,16 @@ fn analytic_first_move(
             y[row] = wu * (act.rest - base[ch.index()]);
         }
     }
+    if let Some(mt) = tracking {
+        let w = mt.weight.sqrt() / (qs * mt.time_scale);
+        let mut reference_mass = mass;
+        for k in 0..n {
+            reference_mass -= dt * reference[k.min(reference.len() - 1)];
+            let row = n + 2 * n * nu + k;
+            a.set_row(row, &(chi.row(k) * w));
+            y[row] = w * (reference_mass - mbar[k + 1]);
+        }
+    }
     // du = T dv: each block's input held over its samples (moves inside a block vanish)
     let mut t = DMatrix::<f64>::zeros(n * nu, blocks.len() * nu);
     let mut k = 0;
@@ -118,6 +133,16 @@ fn analytic_first_move(
 }
 
 fn unconstrained_case(scenario: &Scenario, mass: f64, c: FlowCorrection, blocking: MoveBlocking) {
+    unconstrained_case_with(scenario, mass, c, blocking, None);
+}
+
+fn unconstrained_case_with(
+    scenario: &Scenario,
+    mass: f64,
+    c: FlowCorrection,
+    blocking: MoveBlocking,
+    mass_tracking: Option<MassTracking>,
+) {
     let model = FlowModel::new(scenario).unwrap();
     let gate = wide(0.005, 0.029, 0.015, 0.3, 0.05);
     let surcharge = wide(0.0, 2000.0, 0.0, 0.2, 0.1);
@@ -142,6 +167,7 @@ fn unconstrained_case(scenario: &Scenario, mass: f64, c: FlowCorrection, blockin
         tolerance: 1e-9,
         time_limit: 60.0,
         move_blocking: blocking.clone(),
+        mass_tracking,
         ..MpcConfig::new(q)
     };
     let blocks = blocking.lengths(12).unwrap();
@@ -219,6 +245,36 @@ fn unconstrained_first_move_equals_the_lq_solution_when_q_depends_on_m() {
         },
         MoveBlocking::Doubling { free: 3 },
     );
+}
+
+#[test]
+fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
+    // the mass terms couple every input before a sample to its mass: Janssen's law and
+    // blocking exercise the condensed masses inside blocks and across them
+    let mut s = Scenario::silo_mini();
+    s.model.pressure = PressureLaw::Janssen {
+        k: 0.5,
+        wall_friction: 0.55,
+        surcharge: 0.0,
+    };
+    let model = FlowModel::new(&s).unwrap();
+    let m = 0.3 * model.initial_mass;
+    let c = FlowCorrection {
+        gain: 1.1,
+        bias: -0.001,
+    };
+    for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
+        unconstrained_case_with(
+            &s,
+            m,
+            c,
+            blocking,
+            Some(MassTracking {
+                time_scale: 0.05,
+                ..MassTracking::new(3.0)
+            }),
+        );
+    }
 }
 
 fn gate_mpc(initial_gate: f64, config: MpcConfig) -> (FlowModel, Mpc) {
