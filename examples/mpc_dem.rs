@@ -80,6 +80,14 @@ struct Args {
     /// from sample to sample; 0: the mass follows the model between readings)
     #[arg(long, default_value_t = 0.0)]
     mass_walk: f64,
+    /// the time constant of the DEM's flow response to the gate [s], which the estimator's and
+    /// the MPC's models then have (silo-control's `EstimatorConfig::input_lag` and
+    /// `MpcConfig::input_lag`); 0: at once
+    #[arg(long, default_value_t = 0.0)]
+    input_lag: f64,
+    /// give the input lag to the estimator only
+    #[arg(long)]
+    lag_in_estimator_only: bool,
 }
 
 /// Sample period [s].
@@ -182,6 +190,7 @@ fn main() -> Result<()> {
     let estimator = EstimatorConfig {
         disturbance_walk: args.walk,
         mass_walk: args.mass_walk,
+        input_lag: args.input_lag,
         ..EstimatorConfig::for_sensor(&sensor)
     };
     let mass_tracking = (args.mass_weight > 0.0).then(|| MassTracking {
@@ -194,6 +203,11 @@ fn main() -> Result<()> {
         horizon: HORIZON,
         preview: args.preview,
         mass_tracking,
+        input_lag: if args.lag_in_estimator_only {
+            0.0
+        } else {
+            args.input_lag
+        },
         ..MpcConfig::new(q0)
     };
     let first = plant.read()?.mass;

@@ -139,6 +139,10 @@ pub struct MpcSettings {
     /// default none
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_tracking: Option<MassTracking>,
+    /// time constant of the plant's flow response to its inputs [s] (default 0: at once);
+    /// give `[control.estimator]` the same `input_lag`
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_lag: Option<f64>,
 }
 
 fn default_derivative_filter() -> f64 {
@@ -414,6 +418,7 @@ impl ControlConfig {
             move_blocking: s.move_blocking.clone().unwrap_or(defaults.move_blocking),
             preview: s.preview.unwrap_or(defaults.preview),
             mass_tracking: s.mass_tracking.clone().or(defaults.mass_tracking),
+            input_lag: s.input_lag.unwrap_or(defaults.input_lag),
         };
         mpc.validate().map_err(under)?;
         let pid = self.pid.as_ref().map(|p| PidConfig {

@@ -96,6 +96,14 @@ pub struct EstimatorConfig {
     pub initial_mass_std: f64,
     /// standard deviation of the initial disturbance guess (0) [- or kg/s]
     pub initial_disturbance_std: f64,
+    /// time constant of the plant's flow response to its inputs [s] (default 0: at once). A
+    /// plant whose flow follows a moved gate with a lag (the DEM's grains accelerate) flows
+    /// during a move as under the input of a little before, which a filter without the lag
+    /// takes for a change of its disturbance, and carries after the move. With a lag tau the
+    /// model's flow is that of the inputs passed through `u_f += (1 - exp(-dt / tau)) (u - u_f)`
+    /// per sample.
+    #[serde(default)]
+    pub input_lag: f64,
 }
 
 impl EstimatorConfig {
@@ -114,6 +122,7 @@ impl EstimatorConfig {
             mass_walk: 0.0,
             initial_mass_std: 1e-3,
             initial_disturbance_std: 0.5,
+            input_lag: 0.0,
         }
     }
 
@@ -131,6 +140,7 @@ impl EstimatorConfig {
         require_non_negative("estimator.disturbance_walk", self.disturbance_walk)?;
         require_non_negative("estimator.mass_walk", self.mass_walk)?;
         require_positive("estimator.initial_mass_std", self.initial_mass_std)?;
+        require_non_negative("estimator.input_lag", self.input_lag)?;
         require_non_negative(
             "estimator.initial_disturbance_std",
             self.initial_disturbance_std,
@@ -322,8 +332,20 @@ impl Ekf {
         Ok(())
     }
 
-    /// Records the input applied over the next sample.
+    /// Records the input applied over the next sample (passed through the input lag, if any).
     pub fn applied(&mut self, u: Input) {
+        let u = match self.last_input {
+            Some(prev) if self.config.input_lag > 0.0 => {
+                let a = 1.0 - (-self.dt / self.config.input_lag).exp();
+                let (p, x) = (prev.to_array(), u.to_array());
+                let mut f = p;
+                for i in 0..f.len() {
+                    f[i] = p[i] + a * (x[i] - p[i]);
+                }
+                Input::from_array(f)
+            }
+            _ => u,
+        };
         self.pending.push_back(Some(u));
         self.last_input = Some(u);
         while self.pending.len() > self.config.delay {

@@ -288,6 +288,11 @@ pub struct MpcConfig {
     /// [`MassTracking`] and the module's notes)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_tracking: Option<MassTracking>,
+    /// time constant tau of the plant's flow response to its inputs [s] (default 0: at once):
+    /// the model's flow is that of the inputs passed through a first-order lag (see the
+    /// module's notes; give the estimator the same, [`EstimatorConfig::input_lag`])
+    #[serde(default)]
+    pub input_lag: f64,
 }
 
 fn default_mass_time_scale() -> f64 {
@@ -445,6 +450,7 @@ impl MpcConfig {
             move_blocking: MoveBlocking::default(),
             preview: default_preview(),
             mass_tracking: None,
+            input_lag: 0.0,
         }
     }
 
@@ -479,6 +485,7 @@ impl MpcConfig {
         if let Some(m) = &self.mass_tracking {
             m.validate()?;
         }
+        require_non_negative("mpc.input_lag", self.input_lag)?;
         Ok(())
     }
 }
@@ -497,10 +504,12 @@ struct Layout {
     starts: Vec<usize>,
     /// length of each block [samples]
     lengths: Vec<usize>,
+    /// with an input lag: the lagged input at the end of each block is a variable too
+    lagged: bool,
 }
 
 impl Layout {
-    fn new(lengths: Vec<usize>, nu: usize) -> Self {
+    fn new(lengths: Vec<usize>, nu: usize, lagged: bool) -> Self {
         let block_of = lengths
             .iter()
             .enumerate()
@@ -516,6 +525,7 @@ impl Layout {
             block_of,
             starts,
             lengths,
+            lagged,
         }
     }
     fn blocks(&self) -> usize {
@@ -532,14 +542,27 @@ impl Layout {
     fn m(&self, b: usize) -> usize {
         self.blocks() * self.nu + b
     }
+    /// the lagged input of channel j at the end of block b (with an input lag)
+    fn w(&self, b: usize, j: usize) -> usize {
+        self.blocks() * (self.nu + 1) + b * self.nu + j
+    }
     fn variables(&self) -> usize {
         self.blocks() * (self.nu + 1)
+            + if self.lagged {
+                self.blocks() * self.nu
+            } else {
+                0
+            }
     }
     fn row_mass(&self, b: usize) -> usize {
         b
     }
+    /// the lag over block b, channel j (with an input lag)
+    fn row_lag(&self, b: usize, j: usize) -> usize {
+        self.blocks() + b * self.nu + j
+    }
     fn row_block(&self, which: usize, b: usize, j: usize) -> usize {
-        self.blocks() + (which * self.blocks() + b) * self.nu + j
+        self.equalities() + (which * self.blocks() + b) * self.nu + j
     }
     fn row_upper(&self, b: usize, j: usize) -> usize {
         self.row_block(0, b, j)
@@ -555,13 +578,18 @@ impl Layout {
     }
     /// M >= 0 at the end of block b
     fn row_nonnegative(&self, b: usize) -> usize {
-        self.blocks() * (1 + 4 * self.nu) + b
+        self.equalities() + self.blocks() * 4 * self.nu + b
     }
     fn equalities(&self) -> usize {
         self.blocks()
+            + if self.lagged {
+                self.blocks() * self.nu
+            } else {
+                0
+            }
     }
     fn rows(&self) -> usize {
-        self.blocks() * (2 + 4 * self.nu)
+        self.equalities() + self.blocks() * (1 + 4 * self.nu)
     }
 }
 
@@ -592,6 +620,15 @@ struct Linear {
     mc: Vec<f64>,
     ma: Vec<f64>,
     mg: Vec<f64>,
+    /// the input lag's decay per sample, `exp(-dt / tau)` (0 without a lag)
+    lambda: f64,
+    /// the coefficients of the lagged input at the block's start, `V_(b-1)` (per sample and
+    /// channel: on the flow, `hv`, and on the end mass, `mv`; per block: on its end mass)
+    hv: Vec<f64>,
+    mv: Vec<f64>,
+    delta: Vec<f64>,
+    /// the scaled lagged input before the first sample, per active channel
+    v0: Vec<f64>,
 }
 
 impl Linear {
@@ -612,35 +649,54 @@ impl Linear {
             mc: vec![0.0; n],
             ma: vec![0.0; n],
             mg: vec![0.0; n * nu],
+            lambda: 0.0,
+            hv: vec![0.0; n * nu],
+            mv: vec![0.0; n * nu],
+            delta: vec![0.0; blocks * nu],
+            v0: vec![0.0; nu],
         }
     }
 
-    /// Condenses the per-sample model over the blocks of `l`; `m0` is M~_0.
+    /// Condenses the per-sample model over the blocks of `l`; `m0` is M~_0. With an input
+    /// lag, the input acting at the i-th sample of a block is
+    /// `lambda^(i+1) V + (1 - lambda^(i+1)) u~_b` (V the lagged input at the block's start).
     fn condense(&mut self, l: &Layout, m0: f64) {
         let nu = l.nu;
         let mut beta = vec![0.0; nu];
+        let mut delta = vec![0.0; nu];
         for b in 0..l.blocks() {
-            // M~_k = alpha S + beta . u + gamma within the block
+            // M~_k = alpha S + beta . u + delta . V + gamma within the block
             let (mut alpha, mut gamma) = (1.0, 0.0);
             beta.iter_mut().for_each(|x| *x = 0.0);
+            delta.iter_mut().for_each(|x| *x = 0.0);
+            let mut keep = 1.0;
             for k in l.starts[b]..l.starts[b + 1] {
+                keep *= self.lambda;
                 let a = self.a[k];
                 let mut hc = self.c[k] + a * gamma;
                 let mut ha = a * alpha;
-                for (jj, bj) in beta.iter().enumerate() {
-                    self.hg[k * nu + jj] = self.g[k * nu + jj] + a * bj;
+                for jj in 0..nu {
+                    let g = self.g[k * nu + jj];
+                    self.hg[k * nu + jj] = g * (1.0 - keep) + a * beta[jj];
+                    self.hv[k * nu + jj] = g * keep + a * delta[jj];
                 }
                 if b == 0 {
                     hc += ha * m0;
                     ha = 0.0;
+                    for jj in 0..nu {
+                        hc += self.hv[k * nu + jj] * self.v0[jj];
+                        self.hv[k * nu + jj] = 0.0;
+                    }
                 }
                 self.hc[k] = hc;
                 self.ha[k] = ha;
-                // M~_(k+1) = (1 - a) M~_k - g . u - c
+                // M~_(k+1) = (1 - a) M~_k - c - g . (the input acting)
                 alpha *= 1.0 - a;
                 gamma = (1.0 - a) * gamma - self.c[k];
-                for (jj, bj) in beta.iter_mut().enumerate() {
-                    *bj = (1.0 - a) * *bj - self.g[k * nu + jj];
+                for jj in 0..nu {
+                    let g = self.g[k * nu + jj];
+                    beta[jj] = (1.0 - a) * beta[jj] - g * (1.0 - keep);
+                    delta[jj] = (1.0 - a) * delta[jj] - g * keep;
                 }
                 // the mass at the end of the sample
                 let (mut mc, mut ma) = (gamma, alpha);
@@ -648,13 +704,22 @@ impl Linear {
                     mc += ma * m0;
                     ma = 0.0;
                 }
+                for jj in 0..nu {
+                    let mut mv = delta[jj];
+                    if b == 0 {
+                        mc += mv * self.v0[jj];
+                        mv = 0.0;
+                    }
+                    self.mv[k * nu + jj] = mv;
+                    self.mg[k * nu + jj] = beta[jj];
+                }
                 self.mc[k] = mc;
                 self.ma[k] = ma;
-                self.mg[k * nu..(k + 1) * nu].copy_from_slice(&beta);
             }
             self.alpha[b] = alpha;
             self.gamma[b] = gamma;
             self.beta[b * nu..(b + 1) * nu].copy_from_slice(&beta);
+            self.delta[b * nu..(b + 1) * nu].copy_from_slice(&delta);
         }
     }
 }
@@ -710,11 +775,37 @@ fn p_entries(l: &Layout, w: &Weights, lin: &Linear, out: &mut Vec<(usize, usize,
                 out.push((l.v(b, jj), l.m(b - 1), v));
             }
             let v: f64 = samples
+                .clone()
                 .map(|k| {
                     2.0 * (lin.wt[k] * lin.ha[k] * lin.ha[k] + lin.wm[k] * lin.ma[k] * lin.ma[k])
                 })
                 .sum();
             out.push((l.m(b - 1), l.m(b - 1), v));
+            if l.lagged {
+                // the lagged input at the block's start, against the block's inputs, its start
+                // mass and itself
+                let pair = |x: &dyn Fn(usize) -> f64, xm: &dyn Fn(usize) -> f64, ll: usize| {
+                    samples
+                        .clone()
+                        .map(|k| {
+                            2.0 * (lin.wt[k] * x(k) * lin.hv[k * nu + ll]
+                                + lin.wm[k] * xm(k) * lin.mv[k * nu + ll])
+                        })
+                        .sum::<f64>()
+                };
+                for ll in 0..nu {
+                    for jj in 0..nu {
+                        let v = pair(&|k| lin.hg[k * nu + jj], &|k| lin.mg[k * nu + jj], ll);
+                        out.push((l.v(b, jj), l.w(b - 1, ll), v));
+                    }
+                    let v = pair(&|k| lin.ha[k], &|k| lin.ma[k], ll);
+                    out.push((l.m(b - 1), l.w(b - 1, ll), v));
+                    for jj in 0..=ll {
+                        let v = pair(&|k| lin.hv[k * nu + jj], &|k| lin.mv[k * nu + jj], ll);
+                        out.push((l.w(b - 1, jj), l.w(b - 1, ll), v));
+                    }
+                }
+            }
         }
     }
 }
@@ -732,6 +823,21 @@ fn a_entries(l: &Layout, lin: &Linear, tracked: &[bool], out: &mut Vec<(usize, u
         }
         for jj in 0..nu {
             out.push((r, l.v(b, jj), -lin.beta[b * nu + jj]));
+        }
+        if l.lagged {
+            // V_end - lambda^L V_start - (1 - lambda^L) u~ = 0 (+ lambda^L V~_0 for the first)
+            let keep = lin.lambda.powi(l.lengths[b] as i32);
+            for jj in 0..nu {
+                if b >= 1 {
+                    out.push((r, l.w(b - 1, jj), -lin.delta[b * nu + jj]));
+                }
+                let rl = l.row_lag(b, jj);
+                out.push((rl, l.w(b, jj), 1.0));
+                out.push((rl, l.v(b, jj), -(1.0 - keep)));
+                if b >= 1 {
+                    out.push((rl, l.w(b - 1, jj), -keep));
+                }
+            }
         }
         for jj in 0..nu {
             out.push((l.row_upper(b, jj), l.v(b, jj), 1.0));
@@ -893,6 +999,10 @@ pub struct Mpc {
     /// whether the estimated flow has come within `arrival` of the setpoint since the last
     /// restart of the mass reference
     arrived: bool,
+    /// the input acting on the flow through the input lag (the last input without one)
+    lagged_input: Input,
+    /// the inputs acting over the linearisation trajectory
+    acting: Vec<Input>,
 }
 
 impl Mpc {
@@ -904,6 +1014,7 @@ impl Mpc {
         // the mass that left during the gap is not paid back
         self.mass_reference = None;
         self.arrived = false;
+        self.lagged_input = input;
     }
 
     /// The controller of `model` moving `actuators`, whose last input was `initial` (the
@@ -944,7 +1055,7 @@ impl Mpc {
             .collect();
         let n = config.horizon;
         let nu = active.len();
-        let layout = Layout::new(config.move_blocking.lengths(n)?, nu);
+        let layout = Layout::new(config.move_blocking.lengths(n)?, nu, config.input_lag > 0.0);
         let weights = Weights {
             moves: active
                 .iter()
@@ -995,6 +1106,8 @@ impl Mpc {
             mass_reference: None,
             last_setpoint: None,
             arrived: false,
+            lagged_input: initial,
+            acting: Vec::with_capacity(n),
             config,
             actuators,
             active,
@@ -1016,6 +1129,15 @@ impl Mpc {
     /// without it, before the first sample and after a restart).
     pub fn mass_reference(&self) -> Option<f64> {
         self.mass_reference
+    }
+
+    /// The input lag's decay over one sample, `exp(-dt / tau)` (0 without a lag) [-].
+    fn lambda(&self) -> f64 {
+        if self.config.input_lag > 0.0 {
+            (-self.config.sample_period / self.config.input_lag).exp()
+        } else {
+            0.0
+        }
     }
 
     /// The input applied last.
@@ -1086,6 +1208,17 @@ impl Mpc {
         }
         self.jacobians.clear();
         self.trajectory.clear();
+        // the inputs acting over the plan, through the input lag
+        let lambda = self.lambda();
+        self.acting.clear();
+        let mut acting = self.lagged_input.to_array();
+        for u in &self.plan {
+            let x = u.to_array();
+            for (v, x) in acting.iter_mut().zip(x) {
+                *v = lambda * *v + (1.0 - lambda) * x;
+            }
+            self.acting.push(Input::from_array(acting));
+        }
         let mut mass = if finite_estimate {
             estimate.mass.max(0.0)
         } else {
@@ -1093,7 +1226,7 @@ impl Mpc {
         };
         self.trajectory.push(mass);
         for k in 0..n {
-            let j = self.model.jacobian(mass, &self.plan[k]);
+            let j = self.model.jacobian(mass, &self.acting[k]);
             mass = (mass - dt * c.apply(j.q)).max(0.0);
             self.jacobians.push(j);
             self.trajectory.push(mass);
@@ -1135,7 +1268,7 @@ impl Mpc {
             // the reference less the mass the reference asks for up to the end of sample k
             self.linear.mref[k] =
                 mass_reference.map_or(0.0, |m| (m - (self.trajectory[0] - asked)) / ms);
-            let ubar = self.plan[k].to_array();
+            let ubar = self.acting[k].to_array();
             let mut rhs = j.q;
             self.linear.a[k] = 0.0;
             if k >= 1 {
@@ -1157,6 +1290,11 @@ impl Mpc {
 
         let qp_start = Instant::now();
         let m0 = estimate.mass / ms;
+        self.linear.lambda = lambda;
+        let v0 = self.lagged_input.to_array();
+        for (jj, ch) in self.active.iter().enumerate() {
+            self.linear.v0[jj] = v0[ch.index()] / self.scale[jj];
+        }
         let (status, iterations) = if finite {
             let layout = &self.qp.layout;
             self.linear.condense(layout, m0);
@@ -1178,15 +1316,18 @@ impl Mpc {
             let layout = &self.qp.layout;
             if x.len() == layout.variables() && x.iter().all(|v| v.is_finite()) {
                 let lin = &self.linear;
-                // the per-sample model along the solved block inputs, from the estimate
+                // the per-sample model along the solved block inputs (through the lag), from
+                // the estimate
                 let mut mass = m0;
+                let mut v = lin.v0.clone();
                 for k in 0..n {
                     let mut u = self.actuators.rest_input().to_array();
                     let mut q = lin.c[k] + lin.a[k] * mass;
                     for (jj, ch) in self.active.iter().enumerate() {
                         let uj = x[layout.u(k, jj)];
                         u[ch.index()] = uj * self.scale[jj];
-                        q += lin.g[k * nu + jj] * uj;
+                        v[jj] = lambda * v[jj] + (1.0 - lambda) * uj;
+                        q += lin.g[k * nu + jj] * v[jj];
                     }
                     mass -= q;
                     self.plan[k] = Input::from_array(u);
@@ -1217,6 +1358,12 @@ impl Mpc {
         }
         let solve_time = qp_start.elapsed();
         self.last = input;
+        let (lagged, applied) = (self.lagged_input.to_array(), input.to_array());
+        let mut next = lagged;
+        for i in 0..next.len() {
+            next[i] = lambda * lagged[i] + (1.0 - lambda) * applied[i];
+        }
+        self.lagged_input = Input::from_array(next);
         // the mass reference at the start of the next sample
         self.mass_reference = mass_reference.map(|m| m - dt * r_at(0));
         self.last_setpoint = Some(r_at(0));
@@ -1254,13 +1401,29 @@ impl Mpc {
                 let err_m = 2.0 * lin.wm[k] * (lin.mc[k] - lin.mref[k]);
                 if blk >= 1 {
                     q[layout.m(blk - 1)] += err * lin.ha[k] + err_m * lin.ma[k];
+                    if layout.lagged {
+                        for jj in 0..nu {
+                            q[layout.w(blk - 1, jj)] +=
+                                err * lin.hv[k * nu + jj] + err_m * lin.mv[k * nu + jj];
+                        }
+                    }
                 }
                 for jj in 0..nu {
                     q[layout.v(blk, jj)] += err * lin.hg[k * nu + jj] + err_m * lin.mg[k * nu + jj];
                 }
             }
-            b[layout.row_mass(blk)] =
-                lin.gamma[blk] + if blk == 0 { lin.alpha[0] * m0 } else { 0.0 };
+            b[layout.row_mass(blk)] = lin.gamma[blk]
+                + if blk == 0 {
+                    lin.alpha[0] * m0 + (0..nu).map(|jj| lin.delta[jj] * lin.v0[jj]).sum::<f64>()
+                } else {
+                    0.0
+                };
+            if layout.lagged {
+                let keep = lin.lambda.powi(layout.lengths[blk] as i32);
+                for jj in 0..nu {
+                    b[layout.row_lag(blk, jj)] = if blk == 0 { keep * lin.v0[jj] } else { 0.0 };
+                }
+            }
             b[layout.row_nonnegative(blk)] = if self.block_tracked[blk] { 0.0 } else { 1.0 };
             for (jj, ch) in self.active.iter().enumerate() {
                 let l = self.actuators.limits(*ch);

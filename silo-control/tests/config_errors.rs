@@ -198,6 +198,7 @@ fn controller_settings_errors_name_the_field() {
         mass_walk: 0.0,
         initial_mass_std: 1e-3,
         initial_disturbance_std: 0.3,
+        input_lag: 0.0,
     };
     assert!(est.validate().is_ok());
     let bad = EstimatorConfig {

@@ -70,6 +70,7 @@ fn run(case: &Case, seed: u64, samples: usize) -> Outcome {
             Disturbance::FlowGain => 1.0,
             Disturbance::FlowBias => 0.03,
         },
+        input_lag: 0.0,
     };
     // the filter knows the initial mass only as the scale's zero or a first reading
     let first = plant.read().unwrap().mass;
@@ -207,4 +208,57 @@ fn converges_on_a_scale_with_a_flow_bias() {
         delay: 1,
         disturbance: Disturbance::FlowBias,
     });
+}
+
+#[test]
+fn an_input_lag_lets_the_model_flow_follow_a_gate_step_at_its_time_constant() {
+    // the gate steps from 15 to 12 mm: without a lag the filter's flow jumps to the 12 mm
+    // flow; with tau = 40 ms the gate its model sees closes by 1 - exp(-dt / tau) of the
+    // remaining way per sample
+    let model = FlowModel::new(&Scenario::silo_mini()).unwrap();
+    let sensor = Sensor {
+        noise_std: NOISE,
+        ..Sensor::default()
+    };
+    let tau = 0.04;
+    let at = |d: f64| Input {
+        surcharge: 0.0,
+        amplitude: 0.0,
+        orifice_diameter: d,
+    };
+    let filter = |input_lag: f64| {
+        let config = EstimatorConfig {
+            input_lag,
+            ..EstimatorConfig::for_sensor(&sensor)
+        };
+        let mut ekf = Ekf::new(&model, config, DT, model.initial_mass, 8).unwrap();
+        ekf.applied(at(0.015));
+        ekf
+    };
+    let flow_at = |d: f64| {
+        silo_control::model::CycleModel::new(model.clone(), 8).flow(model.initial_mass, &at(d))
+    };
+    let (mut at_once, mut lagged) = (filter(0.0), filter(tau));
+    let a = 1.0 - (-DT / tau).exp();
+    let mut gate = 0.015;
+    for _ in 0..5 {
+        at_once.applied(at(0.012));
+        lagged.applied(at(0.012));
+        gate += a * (0.012 - gate);
+        let q = flow_at(gate);
+        assert!((at_once.estimate().flow / flow_at(0.012) - 1.0).abs() < 1e-9);
+        assert!(
+            (lagged.estimate().flow / q - 1.0).abs() < 1e-9,
+            "{} vs {q}",
+            lagged.estimate().flow
+        );
+        assert!(q > flow_at(0.012));
+    }
+    // a negative lag is refused, naming it
+    let bad = EstimatorConfig {
+        input_lag: -0.01,
+        ..EstimatorConfig::for_sensor(&sensor)
+    };
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("estimator.input_lag"), "{err}");
 }

@@ -59,10 +59,23 @@ fn analytic_first_move(
     let mut phi = DMatrix::<f64>::zeros(n, n * nu);
     // dM_(k+1) = chi_k . du
     let mut chi = DMatrix::<f64>::zeros(n, n * nu);
+    // the input acting at sample k through the lag: dv_k = lag_k . du
+    let lambda = if config.input_lag > 0.0 {
+        (-dt / config.input_lag).exp()
+    } else {
+        0.0
+    };
+    let mut lag = DVector::<f64>::zeros(n * nu).transpose();
     for k in 0..n {
+        lag *= lambda;
+        for jj in 0..nu {
+            lag[k * nu + jj] += 1.0 - lambda;
+        }
         let mut row = psi.clone() * (c.gain * jac[k].dq_dm);
         for (jj, (ch, _)) in channels.iter().enumerate() {
-            row[k * nu + jj] += c.gain * jac[k].dq_du[ch.index()];
+            for i in 0..=k {
+                row[i * nu + jj] += c.gain * jac[k].dq_du[ch.index()] * lag[i * nu + jj];
+            }
         }
         phi.set_row(k, &row);
         psi -= row * dt;
@@ -133,7 +146,7 @@ fn analytic_first_move(
 }
 
 fn unconstrained_case(scenario: &Scenario, mass: f64, c: FlowCorrection, blocking: MoveBlocking) {
-    unconstrained_case_with(scenario, mass, c, blocking, None);
+    unconstrained_case_with(scenario, mass, c, blocking, None, 0.0);
 }
 
 fn unconstrained_case_with(
@@ -142,6 +155,7 @@ fn unconstrained_case_with(
     c: FlowCorrection,
     blocking: MoveBlocking,
     mass_tracking: Option<MassTracking>,
+    input_lag: f64,
 ) {
     let model = FlowModel::new(scenario).unwrap();
     let gate = wide(0.005, 0.029, 0.015, 0.3, 0.05);
@@ -168,6 +182,7 @@ fn unconstrained_case_with(
         time_limit: 60.0,
         move_blocking: blocking.clone(),
         mass_tracking,
+        input_lag,
         ..MpcConfig::new(q)
     };
     let blocks = blocking.lengths(12).unwrap();
@@ -273,7 +288,31 @@ fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
                 time_scale: 0.05,
                 ..MassTracking::new(3.0)
             }),
+            0.0,
         );
+    }
+}
+
+#[test]
+fn unconstrained_first_move_equals_the_lq_solution_with_an_input_lag() {
+    // the lagged inputs at the blocks' ends are variables of the QP: each sample's flow
+    // depends on every input before it, with and without mass tracking, blocked or not
+    let mut s = Scenario::silo_mini();
+    s.model.pressure = PressureLaw::Janssen {
+        k: 0.5,
+        wall_friction: 0.55,
+        surcharge: 0.0,
+    };
+    let model = FlowModel::new(&s).unwrap();
+    let m = 0.3 * model.initial_mass;
+    let c = FlowCorrection {
+        gain: 1.1,
+        bias: -0.001,
+    };
+    for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
+        for tracking in [None, Some(MassTracking::new(2.0))] {
+            unconstrained_case_with(&s, m, c, blocking.clone(), tracking, 0.04);
+        }
     }
 }
 
