@@ -27,6 +27,14 @@
 //! `settling_time_s` (the longest), `violations`, and each actuator's authority: the gain
 //! dQ/du the MPC's linearisation saw at the start, and the one measured on the plant (the
 //! change of the settled flow over the change of the settled gate between two setpoints).
+//!
+//! Controller options beyond the defaults (all off by default): `--mass-weight W` adds the
+//! MPC's mass tracking (silo-control's `MassTracking`: the discharged mass against the
+//! reference's integral since the flow arrived at the last setpoint, so that a surge is paid
+//! back; `--mass-time`, `--mass-memory`), `--input-lag TAU` gives the estimator's and the MPC's
+//! models a first-order lag of the flow behind the gate (`--lag-in-estimator-only`),
+//! `--mass-walk` the estimator's mass random walk, `--gate-move-weight` the cost of the gate's
+//! moves. The README gives what each did on this plant.
 
 use std::path::PathBuf;
 
@@ -88,6 +96,9 @@ struct Args {
     /// give the input lag to the estimator only
     #[arg(long)]
     lag_in_estimator_only: bool,
+    /// the weight of the gate's moves in the MPC's cost, `((u_k - u_(k-1)) / R)^2` per move [-]
+    #[arg(long, default_value_t = 0.5)]
+    gate_move_weight: f64,
 }
 
 /// Sample period [s].
@@ -136,7 +147,7 @@ fn main() -> Result<()> {
     let a_max = 4.0 * g / (w * w);
     let model_probe = FlowModel::new(&base)?;
     let actuators = Actuators {
-        gate: Some(Actuator::active(0.010, 0.020, 0.02, 0.015).move_weight(0.5)),
+        gate: Some(Actuator::active(0.010, 0.020, 0.02, 0.015).move_weight(args.gate_move_weight)),
         amplitude: vibration.then(|| {
             // its use costs (full shaking as much as a 3% flow error) where the gate's is free
             Actuator::active(0.0, a_max, a_max / 0.1, 0.0)
