@@ -2,8 +2,8 @@
 
 use silo_control::pid::Split;
 use silo_control::{
-    Actuator, Actuators, ControlError, Disturbance, EstimatorConfig, Input, LoadCell, MoveBlocking,
-    Mpc, MpcConfig, Pid, PidConfig, PidGains, Sensor,
+    Actuator, Actuators, ControlError, Disturbance, EstimatorConfig, Input, LoadCell, MassTracking,
+    MoveBlocking, Mpc, MpcConfig, Pid, PidConfig, PidGains, Sensor,
 };
 use silo_model::{FlowModel, Scenario};
 
@@ -167,6 +167,40 @@ fn controller_settings_errors_name_the_field() {
         }),
         "mpc.move_blocking.lengths"
     );
+    assert_eq!(
+        mpc(MpcConfig {
+            mass_tracking: Some(MassTracking::new(-1.0)),
+            ..base.clone()
+        }),
+        "mpc.mass_tracking.weight"
+    );
+    assert_eq!(
+        mpc(MpcConfig {
+            mass_tracking: Some(MassTracking {
+                time_scale: 0.0,
+                ..MassTracking::new(1.0)
+            }),
+            ..base.clone()
+        }),
+        "mpc.mass_tracking.time_scale"
+    );
+    assert_eq!(
+        mpc(MpcConfig {
+            mass_tracking: Some(MassTracking {
+                memory: Some(-0.1),
+                ..MassTracking::new(1.0)
+            }),
+            ..base.clone()
+        }),
+        "mpc.mass_tracking.memory"
+    );
+    assert_eq!(
+        mpc(MpcConfig {
+            input_lag: f64::NAN,
+            ..base.clone()
+        }),
+        "mpc.input_lag"
+    );
     // no active actuator
     let none = Actuators::default().resolve(&m).unwrap();
     assert_eq!(
@@ -245,4 +279,24 @@ fn controller_settings_errors_name_the_field() {
         field_of(Pid::new(pid, actuators, u0).err().unwrap()).0,
         "pid.split.surcharge"
     );
+}
+
+#[test]
+fn mass_tracking_and_input_lag_read_from_control_mpc() {
+    use silo_control::config::MpcSettings;
+    let s: MpcSettings =
+        toml::from_str("mass_tracking = { weight = 2.0, memory = 0.3 }\ninput_lag = 0.01\n")
+            .unwrap();
+    let mt = s.mass_tracking.unwrap();
+    assert_eq!(mt.weight, 2.0);
+    assert_eq!(mt.memory, Some(0.3));
+    // the rest take their defaults
+    assert_eq!(mt.time_scale, MassTracking::new(2.0).time_scale);
+    assert_eq!(mt.reset_step, MassTracking::new(2.0).reset_step);
+    assert_eq!(s.input_lag, Some(0.01));
+    // an unknown key is refused, naming it
+    let err = toml::from_str::<MpcSettings>("mass_tracking = { weigth = 2.0 }\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("weigth"), "{err}");
 }
