@@ -27,6 +27,14 @@
 //! `settling_time_s` (the longest), `violations`, and each actuator's authority: the gain
 //! dQ/du the MPC's linearisation saw at the start, and the one measured on the plant (the
 //! change of the settled flow over the change of the settled gate between two setpoints).
+//!
+//! Controller options beyond the defaults (all off by default): `--mass-weight W` adds the
+//! MPC's mass tracking (silo-control's `MassTracking`: the discharged mass against the
+//! reference's integral since the flow arrived at the last setpoint, so that a surge is paid
+//! back; `--mass-time`, `--mass-memory`), `--input-lag TAU` gives the estimator's and the MPC's
+//! models a first-order lag of the flow behind the gate (`--lag-in-estimator-only`),
+//! `--mass-walk` the estimator's mass random walk, `--gate-move-weight` the cost of the gate's
+//! moves. The README gives what each did on this plant.
 
 use std::path::PathBuf;
 
@@ -34,8 +42,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use silo::dem_plant::DemPlant;
 use silo::silo_control::{
-    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, LoopTrace, MpcConfig, MpcController,
-    Plant, Sensor, run_loop,
+    Actuator, Actuators, Channel, EstimatorConfig, LoadCell, LoopTrace, MassTracking, MpcConfig,
+    MpcController, Plant, Sensor, run_loop,
 };
 use silo::silo_dem::Simulation;
 use silo::silo_model::{FlowModel, Scenario, Schedule};
@@ -65,6 +73,32 @@ struct Args {
     /// the load cell's noise seed (another seed is another realisation of the closed loop)
     #[arg(long, default_value_t = 20261212)]
     seed: u64,
+    /// weight of the MPC's mass tracking (silo-control's `MassTracking`) [-]; 0: flow
+    /// tracking alone
+    #[arg(long, default_value_t = 0.0)]
+    mass_weight: f64,
+    /// the mass tracking's time scale T_m [s]
+    #[arg(long, default_value_t = 0.1)]
+    mass_time: f64,
+    /// the mass tracking's memory T_f [s] (default: none, the error is kept until the next
+    /// setpoint step)
+    #[arg(long)]
+    mass_memory: Option<f64>,
+    /// random-walk intensity of the estimator's mass [kg/sqrt(s)] (the DEM's flow fluctuates
+    /// from sample to sample; 0: the mass follows the model between readings)
+    #[arg(long, default_value_t = 0.0)]
+    mass_walk: f64,
+    /// the time constant of the DEM's flow response to the gate [s], which the estimator's and
+    /// the MPC's models then have (silo-control's `EstimatorConfig::input_lag` and
+    /// `MpcConfig::input_lag`); 0: at once
+    #[arg(long, default_value_t = 0.0)]
+    input_lag: f64,
+    /// give the input lag to the estimator only
+    #[arg(long)]
+    lag_in_estimator_only: bool,
+    /// the weight of the gate's moves in the MPC's cost, `((u_k - u_(k-1)) / R)^2` per move [-]
+    #[arg(long, default_value_t = 0.5)]
+    gate_move_weight: f64,
 }
 
 /// Sample period [s].
@@ -113,7 +147,7 @@ fn main() -> Result<()> {
     let a_max = 4.0 * g / (w * w);
     let model_probe = FlowModel::new(&base)?;
     let actuators = Actuators {
-        gate: Some(Actuator::active(0.010, 0.020, 0.02, 0.015).move_weight(0.5)),
+        gate: Some(Actuator::active(0.010, 0.020, 0.02, 0.015).move_weight(args.gate_move_weight)),
         amplitude: vibration.then(|| {
             // its use costs (full shaking as much as a 3% flow error) where the gate's is free
             Actuator::active(0.0, a_max, a_max / 0.1, 0.0)
@@ -166,12 +200,25 @@ fn main() -> Result<()> {
     ]);
     let estimator = EstimatorConfig {
         disturbance_walk: args.walk,
+        mass_walk: args.mass_walk,
+        input_lag: args.input_lag,
         ..EstimatorConfig::for_sensor(&sensor)
     };
+    let mass_tracking = (args.mass_weight > 0.0).then(|| MassTracking {
+        time_scale: args.mass_time,
+        memory: args.mass_memory,
+        ..MassTracking::new(args.mass_weight)
+    });
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,
         preview: args.preview,
+        mass_tracking,
+        input_lag: if args.lag_in_estimator_only {
+            0.0
+        } else {
+            args.input_lag
+        },
         ..MpcConfig::new(q0)
     };
     let first = plant.read()?.mass;

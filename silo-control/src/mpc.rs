@@ -18,6 +18,21 @@
 //! with `Q_s` = `flow_scale`, `R_j = max_j - min_j`, `u_(-1)` the input applied last and r the
 //! reference over the horizon (held at its last value if shorter than N).
 //!
+//! **Mass tracking** ([`MpcConfig::mass_tracking`], off by default) adds
+//! `w_m ((M_(k+1) - Mref_(k+1)) / (Q_s T_m))^2` per tracked sample, with `M_(k+1)` the
+//! predicted mass at the end of sample k and `Mref_(k+1) = Mref_0 - dt (r_0 + ... + r_k)`.
+//! `Mref_0`, the mass reference now, is carried from sample to sample (less `dt r_0` each), so
+//! that `M - Mref` is the mass the plant discharged beyond what the reference asked since the
+//! reference was last restarted: at the first sample, at every step of the present setpoint by
+//! more than `reset_step` of `Q_s`, and after [`Mpc::hold_from`], and then at every sample until
+//! the estimated flow has arrived within `arrival` of the setpoint (the transient of a step,
+//! which the rate limits make, is not paid back); with a `memory` T_f the error decays by
+//! `exp(-dt / T_f)` per sample. The flow term lets a surge that the estimator's
+//! slowly walking disturbance has not yet seen pass; its mass, measured by the load cell at
+//! every sample, is then paid back, which is what a flow averaged over a window needs. The
+//! masses at the ends of the samples are affine in their block's start mass and input, like
+//! the flows, so the term adds no entry to the QP's pattern.
+//!
 //! **Constraints**, on every active actuator: `min_j <= u_kj <= max_j` on every sample of the
 //! horizon and `|u_kj - u_(k-1)j| <= rate_j dt` on the input applied (and, blocked, on the
 //! plan: see below), and `M >= 0` at the end of every input block (within a block the input is
@@ -269,6 +284,83 @@ pub struct MpcConfig {
     /// a window sees as an early departure.
     #[serde(default = "default_preview")]
     pub preview: bool,
+    /// tracking of the discharged mass beside the flow (none by default; see
+    /// [`MassTracking`] and the module's notes)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_tracking: Option<MassTracking>,
+    /// time constant tau of the plant's flow response to its inputs [s] (default 0: at once):
+    /// the model's flow is that of the inputs passed through a first-order lag (see the
+    /// module's notes; give the estimator the same, [`EstimatorConfig::input_lag`])
+    #[serde(default)]
+    pub input_lag: f64,
+}
+
+fn default_mass_time_scale() -> f64 {
+    0.1
+}
+fn default_mass_reset_step() -> f64 {
+    0.05
+}
+fn default_mass_arrival() -> f64 {
+    0.05
+}
+
+/// Tracking of the discharged mass: a cost on the predicted mass in the silo against a mass
+/// reference, the mass at the last setpoint change less the integral of the reference since.
+/// A flow error that the flow term alone would let pass (a surge the plant had and the model
+/// does not) leaves a mass error, which the MPC then pays back: the flow averaged over a window
+/// is held rather than the flow of each sample (integral action on the flow, from the load cell's
+/// own mass). See the module's notes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MassTracking {
+    /// weight w_m of the term `((M_k - M_ref,k) / (Q_s T_m))^2` per sample [-], against the
+    /// flow's `tracking_weight`
+    pub weight: f64,
+    /// T_m [s]: a mass error of `Q_s T_m` costs as much as a flow error of `Q_s` (default
+    /// 0.1 s: a window of the flow)
+    #[serde(default = "default_mass_time_scale")]
+    pub time_scale: f64,
+    /// the mass reference restarts at the estimated mass when the present setpoint moves by
+    /// more than this fraction of `flow_scale` from one sample to the next [-] (default 0.05:
+    /// a step, not a ramp)
+    #[serde(default = "default_mass_reset_step")]
+    pub reset_step: f64,
+    /// after a restart, the reference keeps restarting at the estimate until the estimated
+    /// flow has arrived within this fraction of the setpoint [-] (default 0.05): the transient
+    /// of a step, which the rate limits make, is not paid back
+    #[serde(default = "default_mass_arrival")]
+    pub arrival: f64,
+    /// T_f [s]: if given, the mass error decays by `exp(-dt / T_f)` per sample (an error
+    /// older than T_f is mostly forgotten); if absent, it is kept until the next reset
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory: Option<f64>,
+}
+
+impl MassTracking {
+    /// Mass tracking of weight `weight` with the defaults (T_m = 0.1 s, reset on 5% steps, no
+    /// forgetting).
+    pub fn new(weight: f64) -> Self {
+        Self {
+            weight,
+            time_scale: default_mass_time_scale(),
+            reset_step: default_mass_reset_step(),
+            arrival: default_mass_arrival(),
+            memory: None,
+        }
+    }
+
+    /// Checks the ranges; fields are named under `mpc.mass_tracking`.
+    pub fn validate(&self) -> Result<()> {
+        require_non_negative("mpc.mass_tracking.weight", self.weight)?;
+        require_positive("mpc.mass_tracking.time_scale", self.time_scale)?;
+        require_non_negative("mpc.mass_tracking.reset_step", self.reset_step)?;
+        require_non_negative("mpc.mass_tracking.arrival", self.arrival)?;
+        if let Some(t) = self.memory {
+            require_positive("mpc.mass_tracking.memory", t)?;
+        }
+        Ok(())
+    }
 }
 
 /// How the inputs over the horizon are parametrised. An input block holds one value over
@@ -357,6 +449,8 @@ impl MpcConfig {
             time_limit: 0.0,
             move_blocking: MoveBlocking::default(),
             preview: default_preview(),
+            mass_tracking: None,
+            input_lag: 0.0,
         }
     }
 
@@ -388,6 +482,10 @@ impl MpcConfig {
         }
         require_non_negative("mpc.time_limit", self.time_limit)?;
         self.move_blocking.lengths(self.horizon)?;
+        if let Some(m) = &self.mass_tracking {
+            m.validate()?;
+        }
+        require_non_negative("mpc.input_lag", self.input_lag)?;
         Ok(())
     }
 }
@@ -406,10 +504,12 @@ struct Layout {
     starts: Vec<usize>,
     /// length of each block [samples]
     lengths: Vec<usize>,
+    /// with an input lag: the lagged input at the end of each block is a variable too
+    lagged: bool,
 }
 
 impl Layout {
-    fn new(lengths: Vec<usize>, nu: usize) -> Self {
+    fn new(lengths: Vec<usize>, nu: usize, lagged: bool) -> Self {
         let block_of = lengths
             .iter()
             .enumerate()
@@ -425,6 +525,7 @@ impl Layout {
             block_of,
             starts,
             lengths,
+            lagged,
         }
     }
     fn blocks(&self) -> usize {
@@ -441,14 +542,27 @@ impl Layout {
     fn m(&self, b: usize) -> usize {
         self.blocks() * self.nu + b
     }
+    /// the lagged input of channel j at the end of block b (with an input lag)
+    fn w(&self, b: usize, j: usize) -> usize {
+        self.blocks() * (self.nu + 1) + b * self.nu + j
+    }
     fn variables(&self) -> usize {
         self.blocks() * (self.nu + 1)
+            + if self.lagged {
+                self.blocks() * self.nu
+            } else {
+                0
+            }
     }
     fn row_mass(&self, b: usize) -> usize {
         b
     }
+    /// the lag over block b, channel j (with an input lag)
+    fn row_lag(&self, b: usize, j: usize) -> usize {
+        self.blocks() + b * self.nu + j
+    }
     fn row_block(&self, which: usize, b: usize, j: usize) -> usize {
-        self.blocks() + (which * self.blocks() + b) * self.nu + j
+        self.equalities() + (which * self.blocks() + b) * self.nu + j
     }
     fn row_upper(&self, b: usize, j: usize) -> usize {
         self.row_block(0, b, j)
@@ -464,13 +578,18 @@ impl Layout {
     }
     /// M >= 0 at the end of block b
     fn row_nonnegative(&self, b: usize) -> usize {
-        self.blocks() * (1 + 4 * self.nu) + b
+        self.equalities() + self.blocks() * 4 * self.nu + b
     }
     fn equalities(&self) -> usize {
         self.blocks()
+            + if self.lagged {
+                self.blocks() * self.nu
+            } else {
+                0
+            }
     }
     fn rows(&self) -> usize {
-        self.blocks() * (2 + 4 * self.nu)
+        self.equalities() + self.blocks() * (1 + 4 * self.nu)
     }
 }
 
@@ -492,6 +611,24 @@ struct Linear {
     alpha: Vec<f64>,
     beta: Vec<f64>,
     gamma: Vec<f64>,
+    /// mass-tracking weight of sample k (`w_m (dt / T_m)^2` on scaled masses; 0 without mass
+    /// tracking and from the end of the discharge on)
+    wm: Vec<f64>,
+    /// the scaled mass reference at the end of sample k
+    mref: Vec<f64>,
+    /// the end mass of sample k condensed like the flow: `mc_k + ma_k S_b + mg_k . u~_b`
+    mc: Vec<f64>,
+    ma: Vec<f64>,
+    mg: Vec<f64>,
+    /// the input lag's decay per sample, `exp(-dt / tau)` (0 without a lag)
+    lambda: f64,
+    /// the coefficients of the lagged input at the block's start, `V_(b-1)` (per sample and
+    /// channel: on the flow, `hv`, and on the end mass, `mv`; per block: on its end mass)
+    hv: Vec<f64>,
+    mv: Vec<f64>,
+    delta: Vec<f64>,
+    /// the scaled lagged input before the first sample, per active channel
+    v0: Vec<f64>,
 }
 
 impl Linear {
@@ -507,40 +644,82 @@ impl Linear {
             alpha: vec![1.0; blocks],
             beta: vec![0.0; blocks * nu],
             gamma: vec![0.0; blocks],
+            wm: vec![0.0; n],
+            mref: vec![0.0; n],
+            mc: vec![0.0; n],
+            ma: vec![0.0; n],
+            mg: vec![0.0; n * nu],
+            lambda: 0.0,
+            hv: vec![0.0; n * nu],
+            mv: vec![0.0; n * nu],
+            delta: vec![0.0; blocks * nu],
+            v0: vec![0.0; nu],
         }
     }
 
-    /// Condenses the per-sample model over the blocks of `l`; `m0` is M~_0.
+    /// Condenses the per-sample model over the blocks of `l`; `m0` is M~_0. With an input
+    /// lag, the input acting at the i-th sample of a block is
+    /// `lambda^(i+1) V + (1 - lambda^(i+1)) u~_b` (V the lagged input at the block's start).
     fn condense(&mut self, l: &Layout, m0: f64) {
         let nu = l.nu;
         let mut beta = vec![0.0; nu];
+        let mut delta = vec![0.0; nu];
         for b in 0..l.blocks() {
-            // M~_k = alpha S + beta . u + gamma within the block
+            // M~_k = alpha S + beta . u + delta . V + gamma within the block
             let (mut alpha, mut gamma) = (1.0, 0.0);
             beta.iter_mut().for_each(|x| *x = 0.0);
+            delta.iter_mut().for_each(|x| *x = 0.0);
+            let mut keep = 1.0;
             for k in l.starts[b]..l.starts[b + 1] {
+                keep *= self.lambda;
                 let a = self.a[k];
                 let mut hc = self.c[k] + a * gamma;
                 let mut ha = a * alpha;
-                for (jj, bj) in beta.iter().enumerate() {
-                    self.hg[k * nu + jj] = self.g[k * nu + jj] + a * bj;
+                for jj in 0..nu {
+                    let g = self.g[k * nu + jj];
+                    self.hg[k * nu + jj] = g * (1.0 - keep) + a * beta[jj];
+                    self.hv[k * nu + jj] = g * keep + a * delta[jj];
                 }
                 if b == 0 {
                     hc += ha * m0;
                     ha = 0.0;
+                    for jj in 0..nu {
+                        hc += self.hv[k * nu + jj] * self.v0[jj];
+                        self.hv[k * nu + jj] = 0.0;
+                    }
                 }
                 self.hc[k] = hc;
                 self.ha[k] = ha;
-                // M~_(k+1) = (1 - a) M~_k - g . u - c
+                // M~_(k+1) = (1 - a) M~_k - c - g . (the input acting)
                 alpha *= 1.0 - a;
                 gamma = (1.0 - a) * gamma - self.c[k];
-                for (jj, bj) in beta.iter_mut().enumerate() {
-                    *bj = (1.0 - a) * *bj - self.g[k * nu + jj];
+                for jj in 0..nu {
+                    let g = self.g[k * nu + jj];
+                    beta[jj] = (1.0 - a) * beta[jj] - g * (1.0 - keep);
+                    delta[jj] = (1.0 - a) * delta[jj] - g * keep;
                 }
+                // the mass at the end of the sample
+                let (mut mc, mut ma) = (gamma, alpha);
+                if b == 0 {
+                    mc += ma * m0;
+                    ma = 0.0;
+                }
+                for jj in 0..nu {
+                    let mut mv = delta[jj];
+                    if b == 0 {
+                        mc += mv * self.v0[jj];
+                        mv = 0.0;
+                    }
+                    self.mv[k * nu + jj] = mv;
+                    self.mg[k * nu + jj] = beta[jj];
+                }
+                self.mc[k] = mc;
+                self.ma[k] = ma;
             }
             self.alpha[b] = alpha;
             self.gamma[b] = gamma;
             self.beta[b * nu..(b + 1) * nu].copy_from_slice(&beta);
+            self.delta[b * nu..(b + 1) * nu].copy_from_slice(&delta);
         }
     }
 }
@@ -564,7 +743,10 @@ fn p_entries(l: &Layout, w: &Weights, lin: &Linear, out: &mut Vec<(usize, usize,
                 // the tracking of every sample of the block
                 let mut v: f64 = samples
                     .clone()
-                    .map(|k| 2.0 * lin.wt[k] * lin.hg[k * nu + ll] * lin.hg[k * nu + jj])
+                    .map(|k| {
+                        2.0 * (lin.wt[k] * lin.hg[k * nu + ll] * lin.hg[k * nu + jj]
+                            + lin.wm[k] * lin.mg[k * nu + ll] * lin.mg[k * nu + jj])
+                    })
                     .sum();
                 if ll == jj {
                     // a move into this block, and one out of it unless it is the last
@@ -585,14 +767,45 @@ fn p_entries(l: &Layout, w: &Weights, lin: &Linear, out: &mut Vec<(usize, usize,
             for jj in 0..nu {
                 let v: f64 = samples
                     .clone()
-                    .map(|k| 2.0 * lin.wt[k] * lin.ha[k] * lin.hg[k * nu + jj])
+                    .map(|k| {
+                        2.0 * (lin.wt[k] * lin.ha[k] * lin.hg[k * nu + jj]
+                            + lin.wm[k] * lin.ma[k] * lin.mg[k * nu + jj])
+                    })
                     .sum();
                 out.push((l.v(b, jj), l.m(b - 1), v));
             }
             let v: f64 = samples
-                .map(|k| 2.0 * lin.wt[k] * lin.ha[k] * lin.ha[k])
+                .clone()
+                .map(|k| {
+                    2.0 * (lin.wt[k] * lin.ha[k] * lin.ha[k] + lin.wm[k] * lin.ma[k] * lin.ma[k])
+                })
                 .sum();
             out.push((l.m(b - 1), l.m(b - 1), v));
+            if l.lagged {
+                // the lagged input at the block's start, against the block's inputs, its start
+                // mass and itself
+                let pair = |x: &dyn Fn(usize) -> f64, xm: &dyn Fn(usize) -> f64, ll: usize| {
+                    samples
+                        .clone()
+                        .map(|k| {
+                            2.0 * (lin.wt[k] * x(k) * lin.hv[k * nu + ll]
+                                + lin.wm[k] * xm(k) * lin.mv[k * nu + ll])
+                        })
+                        .sum::<f64>()
+                };
+                for ll in 0..nu {
+                    for jj in 0..nu {
+                        let v = pair(&|k| lin.hg[k * nu + jj], &|k| lin.mg[k * nu + jj], ll);
+                        out.push((l.v(b, jj), l.w(b - 1, ll), v));
+                    }
+                    let v = pair(&|k| lin.ha[k], &|k| lin.ma[k], ll);
+                    out.push((l.m(b - 1), l.w(b - 1, ll), v));
+                    for jj in 0..=ll {
+                        let v = pair(&|k| lin.hv[k * nu + jj], &|k| lin.mv[k * nu + jj], ll);
+                        out.push((l.w(b - 1, jj), l.w(b - 1, ll), v));
+                    }
+                }
+            }
         }
     }
 }
@@ -610,6 +823,21 @@ fn a_entries(l: &Layout, lin: &Linear, tracked: &[bool], out: &mut Vec<(usize, u
         }
         for jj in 0..nu {
             out.push((r, l.v(b, jj), -lin.beta[b * nu + jj]));
+        }
+        if l.lagged {
+            // V_end - lambda^L V_start - (1 - lambda^L) u~ = 0 (+ lambda^L V~_0 for the first)
+            let keep = lin.lambda.powi(l.lengths[b] as i32);
+            for jj in 0..nu {
+                if b >= 1 {
+                    out.push((r, l.w(b - 1, jj), -lin.delta[b * nu + jj]));
+                }
+                let rl = l.row_lag(b, jj);
+                out.push((rl, l.w(b, jj), 1.0));
+                out.push((rl, l.v(b, jj), -(1.0 - keep)));
+                if b >= 1 {
+                    out.push((rl, l.w(b - 1, jj), -keep));
+                }
+            }
         }
         for jj in 0..nu {
             out.push((l.row_upper(b, jj), l.v(b, jj), 1.0));
@@ -764,6 +992,17 @@ pub struct Mpc {
     tracked: Vec<bool>,
     /// per block: M >= 0 enforced at its end
     block_tracked: Vec<bool>,
+    /// the mass reference now [kg] (None until the first sample, and after a restart)
+    mass_reference: Option<f64>,
+    /// the present setpoint of the last sample [kg/s]
+    last_setpoint: Option<f64>,
+    /// whether the estimated flow has come within `arrival` of the setpoint since the last
+    /// restart of the mass reference
+    arrived: bool,
+    /// the input acting on the flow through the input lag (the last input without one)
+    lagged_input: Input,
+    /// the inputs acting over the linearisation trajectory
+    acting: Vec<Input>,
 }
 
 impl Mpc {
@@ -772,6 +1011,10 @@ impl Mpc {
     pub fn hold_from(&mut self, input: Input) {
         self.last = input;
         self.plan.iter_mut().for_each(|u| *u = input);
+        // the mass that left during the gap is not paid back
+        self.mass_reference = None;
+        self.arrived = false;
+        self.lagged_input = input;
     }
 
     /// The controller of `model` moving `actuators`, whose last input was `initial` (the
@@ -812,7 +1055,7 @@ impl Mpc {
             .collect();
         let n = config.horizon;
         let nu = active.len();
-        let layout = Layout::new(config.move_blocking.lengths(n)?, nu);
+        let layout = Layout::new(config.move_blocking.lengths(n)?, nu, config.input_lag > 0.0);
         let weights = Weights {
             moves: active
                 .iter()
@@ -860,6 +1103,11 @@ impl Mpc {
             linear: Linear::zeros(n, nu, blocks),
             tracked: vec![true; n],
             block_tracked: vec![true; blocks],
+            mass_reference: None,
+            last_setpoint: None,
+            arrived: false,
+            lagged_input: initial,
+            acting: Vec::with_capacity(n),
             config,
             actuators,
             active,
@@ -875,6 +1123,21 @@ impl Mpc {
     /// The actuators.
     pub fn actuators(&self) -> &ActuatorSet {
         &self.actuators
+    }
+
+    /// The mass reference for the start of the next sample, with mass tracking [kg] (None
+    /// without it, before the first sample and after a restart).
+    pub fn mass_reference(&self) -> Option<f64> {
+        self.mass_reference
+    }
+
+    /// The input lag's decay over one sample, `exp(-dt / tau)` (0 without a lag) [-].
+    fn lambda(&self) -> f64 {
+        if self.config.input_lag > 0.0 {
+            (-self.config.sample_period / self.config.input_lag).exp()
+        } else {
+            0.0
+        }
     }
 
     /// The input applied last.
@@ -910,6 +1173,32 @@ impl Mpc {
         let empty = self.model.model.empty_mass;
         let finite_estimate = estimate.mass.is_finite() && c.gain.is_finite() && c.bias.is_finite();
         let r_at = |k: usize| reference[k.min(reference.len() - 1)];
+        // the mass reference now: restarted at the estimate on the first sample and after a
+        // setpoint step, its error decaying with the memory
+        let mass_reference = match &self.config.mass_tracking {
+            Some(mt) if finite_estimate => {
+                let stepped = self
+                    .last_setpoint
+                    .is_none_or(|prev| (reference[0] - prev).abs() > mt.reset_step * qs);
+                if stepped {
+                    self.arrived = false;
+                }
+                self.arrived |= (estimate.flow - reference[0]).abs() <= mt.arrival * reference[0];
+                Some(match self.mass_reference {
+                    Some(anchor) if self.arrived => {
+                        let keep = mt.memory.map_or(1.0, |t| (-dt / t).exp());
+                        estimate.mass + keep * (anchor - estimate.mass)
+                    }
+                    _ => estimate.mass,
+                })
+            }
+            _ => None,
+        };
+        let wm = self
+            .config
+            .mass_tracking
+            .as_ref()
+            .map_or(0.0, |mt| mt.weight * (dt / mt.time_scale).powi(2));
 
         // the linearisation trajectory: the previous plan shifted by one sample, simulated
         // from the estimate
@@ -919,6 +1208,17 @@ impl Mpc {
         }
         self.jacobians.clear();
         self.trajectory.clear();
+        // the inputs acting over the plan, through the input lag
+        let lambda = self.lambda();
+        self.acting.clear();
+        let mut acting = self.lagged_input.to_array();
+        for u in &self.plan {
+            let x = u.to_array();
+            for (v, x) in acting.iter_mut().zip(x) {
+                *v = lambda * *v + (1.0 - lambda) * x;
+            }
+            self.acting.push(Input::from_array(acting));
+        }
         let mut mass = if finite_estimate {
             estimate.mass.max(0.0)
         } else {
@@ -926,7 +1226,7 @@ impl Mpc {
         };
         self.trajectory.push(mass);
         for k in 0..n {
-            let j = self.model.jacobian(mass, &self.plan[k]);
+            let j = self.model.jacobian(mass, &self.acting[k]);
             mass = (mass - dt * c.apply(j.q)).max(0.0);
             self.jacobians.push(j);
             self.trajectory.push(mass);
@@ -960,7 +1260,15 @@ impl Mpc {
             } else {
                 0.0
             };
-            let ubar = self.plan[k].to_array();
+            self.linear.wm[k] = if holds && mass_reference.is_some() {
+                wm
+            } else {
+                0.0
+            };
+            // the reference less the mass the reference asks for up to the end of sample k
+            self.linear.mref[k] =
+                mass_reference.map_or(0.0, |m| (m - (self.trajectory[0] - asked)) / ms);
+            let ubar = self.acting[k].to_array();
             let mut rhs = j.q;
             self.linear.a[k] = 0.0;
             if k >= 1 {
@@ -982,6 +1290,11 @@ impl Mpc {
 
         let qp_start = Instant::now();
         let m0 = estimate.mass / ms;
+        self.linear.lambda = lambda;
+        let v0 = self.lagged_input.to_array();
+        for (jj, ch) in self.active.iter().enumerate() {
+            self.linear.v0[jj] = v0[ch.index()] / self.scale[jj];
+        }
         let (status, iterations) = if finite {
             let layout = &self.qp.layout;
             self.linear.condense(layout, m0);
@@ -1003,15 +1316,18 @@ impl Mpc {
             let layout = &self.qp.layout;
             if x.len() == layout.variables() && x.iter().all(|v| v.is_finite()) {
                 let lin = &self.linear;
-                // the per-sample model along the solved block inputs, from the estimate
+                // the per-sample model along the solved block inputs (through the lag), from
+                // the estimate
                 let mut mass = m0;
+                let mut v = lin.v0.clone();
                 for k in 0..n {
                     let mut u = self.actuators.rest_input().to_array();
                     let mut q = lin.c[k] + lin.a[k] * mass;
                     for (jj, ch) in self.active.iter().enumerate() {
                         let uj = x[layout.u(k, jj)];
                         u[ch.index()] = uj * self.scale[jj];
-                        q += lin.g[k * nu + jj] * uj;
+                        v[jj] = lambda * v[jj] + (1.0 - lambda) * uj;
+                        q += lin.g[k * nu + jj] * v[jj];
                     }
                     mass -= q;
                     self.plan[k] = Input::from_array(u);
@@ -1042,6 +1358,15 @@ impl Mpc {
         }
         let solve_time = qp_start.elapsed();
         self.last = input;
+        let (lagged, applied) = (self.lagged_input.to_array(), input.to_array());
+        let mut next = lagged;
+        for i in 0..next.len() {
+            next[i] = lambda * lagged[i] + (1.0 - lambda) * applied[i];
+        }
+        self.lagged_input = Input::from_array(next);
+        // the mass reference at the start of the next sample
+        self.mass_reference = mass_reference.map(|m| m - dt * r_at(0));
+        self.last_setpoint = Some(r_at(0));
         Ok(StepResult {
             input,
             safe,
@@ -1073,15 +1398,32 @@ impl Mpc {
             for k in layout.starts[blk]..layout.starts[blk + 1] {
                 let r = reference[k.min(reference.len() - 1)] / qs;
                 let err = 2.0 * lin.wt[k] * (lin.hc[k] - r);
+                let err_m = 2.0 * lin.wm[k] * (lin.mc[k] - lin.mref[k]);
                 if blk >= 1 {
-                    q[layout.m(blk - 1)] += err * lin.ha[k];
+                    q[layout.m(blk - 1)] += err * lin.ha[k] + err_m * lin.ma[k];
+                    if layout.lagged {
+                        for jj in 0..nu {
+                            q[layout.w(blk - 1, jj)] +=
+                                err * lin.hv[k * nu + jj] + err_m * lin.mv[k * nu + jj];
+                        }
+                    }
                 }
                 for jj in 0..nu {
-                    q[layout.v(blk, jj)] += err * lin.hg[k * nu + jj];
+                    q[layout.v(blk, jj)] += err * lin.hg[k * nu + jj] + err_m * lin.mg[k * nu + jj];
                 }
             }
-            b[layout.row_mass(blk)] =
-                lin.gamma[blk] + if blk == 0 { lin.alpha[0] * m0 } else { 0.0 };
+            b[layout.row_mass(blk)] = lin.gamma[blk]
+                + if blk == 0 {
+                    lin.alpha[0] * m0 + (0..nu).map(|jj| lin.delta[jj] * lin.v0[jj]).sum::<f64>()
+                } else {
+                    0.0
+                };
+            if layout.lagged {
+                let keep = lin.lambda.powi(layout.lengths[blk] as i32);
+                for jj in 0..nu {
+                    b[layout.row_lag(blk, jj)] = if blk == 0 { keep * lin.v0[jj] } else { 0.0 };
+                }
+            }
             b[layout.row_nonnegative(blk)] = if self.block_tracked[blk] { 0.0 } else { 1.0 };
             for (jj, ch) in self.active.iter().enumerate() {
                 let l = self.actuators.limits(*ch);
