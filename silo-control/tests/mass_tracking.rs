@@ -3,9 +3,11 @@
 //! disturbance learned the step, for good; with mass tracking that mass is paid back, and the
 //! discharged mass comes back to the reference's integral.
 
+mod common;
+
 use silo_control::{
-    Actuator, Actuators, EstimatorConfig, LoadCell, LoopTrace, MassTracking, MpcConfig,
-    MpcController, OdePlant, Plant, Sensor, run_loop,
+    Actuator, Actuators, EstimatorConfig, LoopTrace, MassTracking, MpcConfig, MpcController,
+    OdePlant, Plant, Sensor, run_loop,
 };
 use silo_model::{FlowModel, Scenario, Schedule};
 
@@ -18,19 +20,8 @@ const SAMPLES: usize = 60;
 /// [kg] and the setpoint [kg/s].
 fn run(mass_tracking: Option<MassTracking>) -> (LoopTrace, f64, f64) {
     let model = FlowModel::new(&Scenario::silo_mini()).unwrap();
-    let actuators = Actuators {
-        gate: Some(Actuator::active(0.008, 0.020, 0.02, 0.015).move_weight(0.5)),
-        ..Actuators::default()
-    }
-    .resolve(&model)
-    .unwrap();
-    let sensor = Sensor {
-        load_cell: LoadCell::Silo,
-        noise_std: 2e-5,
-        resolution: 1e-5,
-        delay: 1,
-        seed: 11,
-    };
+    let actuators = common::gate_actuators(&model);
+    let sensor = common::silo_cell(11);
     let (t0, surge) = STEP;
     let gain = Schedule::Points(vec![[t0, 1.0], [t0 + 1e-6, 1.0 + surge]]);
     let initial = actuators.rest_input();

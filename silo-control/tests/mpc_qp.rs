@@ -262,10 +262,9 @@ fn unconstrained_first_move_equals_the_lq_solution_when_q_depends_on_m() {
     );
 }
 
-#[test]
-fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
-    // the mass terms couple every input before a sample to its mass: Janssen's law and
-    // blocking exercise the condensed masses inside blocks and across them
+/// silo-mini under Janssen's law at 30% of its fill, with a flow correction: the case of the
+/// mass-tracking and input-lag LQ tests (scenario, mass [kg], correction).
+fn janssen_case() -> (Scenario, f64, FlowCorrection) {
     let mut s = Scenario::silo_mini();
     s.model.pressure = PressureLaw::Janssen {
         k: 0.5,
@@ -278,6 +277,14 @@ fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
         gain: 1.1,
         bias: -0.001,
     };
+    (s, m, c)
+}
+
+#[test]
+fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
+    // the mass terms couple every input before a sample to its mass: Janssen's law and
+    // blocking exercise the condensed masses inside blocks and across them
+    let (s, m, c) = janssen_case();
     for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
         unconstrained_case_with(
             &s,
@@ -297,18 +304,7 @@ fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
 fn unconstrained_first_move_equals_the_lq_solution_with_an_input_lag() {
     // the lagged inputs at the blocks' ends are variables of the QP: each sample's flow
     // depends on every input before it, with and without mass tracking, blocked or not
-    let mut s = Scenario::silo_mini();
-    s.model.pressure = PressureLaw::Janssen {
-        k: 0.5,
-        wall_friction: 0.55,
-        surcharge: 0.0,
-    };
-    let model = FlowModel::new(&s).unwrap();
-    let m = 0.3 * model.initial_mass;
-    let c = FlowCorrection {
-        gain: 1.1,
-        bias: -0.001,
-    };
+    let (s, m, c) = janssen_case();
     for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
         for tracking in [None, Some(MassTracking::new(2.0))] {
             unconstrained_case_with(&s, m, c, blocking.clone(), tracking, 0.04);

@@ -13,6 +13,28 @@ use silo_model::{FlowModel, Scenario};
 /// Sample period [s].
 pub const DT: f64 = 0.02;
 
+/// The gate alone (8 to 20 mm, 20 mm/s, at rest at 15 mm, move weight 0.5), resolved on
+/// `model`.
+pub fn gate_actuators(model: &FlowModel) -> ActuatorSet {
+    Actuators {
+        gate: Some(Actuator::active(0.008, 0.020, 0.02, 0.015).move_weight(0.5)),
+        ..Actuators::default()
+    }
+    .resolve(model)
+    .unwrap()
+}
+
+/// The silo's load cell: 20 mg noise, 10 mg resolution, one sample of delay, noise `seed`.
+pub fn silo_cell(seed: u64) -> Sensor {
+    Sensor {
+        load_cell: LoadCell::Silo,
+        noise_std: 2e-5,
+        resolution: 1e-5,
+        delay: 1,
+        seed,
+    }
+}
+
 pub struct Rig {
     pub model: FlowModel,
     pub plant_model: FlowModel,
@@ -30,19 +52,8 @@ pub fn rig() -> Rig {
     plant_scenario.fill.bulk_density *= 1.2;
     plant_scenario.model.orifice_density_ratio *= 1.2;
     let plant_model = FlowModel::new(&plant_scenario).unwrap();
-    let actuators = Actuators {
-        gate: Some(Actuator::active(0.008, 0.020, 0.02, 0.015).move_weight(0.5)),
-        ..Actuators::default()
-    }
-    .resolve(&model)
-    .unwrap();
-    let sensor = Sensor {
-        load_cell: LoadCell::Silo,
-        noise_std: 2e-5,
-        resolution: 1e-5,
-        delay: 1,
-        seed: 7,
-    };
+    let actuators = gate_actuators(&model);
+    let sensor = silo_cell(7);
     let estimator = EstimatorConfig::for_sensor(&sensor);
     let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
     Rig {
