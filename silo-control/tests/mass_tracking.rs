@@ -6,8 +6,8 @@
 mod common;
 
 use silo_control::{
-    Actuator, Actuators, EstimatorConfig, LoopTrace, MassTracking, MpcConfig, MpcController,
-    OdePlant, Plant, Sensor, run_loop,
+    EstimatorConfig, LoopTrace, MassTracking, MpcConfig, MpcController, OdePlant, Plant, Sensor,
+    run_loop,
 };
 use silo_model::{FlowModel, Scenario, Schedule};
 
@@ -90,12 +90,8 @@ fn mass_tracking_pays_back_the_mass_of_a_flow_step_that_flow_tracking_keeps() {
 #[test]
 fn a_flow_gain_is_checked_and_scales_the_plants_flow() {
     let model = FlowModel::new(&Scenario::silo_mini()).unwrap();
-    let actuators = Actuators {
-        gate: Some(Actuator::active(0.008, 0.020, 0.02, 0.015)),
-        ..Actuators::default()
-    }
-    .resolve(&model)
-    .unwrap();
+    // (the plant applies bounds and rates; a move weight is the controller's)
+    let actuators = common::gate_actuators(&model);
     let u = actuators.rest_input();
     let plant = || OdePlant::new(model.clone(), actuators, Sensor::default(), u).unwrap();
     let err = plant()

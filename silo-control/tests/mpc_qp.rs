@@ -241,14 +241,8 @@ fn unconstrained_first_move_equals_the_lq_solution_with_the_papers_pressure() {
 #[test]
 fn unconstrained_first_move_equals_the_lq_solution_when_q_depends_on_m() {
     // Janssen's law: Q grows with M, so the horizon's masses couple the inputs
-    let mut s = Scenario::silo_mini();
-    s.model.pressure = PressureLaw::Janssen {
-        k: 0.5,
-        wall_friction: 0.55,
-        surcharge: 0.0,
-    };
+    let (s, m) = janssen_case();
     let model = FlowModel::new(&s).unwrap();
-    let m = 0.3 * model.initial_mass;
     let j = model.mean_flow_jacobian(m, &model.input(0.0), 1);
     assert!(j.dq_dm > 0.01, "dQ/dM = {}", j.dq_dm);
     unconstrained_case(
@@ -262,9 +256,9 @@ fn unconstrained_first_move_equals_the_lq_solution_when_q_depends_on_m() {
     );
 }
 
-/// silo-mini under Janssen's law at 30% of its fill, with a flow correction: the case of the
-/// mass-tracking and input-lag LQ tests (scenario, mass [kg], correction).
-fn janssen_case() -> (Scenario, f64, FlowCorrection) {
+/// silo-mini under Janssen's law at 30% of its fill (scenario, mass [kg]): the case of the LQ
+/// tests where Q depends on M.
+fn janssen_case() -> (Scenario, f64) {
     let mut s = Scenario::silo_mini();
     s.model.pressure = PressureLaw::Janssen {
         k: 0.5,
@@ -273,18 +267,21 @@ fn janssen_case() -> (Scenario, f64, FlowCorrection) {
     };
     let model = FlowModel::new(&s).unwrap();
     let m = 0.3 * model.initial_mass;
-    let c = FlowCorrection {
-        gain: 1.1,
-        bias: -0.001,
-    };
-    (s, m, c)
+    (s, m)
 }
+
+/// The flow correction of the mass-tracking and input-lag LQ tests.
+const TRACKING_CORRECTION: FlowCorrection = FlowCorrection {
+    gain: 1.1,
+    bias: -0.001,
+};
 
 #[test]
 fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
     // the mass terms couple every input before a sample to its mass: Janssen's law and
     // blocking exercise the condensed masses inside blocks and across them
-    let (s, m, c) = janssen_case();
+    let (s, m) = janssen_case();
+    let c = TRACKING_CORRECTION;
     for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
         unconstrained_case_with(
             &s,
@@ -304,7 +301,8 @@ fn unconstrained_first_move_equals_the_lq_solution_with_mass_tracking() {
 fn unconstrained_first_move_equals_the_lq_solution_with_an_input_lag() {
     // the lagged inputs at the blocks' ends are variables of the QP: each sample's flow
     // depends on every input before it, with and without mass tracking, blocked or not
-    let (s, m, c) = janssen_case();
+    let (s, m) = janssen_case();
+    let c = TRACKING_CORRECTION;
     for blocking in [MoveBlocking::None, MoveBlocking::Doubling { free: 2 }] {
         for tracking in [None, Some(MassTracking::new(2.0))] {
             unconstrained_case_with(&s, m, c, blocking.clone(), tracking, 0.04);

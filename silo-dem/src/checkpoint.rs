@@ -42,31 +42,27 @@ impl Simulation {
             path: path.display().to_string(),
             message: e.to_string(),
         };
-        let encode = |what: &dyn erased::Encode| {
-            what.encode().map_err(|e| DemError::Checkpoint {
+        let encoded = |bytes: Result<Vec<u8>, bincode::error::EncodeError>| {
+            bytes.map_err(|e| DemError::Checkpoint {
                 path: path.display().to_string(),
                 message: e.to_string(),
             })
         };
-        let (magic, bytes, tail) = if let Some(soft) = self.engine.as_soft_sphere() {
-            let body = Body {
-                scenario: self.scenario.to_toml_string(),
-                state: soft.state.clone(),
-                driver: self.driver.clone(),
-            };
+        // what follows the body: a soft-sphere run's mesh histories (if it has meshes), a
+        // rapier run's world
+        let (magic, tail) = if let Some(soft) = self.engine.as_soft_sphere() {
             let mesh = if soft.setup.meshes.is_empty() {
                 Vec::new()
             } else {
-                encode(&soft.state.mesh_shear)?
+                encoded(bincode::serde::encode_to_vec(
+                    &soft.state.mesh_shear,
+                    config(),
+                ))?
             };
-            (MAGIC, encode(&body)?, mesh)
+            (MAGIC, mesh)
         } else if let Some(rapier) = self.engine.as_rapier() {
-            let body = Body {
-                scenario: self.scenario.to_toml_string(),
-                state: self.engine.state().clone(),
-                driver: self.driver.clone(),
-            };
-            (MAGIC_RAPIER, encode(&body)?, encode(&rapier.snapshot())?)
+            let world = bincode::serde::encode_to_vec(rapier.snapshot(), config());
+            (MAGIC_RAPIER, encoded(world)?)
         } else {
             return Err(DemError::Checkpoint {
                 path: path.display().to_string(),
@@ -76,6 +72,12 @@ impl Simulation {
                 ),
             });
         };
+        let body = Body {
+            scenario: self.scenario.to_toml_string(),
+            state: self.engine.state().clone(),
+            driver: self.driver.clone(),
+        };
+        let bytes = encoded(bincode::serde::encode_to_vec(&body, config()))?;
         let tmp = path.with_extension("tmp");
         {
             let mut f = std::fs::File::create(&tmp).map_err(io)?;
@@ -196,17 +198,5 @@ impl Simulation {
             )));
         }
         Simulation::assemble(scenario, body.state, Some((body.driver, snapshot)), threads)
-    }
-}
-
-/// Bincode encoding behind one object-safe call, for the parts of a checkpoint.
-mod erased {
-    pub(super) trait Encode {
-        fn encode(&self) -> Result<Vec<u8>, bincode::error::EncodeError>;
-    }
-    impl<T: serde::Serialize> Encode for T {
-        fn encode(&self) -> Result<Vec<u8>, bincode::error::EncodeError> {
-            bincode::serde::encode_to_vec(self, super::config())
-        }
     }
 }

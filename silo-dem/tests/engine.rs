@@ -25,15 +25,7 @@ fn discharge_counting_grains(s: Scenario) -> (Simulation, Keep) {
     let mut sim = Simulation::new(s, 1).unwrap();
     let mut keep = Keep::default();
     sim.run(&mut keep, None).unwrap();
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
-            total,
-            "grain count at t = {}",
-            smp.t
-        );
-    }
+    common::assert_grains_conserved(&keep.0, sim.total_grains());
     // the count kept from the accounts is the grains the engine holds
     assert_eq!(sim.grains_in_simulation(), sim.engine.alive_count());
     (sim, keep)

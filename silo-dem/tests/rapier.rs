@@ -319,15 +319,7 @@ fn mesh_walls_hold_and_discharge_the_grains_on_rapier() {
 
 /// In the silo + falling + removed - reinserted = all grains, at every sample.
 fn assert_grains_conserved(sim: &Simulation, keep: &Keep) {
-    let total = sim.total_grains() as u64;
-    for smp in &keep.0 {
-        assert_eq!(
-            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
-            total,
-            "grain count at t = {}",
-            smp.t
-        );
-    }
+    common::assert_grains_conserved(&keep.0, sim.total_grains());
 }
 
 /// Samples one grain's centre through a run: (time [s], x [m]).

@@ -67,3 +67,17 @@ pub fn all_drives(s: &mut Scenario) {
         diameter: Schedule::Points(vec![[0.0, 0.010], [0.01, 0.010], [0.03, 0.008]]),
     });
 }
+
+/// In the silo + falling + removed - re-inserted = the `total` grains of the start, at every
+/// sample.
+#[allow(dead_code)] // not every test crate discharges
+pub fn assert_grains_conserved(samples: &[silo_dem::DemSample], total: usize) {
+    for smp in samples {
+        assert_eq!(
+            smp.in_silo as u64 + smp.falling as u64 + smp.removed - smp.reinserted,
+            total as u64,
+            "grain count at t = {}",
+            smp.t
+        );
+    }
+}
