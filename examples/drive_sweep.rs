@@ -63,6 +63,9 @@ struct Spec {
     realisation: usize,
     drive: Drives,
     orifice: f64,
+    /// rest with the shutter shut before the opening [s] (an undriven run on a piston run's
+    /// time line: its preload)
+    rest: f64,
 }
 
 const FREQ: f64 = 50.0;
@@ -88,7 +91,7 @@ fn surcharge(pressure: f64) -> Drives {
         piston: Some(Piston::Force {
             pressure: Schedule::Constant(pressure),
             mass: 0.005,
-            preload_time: 0.05,
+            preload_time: PRELOAD,
         }),
         ..Drives::default()
     }
@@ -117,13 +120,28 @@ fn gate_steps() -> Drives {
 /// limited by the DEM's own run-to-run spread: the flows through 11-12 mm orifices (6% RMS
 /// window to window at 12 mm, above the 5% target) and the smallest surcharge (an effect of a
 /// few percent), with their reference runs. The analysis compares their ensemble means.
-const ENSEMBLE: [&str; 5] = [
+///
+/// With them, the null runs `base-rest` and `base-do12-rest`: undriven, but resting for a
+/// piston's preload time ([`PRELOAD`]) with the shutter shut before the opening, as the
+/// surcharged runs do under their load. Their "effect" against the reference is what the DEM
+/// gives for a drive that does nothing: the test that the reference and the surcharged runs
+/// start alike, and the DEM's own spread of a paired effect. The calibrating surcharges'
+/// realisations show the effect of 1 and 2 rho_b g D_s at 15 mm beside the validating 0.5.
+const ENSEMBLE: [&str; 9] = [
     "base",
+    "base-rest",
     "surcharge-0.5",
+    "surcharge-1",
+    "surcharge-2",
     "gate-steps",
     "base-do12",
+    "base-do12-rest",
     "surcharge-2-do12",
 ];
+
+/// The piston's preload (the column loaded with the shutter shut before the opening) [s], and
+/// the null runs' rest.
+const PRELOAD: f64 = 0.05;
 
 fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
     let mut v = Vec::new();
@@ -135,10 +153,22 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
             realisation: 0,
             drive,
             orifice,
+            rest: if name.ends_with("-rest") {
+                PRELOAD
+            } else {
+                0.0
+            },
         })
     };
     let cal = Role::Calibrate;
     add("base", cal, Drives::default(), 0.015, "base");
+    add(
+        "base-rest",
+        Role::Validate,
+        Drives::default(),
+        0.015,
+        "base",
+    );
     for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, cal)] {
         let name = format!("surcharge-{k}");
         add(&name, role, surcharge(k * unit_pressure), 0.015, "base");
@@ -172,6 +202,15 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
     for d in [0.012, 0.018] {
         let b = format!("base-do{:.0}", d * 1e3);
         add(&b, cal, Drives::default(), d, &b);
+        if d == 0.012 {
+            add(
+                &format!("{b}-rest"),
+                Role::Validate,
+                Drives::default(),
+                d,
+                &b,
+            );
+        }
         let name = format!("surcharge-2-do{:.0}", d * 1e3);
         add(&name, Role::Validate, surcharge(2.0 * unit_pressure), d, &b);
     }
@@ -253,6 +292,7 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
         s.dem.sample_interval = 0.01;
     })
     .with_context(|| format!("run {}", spec.name))?;
+    sim.rest(spec.rest)?;
     let mut keep = Keep::default();
     while sim.driver.phase != Phase::Done && !keep.nearly_empty() {
         sim.step_once(&mut keep)?;

@@ -632,6 +632,40 @@ impl Simulation {
         Ok(())
     }
 
+    /// Lets a settled packing rest for `time` [s] with the shutter shut and no drive, before
+    /// the discharge: the time line of a run under a piston, which loads the column for its
+    /// preload time before the orifice opens, for an undriven run compared with it. The
+    /// discharge's time origin stays the opening. Only in phase [`Phase::Settled`].
+    pub fn rest(&mut self, time: f64) -> Result<(), DemError> {
+        if !(time.is_finite() && time >= 0.0) {
+            return Err(DemError::Scenario(silo_model::ModelError::Invalid {
+                field: "rest time".into(),
+                value: time,
+                reason: "must be a finite number of seconds >= 0".into(),
+            }));
+        }
+        if self.driver.phase != Phase::Settled {
+            return Err(DemError::Engine {
+                engine: self.engine.kind().name(),
+                message: format!(
+                    "a packing rests only once settled, not in phase `{}`",
+                    self.driver.phase.name()
+                ),
+            });
+        }
+        for _ in 0..steps_of(time, self.engine.dt()) {
+            self.engine.step();
+        }
+        if !self.engine.is_finite() {
+            return Err(DemError::Unstable {
+                time: self.engine.state().time,
+                step: self.engine.state().step,
+                message: "a grain's position or velocity is not finite after resting".into(),
+            });
+        }
+        Ok(())
+    }
+
     /// Records the packing's height and mass (for its bulk density).
     fn record_settled(&mut self) {
         self.driver.settled_height = Some(self.column_height());

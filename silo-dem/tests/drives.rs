@@ -275,3 +275,44 @@ fn a_driven_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
         straight.engine.state().accounts
     );
 }
+
+/// An undriven run on a piston run's time line (`Simulation::rest`): a settled packing rests
+/// with the shutter shut, keeps every grain in the silo and its height, and the discharge that
+/// follows still starts its clock at the opening. A rest before settling is done, or of a
+/// negative or non-finite time, is refused, naming what is wrong.
+#[test]
+fn a_settled_packing_rests_with_the_shutter_shut_and_its_clock_starts_at_the_opening() {
+    let mut sim = Simulation::new(common::small(150, 0.1, 0.02), 1).unwrap();
+    let err = sim.rest(0.01).unwrap_err().to_string();
+    assert!(err.contains("`settle`"), "{err}");
+    sim.settle(&mut ()).unwrap();
+    let (mass, height) = (sim.mass_in_silo(), sim.column_height());
+    for bad in [-0.01, f64::NAN] {
+        let err = sim.rest(bad).unwrap_err().to_string();
+        assert!(err.contains("rest time"), "{err}");
+    }
+    let step = sim.engine.state().step;
+    sim.rest(0.01).unwrap();
+    let dt = sim.engine.dt();
+    assert_eq!(sim.engine.state().step - step, (0.01 / dt).round() as u64);
+    assert_eq!(sim.driver.phase, Phase::Settled);
+    assert_eq!(sim.mass_in_silo(), mass, "the shutter kept every grain in");
+    assert!(
+        (sim.column_height() / height - 1.0).abs() < 1e-3,
+        "a settled packing stays put: {height} -> {}",
+        sim.column_height()
+    );
+    let mut keep = Keep::default();
+    sim.run(&mut keep, None).unwrap();
+    let first = keep
+        .0
+        .iter()
+        .find(|s| s.phase == Phase::Discharging)
+        .unwrap();
+    assert!(
+        (first.t - 0.005).abs() < 1e-9,
+        "first sample at {}",
+        first.t
+    );
+    assert!(keep.0.last().unwrap().removed > 0);
+}
