@@ -464,6 +464,41 @@ fn main() -> Result<()> {
         println!();
         print!("{}", calibrate::ensemble_table(&ens));
     }
+    // the null runs: an undriven rest against its reference run, realisation by realisation:
+    // the difference of two undriven runs, whose RMS is sqrt 2 times one run's spread
+    let null: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.name.ends_with("-rest"))
+        .filter_map(|r| {
+            let tr = traces.iter().find(|t| t.name == r.name)?;
+            let b = row(tr.meta.reference.as_deref()?)?;
+            Some((
+                r.early_dem / b.early_dem - 1.0,
+                r.late_dem / b.late_dem - 1.0,
+            ))
+        })
+        .collect();
+    let null_rms = |pick: fn(&(f64, f64)) -> f64| {
+        (null.iter().map(|e| pick(e).powi(2)).sum::<f64>() / null.len().max(1) as f64).sqrt()
+    };
+    let (null_early, null_late) = (null_rms(|e| e.0), null_rms(|e| e.1));
+    if !null.is_empty() {
+        println!();
+        println!(
+            "null runs (undriven, resting {:.0} ms like a preload) against their reference run: {} \
+             differences of two undriven runs, RMS {:.1}% early and {:.1}% late, so one run \
+             scatters by {:.1}% and {:.1}%, and an ensemble effect of 3 realisations against two \
+             undriven runs each by {:.1}% and {:.1}%",
+            PRELOAD * 1e3,
+            null.len(),
+            100.0 * null_early,
+            100.0 * null_late,
+            100.0 * null_early / 2f64.sqrt(),
+            100.0 * null_late / 2f64.sqrt(),
+            100.0 * null_early / 2f64.sqrt() * (1.5f64 / 3.0).sqrt(),
+            100.0 * null_late / 2f64.sqrt() * (1.5f64 / 3.0).sqrt()
+        );
+    }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows
         .iter()
@@ -482,5 +517,7 @@ fn main() -> Result<()> {
     println!("exponent_P_ode = {ep_ode:.4}");
     println!("exponent_Do_dem = {ed_dem:.4}");
     println!("exponent_Do_ode = {ed_ode:.4}");
+    println!("null_effect_rms_early = {null_early:.4}");
+    println!("null_effect_rms_late = {null_late:.4}");
     Ok(())
 }

@@ -13,6 +13,13 @@
 //! surface is a crater down to the orifice and the DEM's flow dies away). "Early" is while 90%
 //! to 70% of the mass is left, "late" while 40% to 20% is.
 //!
+//! A drive's **effect** is Q early or late over the undriven flow of the same start
+//! ([`reference_flow`]): the mean of its reference run and of the other undriven runs from that
+//! packing (drive_sweep's null runs, which rest with the shutter shut as long as a piston
+//! preloads). One undriven run is one sample of the DEM's flow: two from the same packing
+//! differ by 2.7% RMS early and late (drive_sweep's six null pairs), as much as a weak drive's
+//! effect, and every drive of a start shares its reference's error.
+//!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
 //! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian):
 //! 1. alpha, to the DEM's column pressure of the undriven runs (the paper's procedure: with the
@@ -766,7 +773,57 @@ pub fn run_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// The table of [`validate`]'s results, with each drive's effect against its reference run.
+/// The undriven flow a run's drive is measured against: early and late, DEM and ODE [kg/s].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceFlow {
+    /// mean Q early, DEM and ODE [kg/s]
+    pub early: (f64, f64),
+    /// mean Q late, DEM and ODE [kg/s]
+    pub late: (f64, f64),
+    /// the undriven runs averaged
+    pub runs: usize,
+}
+
+/// The undriven flow the drive of run `name` is measured against: the mean over its reference
+/// run and every other undriven run from the same start (whose reference is the same run: a
+/// null run that rested as a piston's preload does), the run itself left out. Each undriven run
+/// is one sample of the DEM's undriven flow, whose run-to-run spread (1-2% early, in drive_sweep's
+/// null runs) is as large as a weak drive's effect, and every drive of a start shares its
+/// reference's: averaging the undriven runs lowers that shared error. None for a reference
+/// run itself, or when no undriven run is there.
+pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Option<ReferenceFlow> {
+    let reference = traces
+        .iter()
+        .find(|t| t.name == name)?
+        .meta
+        .reference
+        .as_deref()?;
+    if reference == name {
+        return None;
+    }
+    let pool: Vec<&Validation> = traces
+        .iter()
+        .filter(|t| {
+            t.name != name
+                && drive_kind(&t.scenario) == DriveKind::Free
+                && (t.name == reference || t.meta.reference.as_deref() == Some(reference))
+        })
+        .filter_map(|t| rows.iter().find(|r| r.name == t.name))
+        .collect();
+    if pool.is_empty() {
+        return None;
+    }
+    let n = pool.len() as f64;
+    let mean = |f: fn(&Validation) -> f64| pool.iter().map(|r| f(r)).sum::<f64>() / n;
+    Some(ReferenceFlow {
+        early: (mean(|r| r.early_dem), mean(|r| r.early_ode)),
+        late: (mean(|r| r.late_dem), mean(|r| r.late_ode)),
+        runs: pool.len(),
+    })
+}
+
+/// The table of [`validate`]'s results, with each drive's effect against its reference flow
+/// ([`reference_flow`]).
 pub fn table(rows: &[Validation], traces: &[Trace]) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
@@ -775,23 +832,19 @@ pub fn table(rows: &[Validation], traces: &[Trace]) -> String {
         "{:<22} {:<9} {:<34} {:>9} {:>9} {:>7} {:>15} {:>15}",
         "run", "role", "drive", "Q_dem", "Q_ode", "rms", "early dem/ode", "late dem/ode"
     );
-    let by_name = |n: &str| rows.iter().find(|r| r.name == n);
-    for (r, tr) in rows.iter().zip(traces) {
-        let effect =
-            |dem: f64, ode: f64, base: Option<&Validation>, pick: fn(&Validation) -> (f64, f64)| {
-                match base {
-                    Some(b) if b.name != r.name => {
-                        let (bd, bo) = pick(b);
-                        format!(
-                            "{:+.1}%/{:+.1}%",
-                            100.0 * (dem / bd - 1.0),
-                            100.0 * (ode / bo - 1.0)
-                        )
-                    }
-                    _ => "ref".to_string(),
-                }
-            };
-        let base = tr.meta.reference.as_deref().and_then(by_name);
+    for r in rows {
+        let base = reference_flow(rows, traces, &r.name);
+        let effect = |dem: f64, ode: f64, pick: fn(&ReferenceFlow) -> (f64, f64)| match &base {
+            Some(b) => {
+                let (bd, bo) = pick(b);
+                format!(
+                    "{:+.1}%/{:+.1}%",
+                    100.0 * (dem / bd - 1.0),
+                    100.0 * (ode / bo - 1.0)
+                )
+            }
+            None => "ref".to_string(),
+        };
         let _ = writeln!(
             s,
             "{:<22} {:<9} {:<34} {:>9.5} {:>9.5} {:>6.1}% {:>15} {:>15}",
@@ -804,11 +857,8 @@ pub fn table(rows: &[Validation], traces: &[Trace]) -> String {
             r.q_dem,
             r.q_ode,
             100.0 * r.rms_error,
-            effect(r.early_dem, r.early_ode, base, |b| (
-                b.early_dem,
-                b.early_ode
-            )),
-            effect(r.late_dem, r.late_ode, base, |b| (b.late_dem, b.late_ode)),
+            effect(r.early_dem, r.early_ode, |b| b.early),
+            effect(r.late_dem, r.late_ode, |b| b.late),
         );
     }
     s
@@ -842,8 +892,9 @@ pub struct Ensemble {
     /// RMS over the samples compared in every realisation of the ensemble-mean ODE flow's
     /// error against the ensemble-mean DEM flow, relative to the latter's mean [-]
     pub rms_error: f64,
-    /// mean over the realisations of the drive's effect, Q over the reference run's Q of the
-    /// same realisation, early and late, DEM and ODE [-] (NaN for a reference run)
+    /// mean over the realisations of the drive's effect, Q over the reference flow of the same
+    /// realisation ([`reference_flow`]), early and late, DEM and ODE [-] (NaN for a reference
+    /// run)
     pub early_effect: (f64, f64),
     /// see `early_effect`
     pub late_effect: (f64, f64),
@@ -967,20 +1018,21 @@ pub fn ensembles(
             .sum::<f64>()
             / dem.len() as f64)
             .sqrt();
-        // effects: each realisation against its own reference run
+        // effects: each realisation against its own reference flow (its undriven runs)
         // the mean effects (DEM, ODE) and the DEM effect's standard error
-        let effect = |pick: fn(&Validation) -> (f64, f64)| -> ((f64, f64), f64) {
+        let effect = |pick: fn(&Validation) -> (f64, f64),
+                      base: fn(&ReferenceFlow) -> (f64, f64)|
+         -> ((f64, f64), f64) {
             let nan = ((f64::NAN, f64::NAN), f64::NAN);
             let mut each = Vec::new();
             for m in &members {
-                let (Some(r), Some(b)) = (row(&m.name), m.meta.reference.as_deref().and_then(&row))
-                else {
+                let Some(r) = row(&m.name) else {
                     continue;
                 };
-                if b.name == r.name {
+                let Some(b) = reference_flow(rows, traces, &m.name) else {
                     return nan;
-                }
-                let ((d, o), (bd, bo)) = (pick(r), pick(b));
+                };
+                let ((d, o), (bd, bo)) = (pick(r), base(&b));
                 each.push((d / bd - 1.0, o / bo - 1.0));
             }
             if each.is_empty() {
@@ -999,8 +1051,8 @@ pub fn ensembles(
             };
             (mean, se)
         };
-        let (early, early_se) = effect(|r| (r.early_dem, r.early_ode));
-        let (late, late_se) = effect(|r| (r.late_dem, r.late_ode));
+        let (early, early_se) = effect(|r| (r.early_dem, r.early_ode), |b| b.early);
+        let (late, late_se) = effect(|r| (r.late_dem, r.late_ode), |b| b.late);
         out.push(Ensemble {
             name: name.to_string(),
             role: members[0].meta.role,

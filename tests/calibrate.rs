@@ -189,3 +189,42 @@ fn realisations_are_compared_as_ensemble_means() {
     let table = calibrate::ensemble_table(&ens);
     assert!(table.contains("load") && table.contains("+-"), "{table}");
 }
+
+/// A drive's effect is measured against the mean of the undriven runs of its start: the
+/// reference run and a null run that rested as a preload does (here its DEM flow 2% higher,
+/// standing in for the DEM's run-to-run spread), the run itself left out.
+#[test]
+fn a_drive_is_measured_against_every_undriven_run_of_its_start() {
+    let named = |name: &str, drive: Drives| {
+        let mut t = trace(name, Role::Validate, drive);
+        t.meta.reference = Some("s0-base".into());
+        t
+    };
+    let mut base = named("s0-base", Drives::default());
+    let mut rest = base.clone();
+    rest.name = "s0-base-rest".into();
+    rest.mass.iter_mut().for_each(|m| *m *= 1.02);
+    base.meta.reference = Some("s0-base".into());
+    let traces = vec![base, rest, named("s0-load", load(700.0))];
+    let rows = calibrate::validate(&traces, &truth()).unwrap();
+    let row = |n: &str| rows.iter().find(|r| r.name == n).unwrap();
+    // the reference run has no reference
+    assert!(calibrate::reference_flow(&rows, &traces, "s0-base").is_none());
+    // the null run against the reference alone: its 2% is all its "effect"
+    let null = calibrate::reference_flow(&rows, &traces, "s0-base-rest").unwrap();
+    assert_eq!(null.runs, 1);
+    let e = row("s0-base-rest").early_dem / null.early.0 - 1.0;
+    assert!((e - 0.02).abs() < 1e-9, "{e}");
+    // the drive against both undriven runs: their mean, DEM and ODE
+    let r = calibrate::reference_flow(&rows, &traces, "s0-load").unwrap();
+    assert_eq!(r.runs, 2);
+    let (b, n) = (row("s0-base"), row("s0-base-rest"));
+    assert!((r.early.0 - 0.5 * (b.early_dem + n.early_dem)).abs() < 1e-12);
+    assert!((r.late.0 - 0.5 * (b.late_dem + n.late_dem)).abs() < 1e-12);
+    assert!((r.early.1 - b.early_ode).abs() < 1e-9 * b.early_ode);
+    let table = calibrate::table(&rows, &traces);
+    assert!(
+        table.contains("s0-base-rest") && table.contains("+2.0%/"),
+        "{table}"
+    );
+}

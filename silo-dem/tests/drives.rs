@@ -282,7 +282,7 @@ fn a_driven_run_resumed_from_checkpoints_is_bitwise_the_uninterrupted_one() {
 /// negative or non-finite time, is refused, naming what is wrong.
 #[test]
 fn a_settled_packing_rests_with_the_shutter_shut_and_its_clock_starts_at_the_opening() {
-    let mut sim = Simulation::new(common::small(150, 0.1, 0.02), 1).unwrap();
+    let mut sim = Simulation::new(common::small(150, 0.1, 0.05), 1).unwrap();
     let err = sim.rest(0.01).unwrap_err().to_string();
     assert!(err.contains("`settle`"), "{err}");
     sim.settle(&mut ()).unwrap();
