@@ -43,7 +43,9 @@ struct Args {
     /// where the traces go
     #[arg(long, default_value = "target/drive_sweep")]
     out: PathBuf,
-    /// longest discharge [s]; a run also stops when 15% of its grains are left
+    /// longest discharge through the 15 mm orifice [s]; through another orifice it scales as
+    /// Beverloo's time to empty, D_o^(-5/2) (4.4 s at 12 mm), so that every run reaches the end
+    /// of its comparison (20% of the mass left); a run also stops when 15% of its grains are left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
     /// re-use the traces already in --out and run only the missing ones
@@ -118,8 +120,8 @@ fn gate_steps() -> Drives {
 
 /// The runs of realisation 1, 2, ... (other packings): those whose single comparison is
 /// limited by the DEM's own run-to-run spread: the flows through 11-12 mm orifices (6% RMS
-/// window to window at 12 mm, above the 5% target) and the smallest surcharge (an effect of a
-/// few percent), with their reference runs. The analysis compares their ensemble means.
+/// window to window at 12 mm, above the 5% target), the smallest surcharge and the weakest
+/// horizontal shaking (effects of a few percent), with their reference runs. The analysis compares their ensemble means.
 ///
 /// With them, the null runs `base-rest` and `base-do12-rest`: undriven, but resting for a
 /// piston's preload time ([`PRELOAD`]) with the shutter shut before the opening, as the
@@ -127,12 +129,13 @@ fn gate_steps() -> Drives {
 /// gives for a drive that does nothing: the test that the reference and the surcharged runs
 /// start alike, and the DEM's own spread of a paired effect. The calibrating surcharges'
 /// realisations show the effect of 1 and 2 rho_b g D_s at 15 mm beside the validating 0.5.
-const ENSEMBLE: [&str; 9] = [
+const ENSEMBLE: [&str; 10] = [
     "base",
     "base-rest",
     "surcharge-0.5",
     "surcharge-1",
     "surcharge-2",
+    "horiz-1",
     "gate-steps",
     "base-do12",
     "base-do12-rest",
@@ -288,7 +291,7 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
         s.name = spec.name.clone();
         s.drive = spec.drive.clone();
         s.silo.orifice_diameter = spec.orifice;
-        s.dem.discharge_time = t_max;
+        s.dem.discharge_time = t_max * (0.015 / spec.orifice).powf(2.5);
         s.dem.sample_interval = 0.01;
     })
     .with_context(|| format!("run {}", spec.name))?;
