@@ -435,32 +435,42 @@ fn main() -> Result<()> {
         };
         (f(&dem), f(&ode))
     };
-    let p_pts: Vec<(f64, f64, f64)> = [0.5, 1.0, 2.0]
-        .iter()
-        .filter_map(|k| row(&format!("s0-surcharge-{k}")).map(|r| (*k, r.late_dem, r.late_ode)))
-        .collect();
-    let d_pts: Vec<(f64, f64, f64)> = [
-        ("s0-surcharge-2-do12", 0.012),
-        ("s0-surcharge-2.0", 0.015),
-        ("s0-surcharge-2", 0.015),
-        ("s0-surcharge-2-do18", 0.018),
-    ]
-    .iter()
-    .filter_map(|(n, d)| row(n).map(|r| (*d, r.late_dem, r.late_ode)))
-    .collect();
+    // each point is the mean late flow over the realisations that have the run (one run
+    // scatters by 1-2%, as much as the surcharge's whole effect)
+    let late_mean = |run: &str| -> Option<(f64, f64, usize)> {
+        let each: Vec<&calibrate::Validation> = (0..=args.seeds)
+            .filter_map(|r| row(&format!("s{r}-{run}")))
+            .collect();
+        let n = each.len();
+        (n > 0).then(|| {
+            let mean = |f: fn(&calibrate::Validation) -> f64| {
+                each.iter().map(|v| f(v)).sum::<f64>() / n as f64
+            };
+            (mean(|v| v.late_dem), mean(|v| v.late_ode), n)
+        })
+    };
+    let points = |runs: &[(&str, f64)]| -> (Vec<(f64, f64, f64)>, Vec<usize>) {
+        runs.iter()
+            .filter_map(|(run, x)| late_mean(run).map(|(d, o, n)| ((*x, d, o), n)))
+            .unzip()
+    };
+    let (p_pts, p_n) = points(&[
+        ("surcharge-0.5", 0.5),
+        ("surcharge-1", 1.0),
+        ("surcharge-2", 2.0),
+    ]);
+    let (d_pts, d_n) = points(&[
+        ("surcharge-2-do12", 0.012),
+        ("surcharge-2", 0.015),
+        ("surcharge-2-do18", 0.018),
+    ]);
     let (ep_dem, ep_ode) = slope(&p_pts);
     let (ed_dem, ed_ode) = slope(&d_pts);
     println!();
     println!("late flow rate (40% to 20% of the mass left) against the surcharge: Q ~ P^n");
-    println!(
-        "  DEM n = {ep_dem:.3}   ODE n = {ep_ode:.3}   ({} points)",
-        p_pts.len()
-    );
+    println!("  DEM n = {ep_dem:.3}   ODE n = {ep_ode:.3}   (points of {p_n:?} realisations)");
     println!("late flow rate under a surcharge of 2 rho_b g D_s against the orifice: Q ~ D_o^m");
-    println!(
-        "  DEM m = {ed_dem:.3}   ODE m = {ed_ode:.3}   ({} points)",
-        d_pts.len()
-    );
+    println!("  DEM m = {ed_dem:.3}   ODE m = {ed_ode:.3}   (points of {d_n:?} realisations)");
     // realisations of one run compared as ensemble means
     let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
     if !ens.is_empty() {
