@@ -334,10 +334,16 @@ fn main() -> Result<()> {
             let Some(spec) = roles.iter().find(|s| s.name == tr.name) else {
                 continue;
             };
-            tr.meta = RunMeta {
+            let meta = RunMeta {
                 role: spec.role,
                 reference: Some(spec.reference.clone()),
             };
+            // stored again where an earlier sweep stored others, so that `silo fit --traces`
+            // on this folder calibrates on the same runs
+            if tr.meta != meta {
+                tr.meta = meta;
+                tr.write_meta(&dir)?;
+            }
             traces.push(tr);
         }
     }

@@ -93,6 +93,7 @@ fn main() -> anyhow::Result<()> {
         sim.save_checkpoint(path)?;
     }
     let steps0 = sim.engine.state().step;
+    let rebuilds0 = sim.engine.state().rebuilds;
     let t_dis = Instant::now();
     while sim.driver.phase != Phase::Done {
         sim.step_once(&mut obs)?;
@@ -146,7 +147,11 @@ fn main() -> anyhow::Result<()> {
         "energy_residual_over_gravity_work = {:.3e}",
         last.budget.residual() / last.budget.gravity
     );
-    println!("list_rebuilds = {}", sim.engine.state().rebuilds);
+    // the discharge's own, and all since the settling began (a settled checkpoint carries its
+    // settling's count)
+    let rebuilds = sim.engine.state().rebuilds;
+    println!("list_rebuilds_discharge = {}", rebuilds - rebuilds0);
+    println!("list_rebuilds = {rebuilds}");
     println!(
         "pairs_per_grain = {:.2}",
         sim.engine.state().list.len() as f64 / sim.engine.state().pos.len() as f64

@@ -161,8 +161,13 @@ impl Trace {
         }
         w.flush()?;
         std::fs::write(dir.join("scenario.toml"), self.scenario.to_toml_string())?;
-        std::fs::write(dir.join("run.toml"), toml::to_string(&self.meta)?)?;
-        Ok(())
+        self.write_meta(dir)
+    }
+
+    /// Writes `run.toml` (role and reference) into `dir`, leaving the trace as it is.
+    pub fn write_meta(&self, dir: &Path) -> Result<()> {
+        std::fs::write(dir.join("run.toml"), toml::to_string(&self.meta)?)
+            .with_context(|| format!("cannot write {}/run.toml", dir.display()))
     }
 
     /// Reads a run folder: `trace.csv` as `silo dem` writes it, `scenario.toml`, and `run.toml`
