@@ -387,10 +387,13 @@ fn main() -> Result<()> {
             todo.par_iter().try_for_each(|spec| -> Result<()> {
                 let (path, rho_b) = &settled[spec.realisation];
                 let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
-                trace.write(&args.out.join(&spec.name), &samples)?;
+                let dir = args.out.join(&spec.name);
+                trace.write(&dir, &samples)?;
                 bar.set_message(spec.name.clone());
                 bar.inc(1);
-                done.lock().unwrap().push(trace);
+                // analysed as written (the CSV's digits), so that a --reuse of this folder gives
+                // the same fit to the last digit
+                done.lock().unwrap().push(Trace::read(&dir)?);
                 Ok(())
             })
         })?;

@@ -123,7 +123,9 @@ pub struct MpcSettings {
     /// clarabel's gap and feasibility tolerances [-] (default 1e-7)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<f64>,
-    /// time allowed per QP [s] (default 0: one sample period)
+    /// time allowed per QP [s] (default 0: one sample period; `silo control` with a simulated
+    /// plant not paced by the wall clock allows 10 s, so that the host's load cannot change the
+    /// run)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_limit: Option<f64>,
     /// how the inputs over the horizon are parametrised, e.g. `{ kind = "doubling", free = 4 }`
