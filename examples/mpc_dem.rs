@@ -212,6 +212,8 @@ fn main() -> Result<()> {
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,
+        // simulated as fast as possible: the host's load must not cut a QP short
+        time_limit: silo::silo_control::SIMULATION_QP_TIME_LIMIT,
         preview: args.preview,
         mass_tracking,
         input_lag: if args.lag_in_estimator_only {

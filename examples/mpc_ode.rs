@@ -156,6 +156,8 @@ fn mpc(s: &Setup) -> Result<MpcController> {
     let config = MpcConfig {
         sample_period: DT,
         horizon: HORIZON,
+        // simulated as fast as possible: the host's load must not cut a QP short
+        time_limit: silo::silo_control::SIMULATION_QP_TIME_LIMIT,
         ..MpcConfig::new(s.q0)
     };
     Ok(MpcController::new(

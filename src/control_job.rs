@@ -460,11 +460,6 @@ pub fn rig(
     Ok(())
 }
 
-/// The time a QP may take when the plant is simulated and not paced by the wall clock, unless
-/// `control.mpc.time_limit` says otherwise [s]: long enough that no stall of the host reaches
-/// it, so that the run is the same on a loaded machine (a rig's default is one sample period).
-const SIMULATION_QP_TIME_LIMIT: f64 = 10.0;
-
 /// Runs the control scenario `file` and writes into `dir`: `trace.csv`, `summary.txt`,
 /// `control.png` and `control.toml`.
 pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<ControlReport> {
@@ -477,7 +472,7 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
     if !options.realtime && kind != PlantKind::Tcp && c.mpc.time_limit.is_none() {
         // a simulated plant run as fast as possible waits for every QP: a limit of one sample
         // period of wall clock (a rig's) would make the run depend on the host's load
-        resolved.mpc.time_limit = SIMULATION_QP_TIME_LIMIT;
+        resolved.mpc.time_limit = silo_control::SIMULATION_QP_TIME_LIMIT;
     }
     let dt = resolved.sample_period();
     let duration = c.duration.ok_or_else(|| ControlError::Missing {

@@ -44,7 +44,8 @@ pub use config::{ControlConfig, ControllerKind, PlantKind};
 pub use error::{ControlError, Result};
 pub use estimator::{Disturbance, Ekf, Estimate, EstimatorConfig, FlowCorrection};
 pub use mpc::{
-    Authority, MassTracking, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus, SafeAction,
+    Authority, MassTracking, MoveBlocking, Mpc, MpcConfig, MpcController, QpStatus,
+    SIMULATION_QP_TIME_LIMIT, SafeAction,
 };
 pub use pid::{Pid, PidConfig, PidController, PidGains};
 pub use plant::{LoadCell, LoadCellLine, Measurement, OdePlant, Plant, PlantTruth, Sensor};

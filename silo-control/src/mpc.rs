@@ -239,6 +239,11 @@ fn default_preview() -> bool {
     true
 }
 
+/// The time a QP may take in a simulated closed loop run as fast as possible [s]
+/// ([`MpcConfig::time_limit`]): long enough that no stall of the host reaches it, so that the
+/// run does not depend on the host's load (a rig's limit is one sample period).
+pub const SIMULATION_QP_TIME_LIMIT: f64 = 10.0;
+
 /// Settings of the [`Mpc`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
