@@ -121,7 +121,8 @@ fn gate_steps() -> Drives {
 /// The runs of realisation 1, 2, ... (other packings): those whose single comparison is
 /// limited by the DEM's own run-to-run spread: the flows through 11-12 mm orifices (6% RMS
 /// window to window at 12 mm, above the 5% target), the smallest surcharge and the weakest
-/// horizontal shaking (effects of a few percent), with their reference runs. The analysis compares their ensemble means.
+/// horizontal shaking (effects of a few percent), with their reference runs. The analysis
+/// compares their ensemble means.
 ///
 /// With them, the null runs `base-rest` and `base-do12-rest`: undriven, but resting for a
 /// piston's preload time ([`PRELOAD`]) with the shutter shut before the opening, as the

@@ -353,17 +353,7 @@ impl ControlConfig {
         let kind = kind.unwrap_or(self.controller);
         require_positive("control.sample_period", self.sample_period)?;
         self.reference
-            .validate("control.reference", |field, v| {
-                if v.is_finite() && v >= 0.0 {
-                    Ok(())
-                } else {
-                    Err(silo_model::ModelError::Invalid {
-                        field: field.to_string(),
-                        value: v,
-                        reason: "a flow rate must be a finite number >= 0 [kg/s]".into(),
-                    })
-                }
-            })
+            .validate("control.reference", silo_model::error::require_non_negative)
             .map_err(|e| match e {
                 silo_model::ModelError::Invalid {
                     field,

@@ -256,17 +256,7 @@ impl OdePlant {
     /// its rejection. The gain must be finite and >= 0 at every point; an invalid one is
     /// refused, naming `plant.flow_gain`.
     pub fn with_flow_gain(mut self, gain: silo_model::Schedule) -> Result<Self> {
-        gain.validate("plant.flow_gain", |field, v| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(silo_model::ModelError::Invalid {
-                    field: field.to_string(),
-                    value: v,
-                    reason: "a flow gain must be a finite number >= 0".into(),
-                })
-            }
-        })?;
+        gain.validate("plant.flow_gain", silo_model::error::require_non_negative)?;
         self.flow_gain = Some(gain);
         Ok(self)
     }

@@ -66,8 +66,9 @@ pub(crate) fn require_positive(field: &str, value: f64) -> Result<()> {
     }
 }
 
-/// Requires `value` to be finite and non-negative.
-pub(crate) fn require_non_negative(field: &str, value: f64) -> Result<()> {
+/// Requires `value` to be finite and non-negative (also the check of a schedule whose every
+/// value must be, as `Schedule::validate` takes it).
+pub fn require_non_negative(field: &str, value: f64) -> Result<()> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
