@@ -34,8 +34,11 @@ struct Args {
     jobs: usize,
     /// further realisations on seeded packings of the runs whose single comparison the DEM's
     /// run-to-run spread limits (see `ENSEMBLE`); they are compared as ensemble means
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 1)]
     seeds: usize,
+    /// the further realisations also repeat the weak effects (see `EFFECTS`)
+    #[arg(long)]
+    effects: bool,
     /// the silo-mini particle file (default: the shared reference case; without it a seeded
     /// lattice)
     #[arg(long)]
@@ -118,36 +121,36 @@ fn gate_steps() -> Drives {
     }
 }
 
-/// The runs of realisation 1, 2, ... (other packings): those whose single comparison is
-/// limited by the DEM's own run-to-run spread: the flows through 11-12 mm orifices (6% RMS
-/// window to window at 12 mm, above the 5% target), the smallest surcharge and the weakest
-/// horizontal shaking (effects of a few percent), with their reference runs. The analysis
-/// compares their ensemble means.
+/// The runs of realisation 1, 2, ... (other packings): those whose single comparison the DEM's
+/// run-to-run spread limits against the 5% target, with their reference runs: the flows
+/// through 11-12 mm orifices (6% RMS window to window at 12 mm, above the target) and the
+/// smallest surcharge (4.5-5.8% on one packing). The analysis compares their ensemble means.
 ///
-/// With them, the null runs `base-rest` and `base-do12-rest`: undriven, but resting for a
-/// piston's preload time ([`PRELOAD`]) with the shutter shut before the opening, as the
-/// surcharged runs do under their load. Their "effect" against the reference is what the DEM
-/// gives for a drive that does nothing: the test that the reference and the surcharged runs
-/// start alike, and the DEM's own spread of a paired effect. The calibrating surcharges'
-/// realisations show the effect of 1 and 2 rho_b g D_s at 15 mm beside the validating 0.5.
-const ENSEMBLE: [&str; 10] = [
+/// `base-do12-rest` is a null run: undriven, but resting for a piston's preload time
+/// ([`PRELOAD`]) with the shutter shut before the opening, as the surcharged runs do under
+/// their load. Its "effect" against the reference is what the DEM gives for a drive that does
+/// nothing: the test that the reference and the surcharged runs start alike, and the DEM's own
+/// spread of a paired effect.
+const ENSEMBLE: [&str; 6] = [
     "base",
-    "base-rest",
     "surcharge-0.5",
-    "surcharge-1",
-    "surcharge-2",
-    "horiz-1",
     "gate-steps",
     "base-do12",
     "base-do12-rest",
     "surcharge-2-do12",
 ];
 
+/// The further runs that `--effects` repeats on every other packing: the weak effects, whose
+/// size and sign one packing cannot settle (the 15 mm null run, the calibrating surcharges and
+/// the weakest horizontal shaking). Their realisations validate no parameter (the calibration
+/// is realisation 0's); they measure the effects the model must get right.
+const EFFECTS: [&str; 4] = ["base-rest", "surcharge-1", "surcharge-2", "horiz-1"];
+
 /// The piston's preload (the column loaded with the shutter shut before the opening) [s], and
 /// the null runs' rest.
 const PRELOAD: f64 = 0.05;
 
-fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
+fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
     let mut v = Vec::new();
     let mut add = |name: &str, role, drive: Drives, orifice: f64, reference: &str| {
         v.push(Spec {
@@ -222,10 +225,10 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
     // realisation 0's), compared as ensemble means with realisation 0's run
     let first = v.clone();
     for r in 1..=seeds {
-        for spec in first
-            .iter()
-            .filter(|s| ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}")))
-        {
+        for spec in first.iter().filter(|s| {
+            let repeated = |e: &&str| s.name == format!("s0-{e}");
+            ENSEMBLE.iter().any(repeated) || (effects && EFFECTS.iter().any(repeated))
+        }) {
             v.push(Spec {
                 name: spec.name.replacen("s0-", &format!("s{r}-"), 1),
                 role: Role::Validate,
@@ -236,6 +239,17 @@ fn specs(seeds: usize, unit_pressure: f64, g: f64) -> Vec<Spec> {
         }
     }
     v
+}
+
+/// The relative cost of a run, for the order the sweep runs them in: its longest discharge
+/// (Beverloo's time to empty, D_o^(-5/2)) at the narrowest orifice its gate reaches.
+fn expected_cost(spec: &Spec) -> f64 {
+    let narrowest = spec
+        .drive
+        .gate
+        .as_ref()
+        .map_or(spec.orifice, |g| g.diameter.range().0.min(spec.orifice));
+    (0.015 / narrowest).powf(2.5)
 }
 
 /// Keeps the samples; asks for a stop once 15% of the initial mass is left (the comparison
@@ -326,7 +340,7 @@ fn main() -> Result<()> {
 
     // with --reuse, the runs already in --out are read back and only the missing ones run
     let mut traces: Vec<Trace> = Vec::new();
-    let roles = specs(args.seeds, 0.0, g);
+    let roles = specs(args.seeds, args.effects, 0.0, g);
     if args.reuse && args.out.is_dir() {
         // the roles and references are this program's, not the ones stored with the runs
         for dir in calibrate::run_dirs(&args.out).unwrap_or_default() {
@@ -375,28 +389,37 @@ fn main() -> Result<()> {
                 .collect::<Result<Vec<_>>>()
         })?;
         let unit = settled[0].1 * g * 2.0 * base.silo.radius; // rho_b g D_s
-        let todo: Vec<Spec> = specs(args.seeds, unit, g)
+        let mut todo: Vec<Spec> = specs(args.seeds, args.effects, unit, g)
             .into_iter()
             .filter(|s| !have(&s.name))
             .collect();
+        // longest first, each worker taking the next run when it is free: the sweep ends
+        // with short runs instead of one long run on one core
+        todo.sort_by(|a, b| expected_cost(b).total_cmp(&expected_cost(a)));
+        let queue = Mutex::new(todo.iter());
         let bar = ProgressBar::new(todo.len() as u64);
         bar.set_style(ProgressStyle::with_template(
             "{bar:30} {pos}/{len} runs, {elapsed} {msg}",
         )?);
         let done = Mutex::new(Vec::new());
         pool.install(|| {
-            todo.par_iter().try_for_each(|spec| -> Result<()> {
-                let (path, rho_b) = &settled[spec.realisation];
-                let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
-                let dir = args.out.join(&spec.name);
-                trace.write(&dir, &samples)?;
-                bar.set_message(spec.name.clone());
-                bar.inc(1);
-                // analysed as written (the CSV's digits), so that a --reuse of this folder gives
-                // the same fit to the last digit
-                done.lock().unwrap().push(Trace::read(&dir)?);
-                Ok(())
-            })
+            (0..args.jobs.max(1))
+                .into_par_iter()
+                .try_for_each(|_| -> Result<()> {
+                    loop {
+                        let next = queue.lock().unwrap().next();
+                        let Some(spec) = next else { return Ok(()) };
+                        let (path, rho_b) = &settled[spec.realisation];
+                        let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
+                        let dir = args.out.join(&spec.name);
+                        trace.write(&dir, &samples)?;
+                        bar.set_message(spec.name.clone());
+                        bar.inc(1);
+                        // analysed as written (the CSV's digits), so that a --reuse of this
+                        // folder gives the same fit to the last digit
+                        done.lock().unwrap().push(Trace::read(&dir)?);
+                    }
+                })
         })?;
         bar.finish_and_clear();
         traces.extend(done.into_inner().unwrap());
@@ -505,12 +528,15 @@ fn main() -> Result<()> {
         (null.iter().map(|e| pick(e).powi(2)).sum::<f64>() / null.len().max(1) as f64).sqrt()
     };
     let (null_early, null_late) = (null_rms(|e| e.0), null_rms(|e| e.1));
+    // an effect of one realisation has the run's variance plus half of it (its reference is
+    // the mean of two undriven runs), an ensemble mean that over the realisations
+    let realisations = args.seeds + 1;
     if !null.is_empty() {
         println!();
         println!(
             "null runs (undriven, resting {:.0} ms like a preload) against their reference run: {} \
              differences of two undriven runs, RMS {:.1}% early and {:.1}% late, so one run \
-             scatters by {:.1}% and {:.1}%, and an ensemble effect of 3 realisations against two \
+             scatters by {:.1}% and {:.1}%, and an ensemble effect of {} realisations against two \
              undriven runs each by {:.1}% and {:.1}%",
             PRELOAD * 1e3,
             null.len(),
@@ -518,8 +544,9 @@ fn main() -> Result<()> {
             100.0 * null_late,
             100.0 * null_early / 2f64.sqrt(),
             100.0 * null_late / 2f64.sqrt(),
-            100.0 * null_early / 2f64.sqrt() * (1.5f64 / 3.0).sqrt(),
-            100.0 * null_late / 2f64.sqrt() * (1.5f64 / 3.0).sqrt()
+            realisations,
+            100.0 * null_early / 2f64.sqrt() * (1.5 / realisations as f64).sqrt(),
+            100.0 * null_late / 2f64.sqrt() * (1.5 / realisations as f64).sqrt()
         );
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself

@@ -26,7 +26,10 @@
 //!    paper's pressure law alpha cancels from Q, so only P can fix it);
 //! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
 //!    runs span two or more orifices;
-//! 3. kappa_s, to the surcharged runs (lambda_s / D_s stays Janssen's);
+//! 3. kappa_s and the screening length lambda_s / D_s, to the surcharged runs (lambda_s only
+//!    with runs at two or more pressures, else it stays Janssen's): the DEM's top load reaches
+//!    the orifice over a shorter depth than Janssen's wall-friction length (drive_sweep fits
+//!    0.23 +- 0.09 silo diameters against Janssen's 0.91), so it is felt late and not early;
 //! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
 //! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, and
 //!    the orifice's sweep c_A with it when there are two or more (else c_A stays geometric,
@@ -328,6 +331,14 @@ pub fn windowed_flow(t: &[f64], mass: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// The largest surcharge a run's force-controlled piston exerts [Pa] (0 without one).
+fn surcharge_of(s: &Scenario) -> f64 {
+    match &s.drive.piston {
+        Some(Piston::Force { pressure, .. }) => pressure.range().1,
+        _ => 0.0,
+    }
+}
+
 /// What kind of drive a run carries (for the calibration step that uses it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DriveKind {
@@ -581,10 +592,38 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             ..r
         });
     }
-    // 3. the surcharge's transmission kappa_s (lambda_s kept at Janssen's: within the compared
-    //    part of a discharge the DEM's flow cannot tell the two apart; log-parameter, kappa_s > 0)
+    // 3. the surcharge's transmission kappa_s and its screening length lambda_s, when runs at
+    //    two or more pressures can separate them (else lambda_s stays Janssen's); both
+    //    log-parameters (> 0)
     let sur = of(DriveKind::Surcharge);
-    if !sur.is_empty() {
+    let pressures = {
+        let mut p: Vec<f64> = sur.iter().map(|t| surcharge_of(&t.scenario)).collect();
+        p.sort_by(f64::total_cmp);
+        p.dedup();
+        p.len()
+    };
+    if pressures >= 2 {
+        let params = [
+            Param::log(
+                "model.drive.surcharge_efficiency",
+                model.drive.surcharge_efficiency.max(1e-3),
+            ),
+            Param::log(
+                "model.drive.screening_length",
+                model.drive.screening_length.max(0.05),
+            ),
+        ];
+        fit_step(
+            &sur,
+            &mut model,
+            &params,
+            &|m, v| {
+                m.drive.surcharge_efficiency = v[0];
+                m.drive.screening_length = v[1];
+            },
+            &mut fitted,
+        )?;
+    } else if !sur.is_empty() {
         let params = [Param::log(
             "model.drive.surcharge_efficiency",
             model.drive.surcharge_efficiency.max(1e-3),

@@ -13,6 +13,8 @@ fn truth() -> ModelParams {
         ..ModelParams::default()
     };
     m.drive.surcharge_efficiency = 2.0;
+    // shorter than Janssen's 0.91 (the default the fit starts from), as drive_sweep finds
+    m.drive.screening_length = 0.4;
     m.drive.vertical_vibration = 0.8;
     m.drive.horizontal_friction = 0.3;
     m.drive.horizontal_orifice_sweep = 1.8;
@@ -85,6 +87,7 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
             "model.drive.surcharge_efficiency",
             t.drive.surcharge_efficiency,
         ),
+        ("model.drive.screening_length", t.drive.screening_length),
         ("model.drive.vertical_vibration", t.drive.vertical_vibration),
         (
             "model.drive.horizontal_friction",
