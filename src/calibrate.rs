@@ -602,7 +602,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         p.dedup();
         p.len()
     };
-    if pressures >= 2 {
+    if !sur.is_empty() {
         let params = [
             Param::log(
                 "model.drive.surcharge_efficiency",
@@ -613,26 +613,17 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                 model.drive.screening_length.max(0.05),
             ),
         ];
+        let fitting = if pressures >= 2 { 2 } else { 1 };
         fit_step(
             &sur,
             &mut model,
-            &params,
+            &params[..fitting],
             &|m, v| {
                 m.drive.surcharge_efficiency = v[0];
-                m.drive.screening_length = v[1];
+                if let Some(&lambda) = v.get(1) {
+                    m.drive.screening_length = lambda;
+                }
             },
-            &mut fitted,
-        )?;
-    } else if !sur.is_empty() {
-        let params = [Param::log(
-            "model.drive.surcharge_efficiency",
-            model.drive.surcharge_efficiency.max(1e-3),
-        )];
-        fit_step(
-            &sur,
-            &mut model,
-            &params,
-            &|m, v| m.drive.surcharge_efficiency = v[0],
             &mut fitted,
         )?;
     }
