@@ -195,7 +195,14 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
             "base",
         );
     }
-    for (gamma, role) in [(1.0, Role::Validate), (2.0, cal), (4.0, cal)] {
+    // three amplitudes calibrate the three horizontal terms, two between them validate
+    for (gamma, role) in [
+        (1.0, cal),
+        (1.5, Role::Validate),
+        (2.0, cal),
+        (3.0, Role::Validate),
+        (4.0, cal),
+    ] {
         let name = format!("horiz-{gamma}");
         add(
             &name,

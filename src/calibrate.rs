@@ -31,11 +31,13 @@
 //!    the orifice over a shorter depth than Janssen's wall-friction length (drive_sweep fits
 //!    0.23 +- 0.09 silo diameters against Janssen's 0.91), so it is felt late and not early;
 //! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
-//! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, and
-//!    the orifice's sweep c_A with it when there are two or more (else c_A stays geometric,
-//!    4 / pi). c_h, an injected energy, is left as the scenario has it (0): with the sweep
-//!    narrowing the orifice and c_mu lowering the friction, weak shaking slows the flow and
-//!    strong shaking speeds it, and more while the column is tall, as the DEM shows.
+//! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, the
+//!    orifice's sweep c_A with it when there are two or more (else c_A stays geometric, 4 / pi),
+//!    and the injected energy c_h with three or more (else it stays as the scenario has it):
+//!    with the sweep narrowing the orifice, c_mu lowering the friction and c_h feeding the
+//!    flow, weak shaking slows the flow and strong shaking speeds it, and more while the
+//!    column is tall, as the DEM shows. Two terms alone, fitted at Gamma 2 and 4, gave a third
+//!    of the DEM's early slowing at Gamma 1.
 
 use std::path::{Path, PathBuf};
 
@@ -657,40 +659,38 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &mut fitted,
         )?;
     }
-    // 5. horizontal vibration: the fluidised friction c_mu, and the orifice's sweep c_A when
-    //    two or more runs can separate them (else c_A stays geometric, 4 / pi)
+    // 5. horizontal vibration: the fluidised friction c_mu; the orifice's sweep c_A with it
+    //    when two or more runs can separate them (else c_A stays geometric, 4 / pi); and the
+    //    injected energy c_h with three or more (else it stays as the scenario has it)
     let horiz = of(DriveKind::Horizontal);
-    let friction = || {
-        Param::log(
-            "model.drive.horizontal_friction",
-            model.drive.horizontal_friction.max(0.05),
-        )
-    };
-    if horiz.len() >= 2 {
+    if !horiz.is_empty() {
         let params = [
-            friction(),
+            Param::log(
+                "model.drive.horizontal_friction",
+                model.drive.horizontal_friction.max(0.05),
+            ),
             Param::linear(
                 "model.drive.horizontal_orifice_sweep",
                 model.drive.horizontal_orifice_sweep,
+            ),
+            Param::linear(
+                "model.drive.horizontal_vibration",
+                model.drive.horizontal_vibration,
             ),
         ];
         fit_step(
             &horiz,
             &mut model,
-            &params,
+            &params[..horiz.len().min(3)],
             &|m, v| {
                 m.drive.horizontal_friction = v[0];
-                m.drive.horizontal_orifice_sweep = v[1].max(0.0);
+                if let Some(&c_a) = v.get(1) {
+                    m.drive.horizontal_orifice_sweep = c_a.max(0.0);
+                }
+                if let Some(&c_h) = v.get(2) {
+                    m.drive.horizontal_vibration = c_h;
+                }
             },
-            &mut fitted,
-        )?;
-    } else if !horiz.is_empty() {
-        let params = [friction()];
-        fit_step(
-            &horiz,
-            &mut model,
-            &params,
-            &|m, v| m.drive.horizontal_friction = v[0],
             &mut fitted,
         )?;
     }

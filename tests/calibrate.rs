@@ -18,6 +18,7 @@ fn truth() -> ModelParams {
     m.drive.vertical_vibration = 0.8;
     m.drive.horizontal_friction = 0.3;
     m.drive.horizontal_orifice_sweep = 1.8;
+    m.drive.horizontal_vibration = 0.5;
     m
 }
 
@@ -75,6 +76,11 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
             Role::Calibrate,
             vib(Direction::Horizontal, 1.0),
         ),
+        trace(
+            "horiz-strong",
+            Role::Calibrate,
+            vib(Direction::Horizontal, 5.0),
+        ),
         trace("load-val", Role::Validate, load(700.0)),
     ];
     let cal = calibrate::calibrate(&traces, &ModelParams::default()).unwrap();
@@ -96,6 +102,10 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
         (
             "model.drive.horizontal_orifice_sweep",
             t.drive.horizontal_orifice_sweep,
+        ),
+        (
+            "model.drive.horizontal_vibration",
+            t.drive.horizontal_vibration,
         ),
     ] {
         let v = got(name);
