@@ -248,15 +248,21 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
     v
 }
 
-/// The relative cost of a run, for the order the sweep runs them in: its longest discharge
-/// (Beverloo's time to empty, D_o^(-5/2)) at the narrowest orifice its gate reaches.
+/// Beverloo's time to empty through `orifice` [m] relative to the 15 mm orifice's,
+/// (0.015 / D_o)^(5/2) [-]: how a run's longest discharge scales.
+fn time_to_empty_scale(orifice: f64) -> f64 {
+    (0.015 / orifice).powf(2.5)
+}
+
+/// The relative cost of a run, for the order the sweep runs them in: its time to empty at the
+/// narrowest orifice its gate reaches.
 fn expected_cost(spec: &Spec) -> f64 {
     let narrowest = spec
         .drive
         .gate
         .as_ref()
         .map_or(spec.orifice, |g| g.diameter.range().0.min(spec.orifice));
-    (0.015 / narrowest).powf(2.5)
+    time_to_empty_scale(narrowest)
 }
 
 /// Keeps the samples; asks for a stop once 15% of the initial mass is left (the comparison
@@ -313,7 +319,7 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
         s.name = spec.name.clone();
         s.drive = spec.drive.clone();
         s.silo.orifice_diameter = spec.orifice;
-        s.dem.discharge_time = t_max * (0.015 / spec.orifice).powf(2.5);
+        s.dem.discharge_time = t_max * time_to_empty_scale(spec.orifice);
         s.dem.sample_interval = 0.01;
     })
     .with_context(|| format!("run {}", spec.name))?;

@@ -333,6 +333,14 @@ pub fn windowed_flow(t: &[f64], mass: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// How many different values `values` holds.
+fn distinct(values: impl Iterator<Item = f64>) -> usize {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    v.dedup();
+    v.len()
+}
+
 /// The largest surcharge a run's force-controlled piston exerts [Pa] (0 without one).
 fn surcharge_of(s: &Scenario) -> f64 {
     match &s.drive.piston {
@@ -535,15 +543,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         });
     }
     // 2. rho_o / rho_b from the undriven flow, and k when two orifices can separate them
-    let orifices = {
-        let mut d: Vec<f64> = free
-            .iter()
-            .map(|t| t.scenario.silo.orifice_diameter)
-            .collect();
-        d.sort_by(f64::total_cmp);
-        d.dedup();
-        d.len()
-    };
+    let orifices = distinct(free.iter().map(|t| t.scenario.silo.orifice_diameter));
     // the ratio is fitted on the free runs' packing, then held as the flow's own density
     model.orifice_density = None;
     if orifices >= 2 {
@@ -598,12 +598,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
     //    two or more pressures can separate them (else lambda_s stays Janssen's); both
     //    log-parameters (> 0)
     let sur = of(DriveKind::Surcharge);
-    let pressures = {
-        let mut p: Vec<f64> = sur.iter().map(|t| surcharge_of(&t.scenario)).collect();
-        p.sort_by(f64::total_cmp);
-        p.dedup();
-        p.len()
-    };
+    let pressures = distinct(sur.iter().map(|t| surcharge_of(&t.scenario)));
     if !sur.is_empty() {
         let params = [
             Param::log(
