@@ -36,7 +36,9 @@ struct Args {
     /// run-to-run spread limits (see `ENSEMBLE`); they are compared as ensemble means
     #[arg(long, default_value_t = 1)]
     seeds: usize,
-    /// the further realisations also repeat the weak effects (see `EFFECTS`)
+    /// the further realisations repeat every run of the first packing, not only `ENSEMBLE`:
+    /// the weak effects (surcharges while the column is tall, gentle shaking) are a few percent,
+    /// as much as one run's scatter, and need several packings to settle their size and sign
     #[arg(long)]
     effects: bool,
     /// the silo-mini particle file (default: the shared reference case; without it a seeded
@@ -51,6 +53,11 @@ struct Args {
     /// of its comparison (20% of the mass left); a run also stops when 15% of its grains are left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
+    /// time step [s]: 1.5e-5 s is 0.137 of silo-mini's Rayleigh time (the engine refuses
+    /// above 0.2); SPEC's 1e-5 s gives the same flow and packing (README, "Driven
+    /// discharges") at 1.5 times the cost. Traces and packings of another step are not reused
+    #[arg(long, default_value_t = 1.5e-5)]
+    time_step: f64,
     /// re-use the traces already in --out and run only the missing ones
     #[arg(long)]
     reuse: bool,
@@ -140,12 +147,6 @@ const ENSEMBLE: [&str; 6] = [
     "surcharge-2-do12",
 ];
 
-/// The further runs that `--effects` repeats on every other packing: the weak effects, whose
-/// size and sign one packing cannot settle (the 15 mm null run, the calibrating surcharges and
-/// the weakest horizontal shaking). Their realisations validate no parameter (the calibration
-/// is realisation 0's); they measure the effects the model must get right.
-const EFFECTS: [&str; 4] = ["base-rest", "surcharge-1", "surcharge-2", "horiz-1"];
-
 /// The piston's preload (the column loaded with the shutter shut before the opening) [s], and
 /// the null runs' rest.
 const PRELOAD: f64 = 0.05;
@@ -228,17 +229,17 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
         let name = format!("surcharge-2-do{:.0}", d * 1e3);
         add(&name, Role::Validate, surcharge(2.0 * unit_pressure), d, &b);
     }
-    // the other realisations of the ensemble's runs: validation only (the calibration is
-    // realisation 0's), compared as ensemble means with realisation 0's run
+    // the other realisations: each keeps its run's role (a calibrating run's realisations
+    // calibrate too, so that a weak effect is fitted to several packings' runs, not to one
+    // run's noise); validated and reported as ensemble means with realisation 0's run
     let first = v.clone();
     for r in 1..=seeds {
-        for spec in first.iter().filter(|s| {
-            let repeated = |e: &&str| s.name == format!("s0-{e}");
-            ENSEMBLE.iter().any(repeated) || (effects && EFFECTS.iter().any(repeated))
-        }) {
+        for spec in first
+            .iter()
+            .filter(|s| effects || ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}")))
+        {
             v.push(Spec {
                 name: spec.name.replacen("s0-", &format!("s{r}-"), 1),
-                role: Role::Validate,
                 reference: spec.reference.replacen("s0-", &format!("s{r}-"), 1),
                 realisation: r,
                 ..spec.clone()
@@ -306,12 +307,18 @@ fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
     sim.settled_bulk_density().context("no settled packing")
 }
 
-/// The bulk density of a settled packing saved by [`settle`], as `open_shutter` records it.
-fn settled_density(path: &Path) -> Result<f64> {
+/// The bulk density of a settled packing saved by [`settle`], as `open_shutter` records it;
+/// `None` if it was settled with another time step than `time_step` [s].
+fn settled_density(path: &Path, time_step: f64) -> Result<Option<f64>> {
     let mut sim = Simulation::resume_with(path, 1, |_| {})
         .with_context(|| format!("reading {}", path.display()))?;
+    if sim.scenario.dem.time_step != time_step {
+        return Ok(None);
+    }
     sim.step_once(&mut ())?;
-    sim.settled_bulk_density().context("no settled packing")
+    sim.settled_bulk_density()
+        .context("no settled packing")
+        .map(Some)
 }
 
 fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace, Vec<DemSample>)> {
@@ -348,6 +355,7 @@ fn main() -> Result<()> {
         .particles
         .clone()
         .or_else(|| shared.is_file().then_some(shared));
+    base.dem.time_step = args.time_step;
     let g = base.gravity;
     std::fs::create_dir_all(&args.out)?;
 
@@ -358,10 +366,14 @@ fn main() -> Result<()> {
         // the roles and references are this program's, not the ones stored with the runs
         for dir in calibrate::run_dirs(&args.out).unwrap_or_default() {
             let mut tr = Trace::read(&dir)?;
-            // a run this sweep does not have (another --seeds) is left out
+            // a run this sweep does not have (another --seeds), or run with another time
+            // step, is left out (and run again)
             let Some(spec) = roles.iter().find(|s| s.name == tr.name) else {
                 continue;
             };
+            if tr.scenario.dem.time_step != args.time_step {
+                continue;
+            }
             let meta = RunMeta {
                 role: spec.role,
                 reference: Some(spec.reference.clone()),
@@ -391,10 +403,14 @@ fn main() -> Result<()> {
                 .into_par_iter()
                 .map(|r| {
                     let path = args.out.join(format!("settled-s{r}.ckpt"));
-                    let rho_b = if args.reuse && path.is_file() {
-                        settled_density(&path)?
+                    let reused = if args.reuse && path.is_file() {
+                        settled_density(&path, args.time_step)?
                     } else {
-                        settle(&base, r, &path)?
+                        None
+                    };
+                    let rho_b = match reused {
+                        Some(rho_b) => rho_b,
+                        None => settle(&base, r, &path)?,
                     };
                     eprintln!("realisation {r}: settled, rho_b = {rho_b:.2} kg/m^3");
                     Ok((path, rho_b))

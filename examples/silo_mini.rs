@@ -38,6 +38,10 @@ struct Args {
     /// start from a settled checkpoint written by --save-settled
     #[arg(long, conflicts_with = "save_settled")]
     from_settled: Option<std::path::PathBuf>,
+    /// time step [s] (default: SPEC's 1e-5 s, 0.091 of the Rayleigh time); for a convergence
+    /// check. A settled checkpoint keeps the step it was settled with
+    #[arg(long, conflicts_with = "from_settled")]
+    time_step: Option<f64>,
 }
 
 /// Counts the grains in the simulation at each discharge sample, and keeps the samples.
@@ -73,6 +77,9 @@ fn main() -> anyhow::Result<()> {
     scenario.dem.discharge_time = args.discharge_time;
     if let Some(skin) = args.skin {
         scenario.dem.skin = skin;
+    }
+    if let Some(dt) = args.time_step {
+        scenario.dem.time_step = dt;
     }
     let mut sim = match &args.from_settled {
         Some(path) => {

@@ -17,8 +17,9 @@
 //! ([`reference_flow`]): the mean of its reference run and of the other undriven runs from that
 //! packing (drive_sweep's null runs, which rest with the shutter shut as long as a piston
 //! preloads). One undriven run is one sample of the DEM's flow: two from the same packing
-//! differ by 2.7% RMS early and late (drive_sweep's six null pairs), as much as a weak drive's
-//! effect, and every drive of a start shares its reference's error.
+//! differ by 2.4-3.5% RMS early and late (drive_sweep's six null pairs), as much as a weak
+//! drive's effect, and every drive of a start shares its reference's error. So a weak effect is
+//! calibrated and judged on several packings' runs (drive_sweep `--seeds 2 --effects`).
 //!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
 //! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian):
@@ -29,7 +30,10 @@
 //! 3. kappa_s and the screening length lambda_s / D_s, to the surcharged runs (lambda_s only
 //!    with runs at two or more pressures, else it stays Janssen's): the DEM's top load reaches
 //!    the orifice over a shorter depth than Janssen's wall-friction length (drive_sweep fits
-//!    0.23 +- 0.09 silo diameters against Janssen's 0.91), so it is felt late and not early;
+//!    0.21 +- 0.04 silo diameters on three packings, against Janssen's 0.91), so it is felt
+//!    late and not early. The two trade off (a strong transmission over a short depth gives
+//!    about the late effect of a weak one over a longer depth), so the search also starts from
+//!    two such pairs and keeps the best fit;
 //! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
 //! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, the
 //!    orifice's sweep c_A with it when there are two or more (else c_A stays geometric, 4 / pi),
@@ -464,10 +468,15 @@ impl Param {
 
 /// One calibration step: fits `params` to the Q(t) of `runs` (`set` writes their values into
 /// a model), puts the best values into `model` and records each with its standard error.
+/// The search starts from the parameters' `start` values and then from each row of `also`
+/// (values for every parameter); the fit with the smallest RMS residual is kept (the first
+/// among equals), so that a step whose parameters trade off against each other does not stop
+/// in the valley it happened to start in.
 fn fit_step(
     runs: &[&Trace],
     model: &mut ModelParams,
     params: &[Param],
+    also: &[&[f64]],
     set: &dyn Fn(&mut ModelParams, &[f64]),
     fitted: &mut Vec<Fitted>,
 ) -> Result<()> {
@@ -478,11 +487,25 @@ fn fit_step(
             .map(|(q, x)| if q.log { x.exp() } else { *x })
             .collect()
     };
-    let p0: Vec<f64> = params
-        .iter()
-        .map(|q| if q.log { q.start.ln() } else { q.start })
-        .collect();
-    let lsq = fit_params(runs, model, &p0, &|m, p| set(m, &values(p)))?;
+    let searched = |v: &[f64]| -> Vec<f64> {
+        params
+            .iter()
+            .zip(v)
+            .map(|(q, x)| if q.log { x.ln() } else { *x })
+            .collect()
+    };
+    let first: Vec<f64> = params.iter().map(|q| q.start).collect();
+    let mut best: Option<silo_model::fit::LeastSquares> = None;
+    for start in std::iter::once(&first[..]).chain(also.iter().map(|a| &a[..params.len()])) {
+        let lsq = fit_params(runs, model, &searched(start), &|m, p| set(m, &values(p)))?;
+        if best
+            .as_ref()
+            .is_none_or(|b| lsq.rms_residual < b.rms_residual)
+        {
+            best = Some(lsq);
+        }
+    }
+    let lsq = best.expect("at least the first start");
     let best = values(&lsq.params);
     set(model, &best);
     for (k, q) in params.iter().enumerate() {
@@ -555,6 +578,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &free,
             &mut model,
             &params,
+            &[],
             &|m, v| {
                 m.orifice_density_ratio = v[0];
                 m.beverloo_k = v[1];
@@ -570,6 +594,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &free,
             &mut model,
             &params,
+            &[],
             &|m, v| m.orifice_density_ratio = v[0],
             &mut fitted,
         )?;
@@ -615,6 +640,11 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &sur,
             &mut model,
             &params[..fitting],
+            // the late effect the two give together is what the data fix: a strong
+            // transmission screened over a short depth and a weak one over a long depth give
+            // about the same, and from Janssen's depth the search can stall where the
+            // transmission saturates (eta = 1)
+            &[&[0.2, 0.25], &[0.05, 0.5]],
             &|m, v| {
                 m.drive.surcharge_efficiency = v[0];
                 if let Some(&lambda) = v.get(1) {
@@ -638,6 +668,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &vert,
             &mut model,
             &params,
+            &[],
             &|m, v| {
                 m.drive.vertical_vibration = v[0];
                 m.drive.vibration_response_time = v[1];
@@ -650,6 +681,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &vert,
             &mut model,
             &params,
+            &[],
             &|m, v| m.drive.vertical_vibration = v[0],
             &mut fitted,
         )?;
@@ -677,6 +709,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &horiz,
             &mut model,
             &params[..horiz.len().min(3)],
+            &[],
             &|m, v| {
                 m.drive.horizontal_friction = v[0];
                 if let Some(&c_a) = v.get(1) {

@@ -23,9 +23,13 @@ fn truth() -> ModelParams {
 }
 
 fn trace(name: &str, role: Role, drive: Drives) -> Trace {
+    trace_made_by(&truth(), name, role, drive)
+}
+
+fn trace_made_by(model: &ModelParams, name: &str, role: Role, drive: Drives) -> Trace {
     let mut s = Scenario::silo_mini();
     s.drive = drive;
-    s.model = truth();
+    s.model = model.clone();
     s.solver.output_interval = 0.01;
     s.solver.t_end = 1.2;
     let model = FlowModel::new(&s).unwrap();
@@ -124,6 +128,35 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
         table.contains("load-val") && table.contains("ref"),
         "{table}"
     );
+}
+
+/// The DEM's surcharge regime (drive_sweep on three packings: kappa_s about 0.2-0.3, lambda_s
+/// about 0.2 D_s): a weak transmission screened over a short depth, far from Janssen's depth and
+/// the full transmission the search starts from, is recovered from two loads with finite errors.
+#[test]
+fn calibration_finds_a_weak_surcharge_screened_over_a_short_depth() {
+    let mut made = truth();
+    made.drive.surcharge_efficiency = 0.25;
+    made.drive.screening_length = 0.2;
+    let traces = vec![
+        trace_made_by(&made, "base", Role::Calibrate, Drives::default()),
+        trace_made_by(&made, "load-1", Role::Calibrate, load(330.0)),
+        trace_made_by(&made, "load-2", Role::Calibrate, load(660.0)),
+    ];
+    let cal = calibrate::calibrate(&traces, &ModelParams::default()).unwrap();
+    let got = |name: &str| cal.fitted.iter().find(|f| f.name == name).unwrap();
+    for (name, want) in [
+        ("model.drive.surcharge_efficiency", 0.25),
+        ("model.drive.screening_length", 0.2),
+    ] {
+        let f = got(name);
+        assert!(
+            (f.value / want - 1.0).abs() < 1e-3 && f.stderr.is_finite(),
+            "{name}: fitted {} +- {}, made with {want}",
+            f.value,
+            f.stderr
+        );
+    }
 }
 
 #[test]
