@@ -480,20 +480,16 @@ fn fit_step(
     set: &dyn Fn(&mut ModelParams, &[f64]),
     fitted: &mut Vec<Fitted>,
 ) -> Result<()> {
-    let values = |p: &[f64]| -> Vec<f64> {
-        params
-            .iter()
-            .zip(p)
-            .map(|(q, x)| if q.log { x.exp() } else { *x })
-            .collect()
-    };
-    let searched = |v: &[f64]| -> Vec<f64> {
+    // the searched coordinates (a log-parameter's logarithm) from the values, and back
+    let through = |v: &[f64], f: fn(f64) -> f64| -> Vec<f64> {
         params
             .iter()
             .zip(v)
-            .map(|(q, x)| if q.log { x.ln() } else { *x })
+            .map(|(q, &x)| if q.log { f(x) } else { x })
             .collect()
     };
+    let values = |p: &[f64]| through(p, f64::exp);
+    let searched = |v: &[f64]| through(v, f64::ln);
     let first: Vec<f64> = params.iter().map(|q| q.start).collect();
     let mut best: Option<silo_model::fit::LeastSquares> = None;
     for start in std::iter::once(&first[..]).chain(also.iter().map(|a| &a[..params.len()])) {
