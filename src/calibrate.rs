@@ -22,7 +22,11 @@
 //! calibrated and judged on several packings' runs (drive_sweep `--seeds 2 --effects`).
 //!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
-//! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian):
+//! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian). A
+//! drive step (3-5) fits each driven run's error less the undriven model's error on that run's
+//! own reference (`reference_offsets`): the drive's effect on its packing, not the packing's
+//! own departure from the undriven fit (1-2% between drive_sweep's packings, as large as a
+//! weak drive's effect).
 //! 1. alpha, to the DEM's column pressure of the undriven runs (the paper's procedure: with the
 //!    paper's pressure law alpha cancels from Q, so only P can fix it);
 //! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
@@ -408,8 +412,8 @@ pub struct Calibration {
 
 /// Relative errors of Q(t) over the compared samples of `runs`, under `model`: the
 /// difference over the run's mean DEM flow (a window in which a narrow orifice clogged for a
-/// moment does not divide by zero).
-fn residuals(runs: &[&Trace], model: &ModelParams, out: &mut [f64]) {
+/// moment does not divide by zero), less `offsets` (one per compared sample, or none).
+fn residuals(runs: &[&Trace], offsets: &[f64], model: &ModelParams, out: &mut [f64]) {
     let mut k = 0;
     for tr in runs {
         let q_dem = tr.flow();
@@ -417,7 +421,7 @@ fn residuals(runs: &[&Trace], model: &ModelParams, out: &mut [f64]) {
         let q_ode = tr.predict_flow(model);
         for i in tr.compared() {
             out[k] = match &q_ode {
-                Ok(q) => (q[i] - q_dem[i]) / scale,
+                Ok(q) => (q[i] - q_dem[i]) / scale - offsets.get(k).copied().unwrap_or(0.0),
                 Err(_) => 1e3,
             };
             k += 1;
@@ -425,9 +429,50 @@ fn residuals(runs: &[&Trace], model: &ModelParams, out: &mut [f64]) {
     }
 }
 
-/// Fits the parameters `set` writes (from `p0`) to the relative errors of Q(t) of `runs`.
+/// The undriven model's error on each driven run's own packing, at each compared sample of
+/// `runs`: the relative error of Q(t) on its reference run (`RunMeta::reference`, found in
+/// `traces`), as a straight line in the mass share left (a fit, so that the reference's own
+/// window-to-window noise stays out), read at the run's share. Subtracted from a drive step's
+/// residuals, it leaves the drive's effect to be fitted: a packing that flows 2% above the
+/// undriven model would otherwise be read as a drive that speeds the flow by 2%. Zero for a
+/// run without an undriven reference among `traces`.
+fn reference_offsets(runs: &[&Trace], traces: &[Trace], model: &ModelParams) -> Vec<f64> {
+    let mut out = Vec::new();
+    for tr in runs {
+        let idx = tr.compared();
+        let line = tr
+            .meta
+            .reference
+            .as_deref()
+            .filter(|r| *r != tr.name)
+            .and_then(|r| traces.iter().find(|t| t.name == r))
+            .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)
+            .and_then(|r| {
+                let q_dem = r.flow();
+                let scale = r.mean_flow(&q_dem);
+                let q_ode = r.predict_flow(model).ok()?;
+                let (xs, ys): (Vec<f64>, Vec<f64>) = r
+                    .compared()
+                    .iter()
+                    .map(|&k| (r.mass[k] / r.mass[0], (q_ode[k] - q_dem[k]) / scale))
+                    .filter(|(_, e)| e.is_finite())
+                    .unzip();
+                silo_model::fit::linear_regression(&xs, &ys)
+            });
+        out.extend(idx.iter().map(|&k| {
+            line.map_or(0.0, |(slope, intercept)| {
+                intercept + slope * tr.mass[k] / tr.mass[0]
+            })
+        }));
+    }
+    out
+}
+
+/// Fits the parameters `set` writes (from `p0`) to the relative errors of Q(t) of `runs`,
+/// less `offsets`.
 fn fit_params(
     runs: &[&Trace],
+    offsets: &[f64],
     model: &ModelParams,
     p0: &[f64],
     set: &dyn Fn(&mut ModelParams, &[f64]),
@@ -436,7 +481,7 @@ fn fit_params(
     levenberg_marquardt_with_step(n, p0, 1e-3, 1.0, |p, r| {
         let mut m = model.clone();
         set(&mut m, p);
-        residuals(runs, &m, r);
+        residuals(runs, offsets, &m, r);
     })
     .map_err(Into::into)
 }
@@ -474,6 +519,7 @@ impl Param {
 /// in the valley it happened to start in.
 fn fit_step(
     runs: &[&Trace],
+    offsets: &[f64],
     model: &mut ModelParams,
     params: &[Param],
     also: &[&[f64]],
@@ -493,7 +539,9 @@ fn fit_step(
     let first: Vec<f64> = params.iter().map(|q| q.start).collect();
     let mut best: Option<silo_model::fit::LeastSquares> = None;
     for start in std::iter::once(&first[..]).chain(also.iter().map(|a| &a[..params.len()])) {
-        let lsq = fit_params(runs, model, &searched(start), &|m, p| set(m, &values(p)))?;
+        let lsq = fit_params(runs, offsets, model, &searched(start), &|m, p| {
+            set(m, &values(p))
+        })?;
         if best
             .as_ref()
             .is_none_or(|b| lsq.rms_residual < b.rms_residual)
@@ -572,6 +620,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         ];
         fit_step(
             &free,
+            &[],
             &mut model,
             &params,
             &[],
@@ -588,6 +637,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         )];
         fit_step(
             &free,
+            &[],
             &mut model,
             &params,
             &[],
@@ -634,6 +684,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         let fitting = if pressures >= 2 { 2 } else { 1 };
         fit_step(
             &sur,
+            &reference_offsets(&sur, traces, &model),
             &mut model,
             &params[..fitting],
             // the late effect the two give together is what the data fix: a strong
@@ -662,6 +713,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         ];
         fit_step(
             &vert,
+            &reference_offsets(&vert, traces, &model),
             &mut model,
             &params,
             &[],
@@ -675,6 +727,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         let params = [Param::linear("model.drive.vertical_vibration", 0.0)];
         fit_step(
             &vert,
+            &reference_offsets(&vert, traces, &model),
             &mut model,
             &params,
             &[],
@@ -703,6 +756,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         ];
         fit_step(
             &horiz,
+            &reference_offsets(&horiz, traces, &model),
             &mut model,
             &params[..horiz.len().min(3)],
             &[],

@@ -159,6 +159,42 @@ fn calibration_finds_a_weak_surcharge_screened_over_a_short_depth() {
     }
 }
 
+/// Two packings whose undriven flows differ by 4% (as drive_sweep's do by 1-2%): the undriven
+/// fit lands between them, and a drive run on the faster packing must not read that packing's
+/// own excess as the drive's effect. Its effect is fitted against its own reference run.
+#[test]
+fn a_drive_is_calibrated_against_its_own_packing() {
+    let made = truth();
+    let mut fast = made.clone();
+    fast.orifice_density_ratio *= 1.04;
+    let named = |model: &ModelParams, name: &str, reference: &str, drive: Drives| {
+        let mut tr = trace_made_by(model, name, Role::Calibrate, drive);
+        tr.meta.reference = Some(reference.into());
+        tr
+    };
+    let traces = vec![
+        named(&made, "s0-base", "s0-base", Drives::default()),
+        named(&fast, "s1-base", "s1-base", Drives::default()),
+        named(&fast, "s1-vert", "s1-base", vib(Direction::Vertical, 2.0)),
+    ];
+    let cal = calibrate::calibrate(&traces, &ModelParams::default()).unwrap();
+    let got = |name: &str| cal.fitted.iter().find(|f| f.name == name).unwrap().value;
+    // the undriven fit is between the packings
+    let ratio = got("model.orifice_density_ratio");
+    assert!(
+        ratio > made.orifice_density_ratio * 1.01 && ratio < fast.orifice_density_ratio * 0.99,
+        "{ratio}"
+    );
+    // the vibration's coefficient is the one that made the traces: against the undriven model
+    // alone, the packing's 2% reads as c_v = 1.6
+    let c_v = got("model.drive.vertical_vibration");
+    assert!(
+        (c_v - made.drive.vertical_vibration).abs() < 0.02,
+        "c_v fitted {c_v}, made with {}",
+        made.drive.vertical_vibration
+    );
+}
+
 #[test]
 fn traces_round_trip_through_their_folder() {
     let dir = tempfile::tempdir().unwrap();

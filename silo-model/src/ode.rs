@@ -50,9 +50,10 @@
 //!     most while the column is tall and dissipates most: Q rises early more than late, as the
 //!     DEM shows (weak shear slowing and strong shear speeding the flow: Pongo et al. 2022);
 //!   - the shearing walls inject `c_h (A w)^2` per unit mass (calibrated when three or more
-//!     runs allow; drive_sweep's Gamma 1, 2 and 4 on three packings give 0.10 +- 0.04, with
-//!     c_A = 1.43 and c_mu = 0.052, and the model then predicts Gamma 1.5 within the DEM's
-//!     scatter and half of Gamma 3's early speed-up).
+//!     runs allow; either sign: drive_sweep's Gamma 1, 2 and 4 on three packings, each run
+//!     fitted against its own packing's undriven flow, give c_h = -0.17 +- 0.04 with c_A =
+//!     1.07 and c_mu = 0.062, and the model then predicts Gamma 1.5 and 3 within the DEM's
+//!     scatter).
 //! * *gate*: D_o(t) sets A_o, hence the outflow coefficient c, and gamma of the paper's law; a
 //!   gate narrower than k d stops the flow.
 
