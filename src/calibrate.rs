@@ -33,11 +33,12 @@
 //!    runs span two or more orifices;
 //! 3. kappa_s and the screening length lambda_s / D_s, to the surcharged runs (lambda_s only
 //!    with runs at two or more pressures, else it stays Janssen's): the DEM's top load reaches
-//!    the orifice over a shorter depth than Janssen's wall-friction length (drive_sweep fits
-//!    0.21 +- 0.04 silo diameters on three packings, against Janssen's 0.91), so it is felt
-//!    late and not early. The two trade off (a strong transmission over a short depth gives
-//!    about the late effect of a weak one over a longer depth), so the search also starts from
-//!    two such pairs and keeps the best fit;
+//!    the orifice over a depth of the order of Janssen's wall-friction length or shorter
+//!    (drive_sweep on three packings: 0.64 +- 0.17 silo diameters, on five 0.85 +- 0.16,
+//!    against Janssen's 0.91; fitted to absolute Q(t), without the reference offsets, 0.21),
+//!    so it is felt late and not early. The two trade off (a strong transmission over a short
+//!    depth gives about the late effect of a weak one over a longer depth), so the search also
+//!    starts from two such pairs and keeps the best fit;
 //! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
 //! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, the
 //!    orifice's sweep c_A with it when there are two or more (else c_A stays geometric, 4 / pi),

@@ -130,9 +130,9 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
     );
 }
 
-/// The DEM's surcharge regime (drive_sweep on three packings: kappa_s about 0.2-0.3, lambda_s
-/// about 0.2 D_s): a weak transmission screened over a short depth, far from Janssen's depth and
-/// the full transmission the search starts from, is recovered from two loads with finite errors.
+/// A weak transmission screened over a short depth (kappa_s 0.25, lambda_s 0.2 D_s, as
+/// drive_sweep fitted to absolute Q(t) on three packings), far from Janssen's depth and the
+/// full transmission the search starts from, is recovered from two loads with finite errors.
 #[test]
 fn calibration_finds_a_weak_surcharge_screened_over_a_short_depth() {
     let mut made = truth();
