@@ -438,28 +438,20 @@ fn residuals(runs: &[&Trace], offsets: &[f64], model: &ModelParams, out: &mut [f
 /// undriven model would otherwise be read as a drive that speeds the flow by 2%. Zero for a
 /// run without an undriven reference among `traces`.
 fn reference_offsets(runs: &[&Trace], traces: &[Trace], model: &ModelParams) -> Vec<f64> {
+    // each reference's line once (most of a step's runs share one reference per packing)
+    let mut lines: Vec<(&str, Option<(f64, f64)>)> = Vec::new();
     let mut out = Vec::new();
     for tr in runs {
         let idx = tr.compared();
-        let line = tr
-            .meta
-            .reference
-            .as_deref()
-            .filter(|r| *r != tr.name)
-            .and_then(|r| traces.iter().find(|t| t.name == r))
-            .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)
-            .and_then(|r| {
-                let q_dem = r.flow();
-                let scale = r.mean_flow(&q_dem);
-                let q_ode = r.predict_flow(model).ok()?;
-                let (xs, ys): (Vec<f64>, Vec<f64>) = r
-                    .compared()
-                    .iter()
-                    .map(|&k| (r.mass[k] / r.mass[0], (q_ode[k] - q_dem[k]) / scale))
-                    .filter(|(_, e)| e.is_finite())
-                    .unzip();
-                silo_model::fit::linear_regression(&xs, &ys)
-            });
+        let reference = tr.meta.reference.as_deref().filter(|r| *r != tr.name);
+        let line = reference.and_then(|r| match lines.iter().find(|(n, _)| *n == r) {
+            Some(&(_, line)) => line,
+            None => {
+                let line = reference_line(r, traces, model);
+                lines.push((r, line));
+                line
+            }
+        });
         out.extend(idx.iter().map(|&k| {
             line.map_or(0.0, |(slope, intercept)| {
                 intercept + slope * tr.mass[k] / tr.mass[0]
@@ -467,6 +459,27 @@ fn reference_offsets(runs: &[&Trace], traces: &[Trace], model: &ModelParams) -> 
         }));
     }
     out
+}
+
+/// The undriven model's relative error of Q(t) on the undriven run `reference` of `traces`, as
+/// a straight line (slope, intercept) in the mass share left; `None` without such a run.
+fn reference_line(reference: &str, traces: &[Trace], model: &ModelParams) -> Option<(f64, f64)> {
+    traces
+        .iter()
+        .find(|t| t.name == reference)
+        .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)
+        .and_then(|r| {
+            let q_dem = r.flow();
+            let scale = r.mean_flow(&q_dem);
+            let q_ode = r.predict_flow(model).ok()?;
+            let (xs, ys): (Vec<f64>, Vec<f64>) = r
+                .compared()
+                .iter()
+                .map(|&k| (r.mass[k] / r.mass[0], (q_ode[k] - q_dem[k]) / scale))
+                .filter(|(_, e)| e.is_finite())
+                .unzip();
+            silo_model::fit::linear_regression(&xs, &ys)
+        })
 }
 
 /// Fits the parameters `set` writes (from `p0`) to the relative errors of Q(t) of `runs`,
@@ -614,38 +627,24 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
     let orifices = distinct(free.iter().map(|t| t.scenario.silo.orifice_diameter));
     // the ratio is fitted on the free runs' packing, then held as the flow's own density
     model.orifice_density = None;
-    if orifices >= 2 {
-        let params = [
-            Param::linear("model.orifice_density_ratio", model.orifice_density_ratio),
-            Param::linear("model.beverloo_k", model.beverloo_k),
-        ];
-        fit_step(
-            &free,
-            &[],
-            &mut model,
-            &params,
-            &[],
-            &|m, v| {
-                m.orifice_density_ratio = v[0];
-                m.beverloo_k = v[1];
-            },
-            &mut fitted,
-        )?;
-    } else {
-        let params = [Param::linear(
-            "model.orifice_density_ratio",
-            model.orifice_density_ratio,
-        )];
-        fit_step(
-            &free,
-            &[],
-            &mut model,
-            &params,
-            &[],
-            &|m, v| m.orifice_density_ratio = v[0],
-            &mut fitted,
-        )?;
-    }
+    let params = [
+        Param::linear("model.orifice_density_ratio", model.orifice_density_ratio),
+        Param::linear("model.beverloo_k", model.beverloo_k),
+    ];
+    fit_step(
+        &free,
+        &[],
+        &mut model,
+        &params[..if orifices >= 2 { 2 } else { 1 }],
+        &[],
+        &|m, v| {
+            m.orifice_density_ratio = v[0];
+            if let Some(&k) = v.get(1) {
+                m.beverloo_k = k;
+            }
+        },
+        &mut fitted,
+    )?;
     // the density at the orifice is the flow's, not the packing's: a packing settled denser
     // discharges at the same Q in the DEM (drive_sweep's realisations)
     let rho_b = free
@@ -704,7 +703,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
     }
     // 4. vibration: vertical (c_v, and tau_v when two or more runs can separate them)
     let vert = of(DriveKind::Vertical);
-    if vert.len() >= 2 {
+    if !vert.is_empty() {
         let params = [
             Param::linear("model.drive.vertical_vibration", 0.0),
             Param::log(
@@ -716,23 +715,14 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             &vert,
             &reference_offsets(&vert, traces, &model),
             &mut model,
-            &params,
+            &params[..vert.len().min(2)],
             &[],
             &|m, v| {
                 m.drive.vertical_vibration = v[0];
-                m.drive.vibration_response_time = v[1];
+                if let Some(&tau) = v.get(1) {
+                    m.drive.vibration_response_time = tau;
+                }
             },
-            &mut fitted,
-        )?;
-    } else if !vert.is_empty() {
-        let params = [Param::linear("model.drive.vertical_vibration", 0.0)];
-        fit_step(
-            &vert,
-            &reference_offsets(&vert, traces, &model),
-            &mut model,
-            &params,
-            &[],
-            &|m, v| m.drive.vertical_vibration = v[0],
             &mut fitted,
         )?;
     }
