@@ -3,7 +3,7 @@
 //! scenario switch and the refusal of bad rapier settings; the drives (vibration, gate, piston)
 //! as kinematic bodies.
 
-mod common;
+use crate::common;
 
 use silo_dem::{DemError, DemSample, Observer, Quality, Simulation};
 use silo_model::{EngineKind, ModelError, Scenario};

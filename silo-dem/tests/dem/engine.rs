@@ -2,7 +2,7 @@
 //! a discharge, grain-count conservation, thread-count independence, checkpoint and resume, and
 //! the refusals of bad input.
 
-mod common;
+use crate::common;
 
 use silo_dem::sim::Phase;
 use silo_dem::{DemError, DemSample, Observer, Simulation};

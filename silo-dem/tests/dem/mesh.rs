@@ -3,7 +3,7 @@
 //! edges one, STL files are read back and bad ones refused by file and triangle, and silo runs
 //! with meshes are thread-count independent, resume bitwise and close their energy budget.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::sync::Arc;

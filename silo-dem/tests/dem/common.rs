@@ -20,7 +20,6 @@ pub fn small(n: usize, settle: f64, discharge: f64) -> Scenario {
 /// The discharge samples of a piston run: the piston's work over them equals the integral of
 /// F dz it reports (trapezoids over every step, to 1%), it pushed the column down, and its
 /// servo ended at `final_surcharge` [Pa]. Returns the samples.
-#[allow(dead_code)] // not every test crate has a piston
 pub fn assert_piston_work_is_its_force_integral(
     samples: &[silo_dem::DemSample],
     final_surcharge: f64,
@@ -50,7 +49,6 @@ pub fn assert_piston_work_is_its_force_integral(
 /// Every drive at once, for the checkpoint tests: a force piston (100 to 300 Pa over the
 /// discharge, 10 ms preload), a horizontal vibration ramped to 0.2 mm at 50 Hz, and a gate
 /// closing from 10 to 8 mm between 0.01 and 0.03 s.
-#[allow(dead_code)] // not every test crate drives its silo
 pub fn all_drives(s: &mut Scenario) {
     use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
     s.drive.piston = Some(Piston::Force {
@@ -70,7 +68,6 @@ pub fn all_drives(s: &mut Scenario) {
 
 /// In the silo + falling + removed - re-inserted = the `total` grains of the start, at every
 /// sample.
-#[allow(dead_code)] // not every test crate discharges
 pub fn assert_grains_conserved(samples: &[silo_dem::DemSample], total: usize) {
     for smp in samples {
         assert_eq!(

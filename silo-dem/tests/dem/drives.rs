@@ -4,7 +4,7 @@
 //! packing at rest on the bottom (and one shaken above does not), and a gate's aperture follows
 //! its schedule and throttles the flow.
 
-mod common;
+use crate::common;
 
 use silo_dem::{DemSample, Observer, Phase, Simulation};
 use silo_model::Scenario;

@@ -1,0 +1,11 @@
+//! silo-dem's integration tests, one test binary (each module was a binary of its own; one
+//! binary compiles the engine's generic code and the scenario parser once instead of six
+//! times, which took most of a clean test build).
+
+mod common;
+mod drives;
+mod engine;
+mod incline;
+mod mesh;
+mod rapier;
+mod silo_mini_file;
