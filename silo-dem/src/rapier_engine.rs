@@ -14,7 +14,7 @@
 //! * **piston**: a kinematic slab above its face, placed on the column and then moved by the
 //!   driver's servo (velocity Verlet on the piston's mass, or the prescribed velocity), which
 //!   reads the grains' force on it from the contact impulses: on a column at rest it carries
-//!   its load within 1% (`tests/rapier.rs`), but the force is flagged unreliable with the other
+//!   its load within 1% (`tests/dem/rapier.rs`), but the force is flagged unreliable with the other
 //!   impulse-based measurements.
 //!
 //! # What rapier computes, and the settings that matter for granular flow
