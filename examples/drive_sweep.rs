@@ -80,6 +80,22 @@ struct Spec {
     rest: f64,
 }
 
+impl Spec {
+    /// The run's role, reference and rest before the opening (a piston's preload included),
+    /// as the analysis reads them.
+    fn meta(&self) -> RunMeta {
+        let preload = match &self.drive.piston {
+            Some(Piston::Force { preload_time, .. }) => *preload_time,
+            _ => 0.0,
+        };
+        RunMeta {
+            role: self.role,
+            reference: Some(self.reference.clone()),
+            rest: self.rest + preload,
+        }
+    }
+}
+
 const FREQ: f64 = 50.0;
 
 fn amplitude_for(gamma: f64, g: f64) -> f64 {
@@ -133,13 +149,15 @@ fn gate_steps() -> Drives {
 /// through 11-12 mm orifices (6% RMS window to window at 12 mm, above the target) and the
 /// smallest surcharge (4.5-5.8% on one packing). The analysis compares their ensemble means.
 ///
-/// `base-do12-rest` is a null run: undriven, but resting for a piston's preload time
-/// ([`PRELOAD`]) with the shutter shut before the opening, as the surcharged runs do under
-/// their load. Its "effect" against the reference is what the DEM gives for a drive that does
-/// nothing: the test that the reference and the surcharged runs start alike, and the DEM's own
-/// spread of a paired effect.
-const ENSEMBLE: [&str; 6] = [
+/// `base-rest` and `base-do12-rest` are null runs: undriven, but resting for a piston's preload
+/// time ([`PRELOAD`]) with the shutter shut before the opening, as the surcharged runs do under
+/// their load, whose reference they are. Their "effect" against the unrested reference is what
+/// the rest alone does (on five packings +2.1 +- 0.6% early through 15 mm, -3.8 +- 0.9% late
+/// through 12 mm, nothing through 18 mm), and their scatter the DEM's own spread of a paired
+/// effect.
+const ENSEMBLE: [&str; 7] = [
     "base",
+    "base-rest",
     "surcharge-0.5",
     "gate-steps",
     "base-do12",
@@ -177,9 +195,17 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
         0.015,
         "base",
     );
+    // a surcharged run rests under its load before the opening: its reference is the null
+    // run that rested as long without it
     for (k, role) in [(0.5, Role::Validate), (1.0, cal), (2.0, cal)] {
         let name = format!("surcharge-{k}");
-        add(&name, role, surcharge(k * unit_pressure), 0.015, "base");
+        add(
+            &name,
+            role,
+            surcharge(k * unit_pressure),
+            0.015,
+            "base-rest",
+        );
     }
     for (gamma, role) in [
         (0.5, Role::Validate),
@@ -217,17 +243,16 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
     for d in [0.012, 0.018] {
         let b = format!("base-do{:.0}", d * 1e3);
         add(&b, cal, Drives::default(), d, &b);
-        if d == 0.012 {
-            add(
-                &format!("{b}-rest"),
-                Role::Validate,
-                Drives::default(),
-                d,
-                &b,
-            );
-        }
+        let null = format!("{b}-rest");
+        add(&null, Role::Validate, Drives::default(), d, &b);
         let name = format!("surcharge-2-do{:.0}", d * 1e3);
-        add(&name, Role::Validate, surcharge(2.0 * unit_pressure), d, &b);
+        add(
+            &name,
+            Role::Validate,
+            surcharge(2.0 * unit_pressure),
+            d,
+            &null,
+        );
     }
     // the other realisations: each keeps its run's role (a calibrating run's realisations
     // calibrate too, so that a weak effect is fitted to several packings' runs, not to one
@@ -335,10 +360,7 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
     while sim.driver.phase != Phase::Done && !keep.nearly_empty() {
         sim.step_once(&mut keep)?;
     }
-    let meta = RunMeta {
-        role: spec.role,
-        reference: Some(spec.reference.clone()),
-    };
+    let meta = spec.meta();
     // the packing that discharges: under a piston, as its load left it
     let rho_b = sim.settled_bulk_density().unwrap_or(rho_b);
     let trace = Trace::from_samples(&spec.name, meta, &sim.scenario, rho_b, &keep.samples)?;
@@ -374,10 +396,7 @@ fn main() -> Result<()> {
             if tr.scenario.dem.time_step != args.time_step {
                 continue;
             }
-            let meta = RunMeta {
-                role: spec.role,
-                reference: Some(spec.reference.clone()),
-            };
+            let meta = spec.meta();
             // stored again where an earlier sweep stored others, so that `silo fit --traces`
             // on this folder calibrates on the same runs
             if tr.meta != meta {

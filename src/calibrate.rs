@@ -15,11 +15,14 @@
 //!
 //! A drive's **effect** is Q early or late over the undriven flow of the same start
 //! ([`reference_flow`]): the mean of its reference run and of the other undriven runs from that
-//! packing (drive_sweep's null runs, which rest with the shutter shut as long as a piston
-//! preloads). One undriven run is one sample of the DEM's flow: two from the same packing
-//! differ by 2.4-3.5% RMS early and late (drive_sweep's six null pairs), as much as a weak
-//! drive's effect, and every drive of a start shares its reference's error. So a weak effect is
-//! calibrated and judged on several packings' runs (drive_sweep `--seeds 2 --effects`).
+//! packing that rested as long before the opening. One undriven run is one sample of the DEM's
+//! flow: two from the same packing differ by 2.8-3.5% RMS early and late (drive_sweep's null
+//! runs, on five packings), as much as a weak drive's effect, and every drive of a start shares
+//! its reference's error. So a weak effect is calibrated and judged on several packings' runs
+//! (drive_sweep `--seeds 2 --effects`). A rest is not noise: a packing that rests 50 ms longer
+//! with the shutter shut flows 2.1 +- 0.6% faster early through 15 mm and 3.8 +- 0.9% slower
+//! late through 12 mm (five packings), so a piston run, which rests under its load before the
+//! opening, is measured and calibrated against a null run that rested as long without it.
 //!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
 //! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian). A
@@ -90,6 +93,15 @@ pub struct RunMeta {
     /// name of the undriven run from the same start, for the drive's effect
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<String>,
+    /// how long the settled packing rested with the orifice shut before it opened, a piston's
+    /// preload included [s]: undriven runs are pooled into a drive's reference flow only with
+    /// the reference's rest ([`reference_flow`])
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub rest: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// One DEM discharge, as the calibration sees it.
@@ -201,6 +213,7 @@ impl Trace {
             Err(_) => RunMeta {
                 role: Role::Calibrate,
                 reference: None,
+                rest: 0.0,
             },
         };
         let rho_b = std::fs::read_to_string(dir.join("summary.txt"))
@@ -889,12 +902,15 @@ pub struct ReferenceFlow {
 }
 
 /// The undriven flow the drive of run `name` is measured against: the mean over its reference
-/// run and every other undriven run from the same start (whose reference is the same run: a
-/// null run that rested as a piston's preload does), the run itself left out. Each undriven run
-/// is one sample of the DEM's undriven flow, whose run-to-run spread (1-2% early, in drive_sweep's
-/// null runs) is as large as a weak drive's effect, and every drive of a start shares its
-/// reference's: averaging the undriven runs lowers that shared error. None for a reference
-/// run itself, or when no undriven run is there.
+/// run and every other undriven run from the same start that rested as long as the reference
+/// (whose reference is the same run), the run itself left out. Each undriven run is one sample
+/// of the DEM's undriven flow, whose run-to-run spread (1-2% early, in drive_sweep's null runs)
+/// is as large as a weak drive's effect, and every drive of a start shares its reference's:
+/// averaging the undriven runs lowers that shared error. A rest is not pooled with no rest: a
+/// packing that rests 50 ms longer with the shutter shut (drive_sweep's null runs, as long as a
+/// piston's preload) flows 2.5% faster early and 1-4% slower late on five packings, so a piston
+/// run is measured against a null run that rested as long, and the other drives against the
+/// runs that did not rest. None for a reference run itself, or when no undriven run is there.
 pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Option<ReferenceFlow> {
     let reference = traces
         .iter()
@@ -905,12 +921,17 @@ pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Opti
     if reference == name {
         return None;
     }
+    let rest = traces
+        .iter()
+        .find(|t| t.name == reference)
+        .map_or(0.0, |t| t.meta.rest);
     let pool: Vec<&Validation> = traces
         .iter()
         .filter(|t| {
             t.name != name
                 && drive_kind(&t.scenario) == DriveKind::Free
-                && (t.name == reference || t.meta.reference.as_deref() == Some(reference))
+                && (t.name == reference
+                    || (t.meta.reference.as_deref() == Some(reference) && t.meta.rest == rest))
         })
         .filter_map(|t| rows.iter().find(|r| r.name == t.name))
         .collect();

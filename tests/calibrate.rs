@@ -40,6 +40,7 @@ fn trace_made_by(model: &ModelParams, name: &str, role: Role, drive: Drives) -> 
     let meta = RunMeta {
         role,
         reference: Some("base".into()),
+        rest: 0.0,
     };
     Trace::from_series(name, meta, &s, s.fill.bulk_density, t, mass, pressure).unwrap()
 }
@@ -272,9 +273,11 @@ fn realisations_are_compared_as_ensemble_means() {
     assert!(table.contains("load") && table.contains("+-"), "{table}");
 }
 
-/// A drive's effect is measured against the mean of the undriven runs of its start: the
-/// reference run and a null run that rested as a preload does (here its DEM flow 2% higher,
-/// standing in for the DEM's run-to-run spread), the run itself left out.
+/// A drive's effect is measured against the mean of the undriven runs of its start that rested
+/// as long as its reference: here the reference run and a second undriven run (its DEM flow 2%
+/// higher, standing in for the DEM's run-to-run spread), the run itself left out. A null run
+/// that rested 50 ms with the shutter shut is not pooled with them, and is the reference of a
+/// piston run that rested as long under its load.
 #[test]
 fn a_drive_is_measured_against_every_undriven_run_of_its_start() {
     let named = |name: &str, drive: Drives| {
@@ -309,4 +312,37 @@ fn a_drive_is_measured_against_every_undriven_run_of_its_start() {
         table.contains("s0-base-rest") && table.contains("+2.0%/"),
         "{table}"
     );
+
+    // a null run that rested (its flow 3% lower) is left out of the unrested runs' pool, and
+    // is alone the reference of a piston run that rested as long
+    let mut traces = traces;
+    let mut null = traces[0].clone();
+    null.name = "s0-null".into();
+    null.meta.rest = 0.05;
+    null.mass.iter_mut().for_each(|m| *m *= 0.97);
+    let mut rested = named("s0-rested-load", load(700.0));
+    rested.meta.reference = Some("s0-null".into());
+    rested.meta.rest = 0.05;
+    traces.extend([null, rested]);
+    let rows = calibrate::validate(&traces, &truth()).unwrap();
+    let row = |n: &str| rows.iter().find(|r| r.name == n).unwrap();
+    let r = calibrate::reference_flow(&rows, &traces, "s0-load").unwrap();
+    assert_eq!(r.runs, 2, "the rested null run is not pooled");
+    let (b, n) = (row("s0-base"), row("s0-base-rest"));
+    assert!((r.early.0 - 0.5 * (b.early_dem + n.early_dem)).abs() < 1e-12);
+    let r = calibrate::reference_flow(&rows, &traces, "s0-rested-load").unwrap();
+    assert_eq!(r.runs, 1);
+    assert_eq!(r.early.0, row("s0-null").early_dem);
+    assert_eq!(r.late.0, row("s0-null").late_dem);
+    // and the null run's own effect is the rest's, against the unrested undriven runs
+    let null = calibrate::reference_flow(&rows, &traces, "s0-null").unwrap();
+    assert_eq!(null.runs, 2);
+    let e = row("s0-null").early_dem / null.early.0 - 1.0;
+    assert!((e - (0.97 / 1.01 - 1.0)).abs() < 1e-9, "{e}");
+    // the rest goes to run.toml and back
+    let text = toml::to_string(&traces[3].meta).unwrap();
+    assert!(text.contains("rest = 0.05"), "{text}");
+    let back: RunMeta = toml::from_str(&text).unwrap();
+    assert_eq!(back, traces[3].meta);
+    assert!(!toml::to_string(&traces[0].meta).unwrap().contains("rest"));
 }

@@ -374,14 +374,33 @@ impl FlowModel {
     }
 
     /// The surcharge's share of the driving energy at the orifice once the column of height
-    /// `h` has screened it: `eta exp(-h / lambda_s)`, `eta = min(1, kappa_s (D_o / D_s)^2)`
-    /// (see [`DriveCoefficients`]) [-].
+    /// `h` has screened it: `eta exp(-h / lambda_s)` with eta of
+    /// [`FlowModel::surcharge_efficiency`] (see [`DriveCoefficients`]) [-].
     pub fn surcharge_transmission(&self, height: f64, orifice_diameter: f64) -> f64 {
-        let c = &self.coefficients;
-        let ratio = orifice_diameter / (2.0 * self.radius);
-        let eta = (c.surcharge_efficiency * ratio * ratio).min(1.0);
-        let lambda = c.screening_length * 2.0 * self.radius;
-        eta * (-height.max(0.0) / lambda).exp()
+        let lambda = self.coefficients.screening_length * 2.0 * self.radius;
+        self.surcharge_efficiency(orifice_diameter).0 * (-height.max(0.0) / lambda).exp()
+    }
+
+    /// The share eta of the piston's work that reaches an orifice of diameter `orifice_diameter`
+    /// [m] under an empty column, `eta = min(1, kappa_s gamma (D_o - k d) / D_s^2)` =
+    /// `min(1, kappa_s (D_o - k d)^6 / (D_o^4 D_s^2))`, and its slope deta/dD_o [1/m] (0 where
+    /// the min holds at 1). Beverloo's empty annulus k d enters as it does in gamma, so that the
+    /// forced flow scales as sqrt(rho_b P) (D_o - k d)^3 / D_s (Pugnaloni, Madrid & Darias,
+    /// arXiv:2509.04368: D_o^3 / D_s) and a surcharge's effect on Q grows as D_o - k d
+    /// ([`DriveCoefficients::surcharge_efficiency`]).
+    pub fn surcharge_efficiency(&self, orifice_diameter: f64) -> (f64, f64) {
+        let free = (orifice_diameter - self.beverloo_k * self.grain_diameter).max(0.0);
+        let silo = 2.0 * self.radius;
+        let per = self.coefficients.surcharge_efficiency / (silo * silo);
+        let raw = per * free.powi(6) / orifice_diameter.powi(4);
+        if raw >= 1.0 {
+            return (1.0, 0.0);
+        }
+        let slope = per
+            * free.powi(5)
+            * (2.0 * orifice_diameter + 4.0 * self.beverloo_k * self.grain_diameter)
+            / orifice_diameter.powi(5);
+        (raw, slope)
     }
 
     /// Mean column pressure P [Pa] at mass `mass` under actuation `act`.

@@ -213,9 +213,12 @@ pub struct ModelParams {
 #[serde(deny_unknown_fields)]
 pub struct DriveCoefficients {
     /// kappa_s: the share of the piston's work per unit mass discharged, sigma_0 / rho_b, that
-    /// reaches the orifice of an empty silo is `eta = min(1, kappa_s (D_o / D_s)^2)` [-]. The
-    /// (D_o / D_s)^2 makes the end-of-discharge flow scale as sqrt(rho_b P) D_o^3 / D_s, the DEM
-    /// scaling of Pugnaloni, Madrid & Darias (arXiv:2509.04368, 2025).
+    /// reaches the orifice of an empty silo is
+    /// `eta = min(1, kappa_s gamma (D_o - k d) / D_s^2) = min(1, kappa_s (D_o - k d)^6 / (D_o^4 D_s^2))`
+    /// [-] (gamma the paper's radicand). It makes the end-of-discharge flow scale as
+    /// sqrt(rho_b P) (D_o - k d)^3 / D_s, the DEM scaling of Pugnaloni, Madrid & Darias
+    /// (arXiv:2509.04368, 2025: D_o^3 / D_s) with Beverloo's empty annulus, and a weak
+    /// surcharge's effect on Q grow as D_o - k d, as drive_sweep's DEM has it (12 to 18 mm).
     #[serde(default = "DriveCoefficients::default_surcharge_efficiency")]
     pub surcharge_efficiency: f64,
     /// lambda_s / D_s: the depth over which the column screens a surcharge, in silo diameters

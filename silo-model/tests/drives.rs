@@ -96,7 +96,9 @@ fn surcharge_is_screened_by_a_tall_column_and_felt_by_an_empty_one() {
     let g = 9.81;
     let gamma = model.gamma();
     let lambda = model.coefficients.screening_length * 0.03;
-    let eta = (0.015f64 / 0.03).powi(2);
+    // eta = kappa_s (D_o - k d)^6 / (D_o^4 D_s^2), kappa_s = 1 by default
+    let open = 0.015 - model.beverloo_k * model.grain_diameter;
+    let eta = open.powi(6) / (0.015f64.powi(4) * 0.03f64.powi(2));
     for &h in &[0.2, 0.1, 0.05, 0.02, 0.005] {
         let m = rho_b * model.section_area() * h;
         let q = model.quasi_static_flow_under(m, &act);
@@ -119,10 +121,11 @@ fn surcharge_is_screened_by_a_tall_column_and_felt_by_an_empty_one() {
     let low = rho_b * model.section_area() * 0.002;
     let r_low = model.quasi_static_flow_under(low, &act) / free.quasi_static_flow(low);
     assert!(r_low > 1.3, "{r_low}");
-    // so a forced discharge accelerates as the silo empties (Madrid et al. EPL 2018)
-    let sol = model
-        .solve(OdeForm::QuasiStatic, &loaded(s0).solver)
-        .unwrap();
+    // so a forced discharge accelerates as the silo empties (Madrid et al. EPL 2018): under
+    // four times the load, by more than a fifth
+    let s_heavy = loaded(4.0 * s0);
+    let model = FlowModel::new(&s_heavy).unwrap();
+    let sol = model.solve(OdeForm::QuasiStatic, &s_heavy.solver).unwrap();
     let q_first = sol.samples[1].q;
     let q_late = sol
         .samples
@@ -143,9 +146,46 @@ fn surcharge_is_screened_by_a_tall_column_and_felt_by_an_empty_one() {
     }
 }
 
+/// A weak surcharge's effect on an empty column grows with the free orifice D_o - k d
+/// (eta = kappa_s gamma (D_o - k d) / D_s^2 over the driving energy g gamma), as drive_sweep's
+/// DEM shows from 12 to 18 mm; and a load that dominates gravity gives the forced flow
+/// sqrt(rho_b P) (D_o - k d)^3 / D_s of Pugnaloni, Madrid & Darias (2025).
+#[test]
+fn a_surcharge_acts_in_proportion_to_the_free_orifice() {
+    let flow = |d_o: f64, sigma0: f64, h: f64| {
+        let mut s = loaded(sigma0);
+        s.silo.orifice_diameter = d_o;
+        let model = FlowModel::new(&s).unwrap();
+        let m = model.bulk_density * model.section_area() * h;
+        let k_d = model.beverloo_k * model.grain_diameter;
+        (
+            model.quasi_static_flow_under(m, &model.actuation(0.0)),
+            d_o - k_d,
+        )
+    };
+    // 1 Pa over a column 2 cm high (above gamma, so e = g gamma): a first-order effect
+    let effect = |d_o: f64| {
+        let (q, free) = flow(d_o, 1.0, 0.02);
+        (q / flow(d_o, 0.0, 0.02).0 - 1.0, free)
+    };
+    let (e12, f12) = effect(0.012);
+    let (e18, f18) = effect(0.018);
+    assert!(e12 > 0.0 && e18 > e12, "{e12} {e18}");
+    let ratio = (e18 / e12) / (f18 / f12);
+    assert!((ratio - 1.0).abs() < 1e-3, "{ratio}");
+    // a load of 1 MPa on a near-empty column: Q ~ (D_o - k d)^3 sqrt(sigma0)
+    let (q12, f12) = flow(0.012, 1e6, 1e-4);
+    let (q18, f18) = flow(0.018, 1e6, 1e-4);
+    let (q18b, _) = flow(0.018, 4e6, 1e-4);
+    let scaling = (q18 / q12) / (f18 / f12).powi(3);
+    assert!((scaling - 1.0).abs() < 1e-3, "{scaling}");
+    assert!((q18b / q18 / 2.0 - 1.0).abs() < 1e-3, "{}", q18b / q18);
+}
+
 #[test]
 fn end_of_forced_discharge_scales_as_sqrt_p_and_d_o_cubed() {
-    // far above g gamma the end-of-discharge flow follows sqrt(rho_b P) D_o^3 / D_s
+    // far above g gamma the end-of-discharge flow follows sqrt(rho_b P) D_o^3 / D_s, with
+    // Beverloo's empty annulus: (D_o - k d)^3 (k d = 1.4 mm here)
     let q_end = |s0: f64, d_o: f64| {
         let mut s = loaded(s0);
         s.silo.orifice_diameter = d_o;
@@ -154,7 +194,8 @@ fn end_of_forced_discharge_scales_as_sqrt_p_and_d_o_cubed() {
     };
     let big = 1e6;
     let ep = (q_end(4.0 * big, 0.012) / q_end(big, 0.012)).ln() / 4f64.ln();
-    let ed = (q_end(big, 0.016) / q_end(big, 0.008)).ln() / 2f64.ln();
+    let ed = (q_end(big, 0.016) / q_end(big, 0.008)).ln()
+        / ((0.016 - 0.0014) / (0.008 - 0.0014f64)).ln();
     assert!((ep - 0.5).abs() < 0.01, "P exponent {ep}");
     assert!((ed - 3.0).abs() < 0.05, "D_o exponent {ed}");
 }

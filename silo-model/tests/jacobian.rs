@@ -248,7 +248,7 @@ fn grid(model: &FlowModel) -> Vec<Point> {
     let mut points = Vec::new();
     // full, half, between the two gates' gamma (4.7 and 9.2 mm), below both
     for &height in &[0.1, 0.05, 0.007, 0.003] {
-        for &surcharge in &[0.0, 300.0, 1500.0] {
+        for &surcharge in &[0.0, 400.0, 1500.0] {
             for &(amplitude, theta) in vibrations {
                 for &orifice_diameter in &[0.010, 0.015] {
                     points.push(Point {
@@ -268,13 +268,13 @@ fn grid(model: &FlowModel) -> Vec<Point> {
 }
 
 /// Every model of the grid: laws x rheologies x axes x kappa_s (1: eta below saturation for
-/// both gates; 5: saturated for the 15 mm gate, not for the 10 mm one).
+/// both gates; 10: saturated for the 15 mm gate, not for the 10 mm one).
 fn models() -> Vec<(String, FlowModel)> {
     let mut out = Vec::new();
     for (ln, law) in laws() {
         for (rn, rheology) in rheologies() {
             for direction in [Direction::Vertical, Direction::Horizontal] {
-                for kappa in [1.0, 5.0] {
+                for kappa in [1.0, 10.0] {
                     out.push((
                         format!("{ln}/{rn}/{direction:?}/kappa={kappa}"),
                         model(law, rheology, direction, kappa),

@@ -18,8 +18,10 @@
 //! `de/dQ = -a P m1 / Q` and `d(mu P)/dP = mu - m1 / 2` at fixed Q. P moves with h, sigma_0,
 //! g' and (the paper's law only) D_o through gamma and the surcharge transmission eta:
 //! * paper: `P = rho_b g' (h - gamma)+ / (mu_p b) + sigma_0 (1 - eta e^(-h / lambda_s)) / (mu_p b)`,
-//!   `b = 2 h / R_s + alpha`, gamma = (D_o - k d)^5 / D_o^4, eta = min(1, kappa_s (D_o / D_s)^2)
-//!   (deta/dD_o = 2 eta / D_o below saturation, 0 where the min holds at 1);
+//!   `b = 2 h / R_s + alpha`, gamma = (D_o - k d)^5 / D_o^4,
+//!   eta = min(1, kappa_s (D_o - k d)^6 / (D_o^4 D_s^2)) (deta/dD_o =
+//!   kappa_s (D_o - k d)^5 (2 D_o + 4 k d) / (D_o^5 D_s^2) below saturation, 0 where the min
+//!   holds at 1);
 //! * Janssen: its own law with sigma_0 added to its top load
 //!   ([`janssen_mean_pressure_gradient`]);
 //! * hydrostatic: `P = sigma_0 + sigma_law + rho_b g' h / 2`.
@@ -531,14 +533,7 @@ impl FlowModel {
             PressureLaw::Paper { mu } => {
                 let b = 2.0 * h / ctx.radius + ctx.alpha;
                 let c = &self.coefficients;
-                let ratio = act.orifice_diameter / (2.0 * self.radius);
-                let kappa = c.surcharge_efficiency * ratio * ratio;
-                let eta = kappa.min(1.0);
-                let deta_ddo = if kappa < 1.0 {
-                    2.0 * eta / act.orifice_diameter
-                } else {
-                    0.0
-                };
+                let (eta, deta_ddo) = self.surcharge_efficiency(act.orifice_diameter);
                 let lambda = c.screening_length * 2.0 * self.radius;
                 let screen = (-h / lambda).exp();
                 let share = eta * screen;
