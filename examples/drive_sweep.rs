@@ -50,7 +50,7 @@ struct Args {
     out: PathBuf,
     /// longest discharge through the 15 mm orifice [s]; through another orifice it scales as
     /// Beverloo's time to empty, D_o^(-5/2) (4.4 s at 12 mm), so that every run reaches the end
-    /// of its comparison (20% of the mass left); a run also stops when 15% of its grains are left
+    /// of its comparison (20% of the mass left); a run stops when 19% of its mass is left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
     /// time step [s]: 1.5e-5 s is 0.137 of silo-mini's Rayleigh time (the engine refuses
@@ -291,8 +291,9 @@ fn expected_cost(spec: &Spec) -> f64 {
     time_to_empty_scale(narrowest)
 }
 
-/// Keeps the samples; asks for a stop once 15% of the initial mass is left (the comparison
-/// ends at 20%).
+/// Keeps the samples; asks for a stop once 19% of the initial mass is left: the comparison ends
+/// at 20% ([`calibrate::COMPARE_DOWN_TO`]), and a windowed flow only looks back. (Until
+/// session 10 the runs went on to 15%, 4.9% of their discharge time for nothing.)
 #[derive(Default)]
 struct Keep {
     samples: Vec<DemSample>,
@@ -309,10 +310,13 @@ impl Observer for Keep {
     }
 }
 
+/// The mass share left at which a run stops [-].
+const STOP_AT: f64 = 0.95 * calibrate::COMPARE_DOWN_TO;
+
 impl Keep {
     fn nearly_empty(&self) -> bool {
         match (self.m0, self.samples.last()) {
-            (Some(m0), Some(s)) => s.phase == Phase::Discharging && s.mass_silo < 0.15 * m0,
+            (Some(m0), Some(s)) => s.phase == Phase::Discharging && s.mass_silo < STOP_AT * m0,
             _ => false,
         }
     }
@@ -576,16 +580,18 @@ fn main() -> Result<()> {
         (null.iter().map(|e| pick(e).powi(2)).sum::<f64>() / null.len().max(1) as f64).sqrt()
     };
     let (null_early, null_late) = (null_rms(|e| e.0), null_rms(|e| e.1));
-    // an effect of one realisation has the run's variance plus half of it (its reference is
-    // the mean of two undriven runs), an ensemble mean that over the realisations
+    // an effect of one realisation has twice the run's variance (its reference is one
+    // undriven run: the null runs rest, the other undriven runs are the references), an
+    // ensemble mean that over the realisations. The RMS holds the rest's own effect too, so
+    // this overstates the spread a little.
     let realisations = args.seeds + 1;
     if !null.is_empty() {
         println!();
         println!(
             "null runs (undriven, resting {:.0} ms like a preload) against their reference run: {} \
              differences of two undriven runs, RMS {:.1}% early and {:.1}% late, so one run \
-             scatters by {:.1}% and {:.1}%, and an ensemble effect of {} realisations against two \
-             undriven runs each by {:.1}% and {:.1}%",
+             scatters by {:.1}% and {:.1}%, and an ensemble effect of {} realisations against one \
+             undriven run each by {:.1}% and {:.1}%",
             PRELOAD * 1e3,
             null.len(),
             100.0 * null_early,
@@ -593,8 +599,8 @@ fn main() -> Result<()> {
             100.0 * null_early / 2f64.sqrt(),
             100.0 * null_late / 2f64.sqrt(),
             realisations,
-            100.0 * null_early / 2f64.sqrt() * (1.5 / realisations as f64).sqrt(),
-            100.0 * null_late / 2f64.sqrt() * (1.5 / realisations as f64).sqrt()
+            100.0 * null_early / (realisations as f64).sqrt(),
+            100.0 * null_late / (realisations as f64).sqrt()
         );
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
