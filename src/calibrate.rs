@@ -37,8 +37,9 @@
 //! 3. kappa_s and the screening length lambda_s / D_s, to the surcharged runs (lambda_s only
 //!    with runs at two or more pressures, else it stays Janssen's): the DEM's top load reaches
 //!    the orifice over a depth of the order of Janssen's wall-friction length or shorter
-//!    (drive_sweep on three packings: 0.64 +- 0.17 silo diameters, on five 0.85 +- 0.16,
-//!    against Janssen's 0.91; fitted to absolute Q(t), without the reference offsets, 0.21),
+//!    (drive_sweep on five packings, each loaded run against the null run that rested as long:
+//!    0.61 +- 0.07 silo diameters, against Janssen's 0.91; with the rest pooled into the
+//!    reference, 0.85 +- 0.16; fitted to absolute Q(t), without the reference offsets, 0.21),
 //!    so it is felt late and not early. The two trade off (a strong transmission over a short
 //!    depth gives about the late effect of a weak one over a longer depth), so the search also
 //!    starts from two such pairs and keeps the best fit;
@@ -216,6 +217,13 @@ impl Trace {
                 rest: 0.0,
             },
         };
+        if !(meta.rest.is_finite() && meta.rest >= 0.0) {
+            bail!(
+                "{}/run.toml: invalid `rest` = {}: must be a finite time >= 0 [s]",
+                dir.display(),
+                meta.rest
+            );
+        }
         let rho_b = std::fs::read_to_string(dir.join("summary.txt"))
             .ok()
             .and_then(|s| {
@@ -908,7 +916,8 @@ pub struct ReferenceFlow {
 /// is as large as a weak drive's effect, and every drive of a start shares its reference's:
 /// averaging the undriven runs lowers that shared error. A rest is not pooled with no rest: a
 /// packing that rests 50 ms longer with the shutter shut (drive_sweep's null runs, as long as a
-/// piston's preload) flows 2.5% faster early and 1-4% slower late on five packings, so a piston
+/// piston's preload) flows 2.1% faster early through 15 mm and 3.8% slower late through 12 mm
+/// on five packings, so a piston
 /// run is measured against a null run that rested as long, and the other drives against the
 /// runs that did not rest. None for a reference run itself, or when no undriven run is there.
 pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Option<ReferenceFlow> {

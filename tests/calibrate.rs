@@ -208,6 +208,17 @@ fn traces_round_trip_through_their_folder() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("base") && e.contains("too few"), "{e}");
+    // a rest that cannot be is refused, naming the field and the value
+    let mut bad = tr.clone();
+    bad.meta.rest = -0.05;
+    bad.write_meta(&dir.path().join("base")).unwrap();
+    let e = Trace::read(&dir.path().join("base"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`rest` = -0.05") && e.contains("run.toml"),
+        "{e}"
+    );
     // a folder without traces is an error, not an empty fit
     let e = calibrate::run_dirs(&dir.path().join("base"))
         .unwrap_err()

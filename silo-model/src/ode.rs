@@ -389,7 +389,12 @@ impl FlowModel {
     /// arXiv:2509.04368: D_o^3 / D_s) and a surcharge's effect on Q grows as D_o - k d
     /// ([`DriveCoefficients::surcharge_efficiency`]).
     pub fn surcharge_efficiency(&self, orifice_diameter: f64) -> (f64, f64) {
-        let free = (orifice_diameter - self.beverloo_k * self.grain_diameter).max(0.0);
+        let free = orifice_diameter - self.beverloo_k * self.grain_diameter;
+        if free <= 0.0 {
+            // a gate shut to within k d of closed (or closed): nothing flows, nothing is
+            // transmitted
+            return (0.0, 0.0);
+        }
         let silo = 2.0 * self.radius;
         let per = self.coefficients.surcharge_efficiency / (silo * silo);
         let raw = per * free.powi(6) / orifice_diameter.powi(4);

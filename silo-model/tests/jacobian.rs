@@ -793,3 +793,31 @@ fn the_surcharge_gain_at_zero_pressure_is_the_right_derivative() {
     assert!(coarse > 0.1, "{coarse}");
     assert!(fine < 1e-2 && fine < 1e-2 * coarse, "{fine}");
 }
+
+/// A gate shut to within Beverloo's empty annulus k d of closed, or closed, under a surcharge:
+/// nothing flows and nothing is transmitted, and the linearisation stays finite (eta and its
+/// slope are 0 there, not 0 / 0).
+#[test]
+fn a_shut_gate_under_a_surcharge_has_a_finite_linearisation() {
+    let m = model(
+        PressureLaw::default(),
+        Rheology::default(),
+        Direction::Vertical,
+        1.0,
+    );
+    let k_d = m.beverloo_k * m.grain_diameter;
+    for d_o in [0.0, 0.5 * k_d, k_d] {
+        assert_eq!(m.surcharge_efficiency(d_o), (0.0, 0.0));
+        let input = Input {
+            surcharge: 500.0,
+            amplitude: 0.0,
+            orifice_diameter: d_o,
+        };
+        let j: FlowJacobian = m.flow_jacobian(mass_at(&m, 0.05), &input, 0.0);
+        assert_eq!(j.q, 0.0, "D_o = {d_o}");
+        assert!(
+            j.dq_dm.is_finite() && j.dq_du.iter().all(|d| d.is_finite()),
+            "{j:?}"
+        );
+    }
+}
