@@ -369,7 +369,7 @@ impl FlowModel {
     /// returned as 0: the derivative inside the arrested region. (At its boundary the true
     /// derivative is infinite, Q growing as the square root of the radicand.) Where P has a
     /// kink the derivative is one-sided: at h = gamma (paper's law) the one from below, where
-    /// P = 0; where `kappa_s (D_o / D_s)^2 = 1` the saturated one; at sigma_0 = 0 the right
+    /// P = 0; where eta reaches 1 the saturated one; at sigma_0 = 0 the right
     /// derivative (a surcharge cannot pull).
     ///
     /// With mu(I) and no pressure (the paper's law below gamma without surcharge), I is
