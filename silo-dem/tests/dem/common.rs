@@ -78,3 +78,52 @@ pub fn assert_grains_conserved(samples: &[silo_dem::DemSample], total: usize) {
         );
     }
 }
+
+/// Keeps every sample.
+#[derive(Default)]
+pub struct Keep(pub Vec<silo_dem::DemSample>);
+
+impl silo_dem::Observer for Keep {
+    fn sample(
+        &mut self,
+        _sim: &silo_dem::Simulation,
+        s: &silo_dem::DemSample,
+    ) -> Result<(), silo_dem::DemError> {
+        self.0.push(*s);
+        Ok(())
+    }
+}
+
+/// The bit patterns of every grain's position, velocity and angular velocity.
+pub fn fingerprint(sim: &silo_dem::Simulation) -> Vec<u64> {
+    let st = sim.engine.state();
+    let mut v = Vec::new();
+    for i in 0..st.pos.len() {
+        for x in st.pos[i]
+            .iter()
+            .chain(st.vel[i].iter())
+            .chain(st.omega[i].iter())
+        {
+            v.push(x.to_bits());
+        }
+    }
+    v
+}
+
+/// The last sample of a small discharge: more than 20 grains out, gravity did work, both
+/// dissipation channels took some, and the energy budget closes to 1% of the gravity work.
+pub fn assert_discharged_with_closed_budget(last: &silo_dem::DemSample) {
+    assert!(
+        last.removed > 20,
+        "the silo must discharge: {} out",
+        last.removed
+    );
+    let b = &last.budget;
+    assert!(b.gravity > 0.0 && b.dissipated_normal > 0.0 && b.dissipated_tangential > 0.0);
+    assert!(
+        b.residual().abs() < 0.01 * b.gravity,
+        "budget residual {:e} J of W_g = {:e} J: {b:?}",
+        b.residual(),
+        b.gravity
+    );
+}

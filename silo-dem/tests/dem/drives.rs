@@ -4,21 +4,11 @@
 //! packing at rest on the bottom (and one shaken above does not), and a gate's aperture follows
 //! its schedule and throttles the flow.
 
-use crate::common;
+use crate::common::{self, Keep};
 
-use silo_dem::{DemSample, Observer, Phase, Simulation};
+use silo_dem::{DemSample, Phase, Simulation};
 use silo_model::Scenario;
 use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
-
-#[derive(Default)]
-struct Keep(Vec<DemSample>);
-
-impl Observer for Keep {
-    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), silo_dem::DemError> {
-        self.0.push(*s);
-        Ok(())
-    }
-}
 
 fn run(s: Scenario) -> (Simulation, Keep) {
     let mut sim = Simulation::new(s, 1).unwrap();

@@ -2,22 +2,11 @@
 //! a discharge, grain-count conservation, thread-count independence, checkpoint and resume, and
 //! the refusals of bad input.
 
-use crate::common;
+use crate::common::{self, Keep, fingerprint};
 
 use silo_dem::sim::Phase;
-use silo_dem::{DemError, DemSample, Observer, Simulation};
+use silo_dem::{DemError, Simulation};
 use silo_model::Scenario;
-
-/// Keeps every sample.
-#[derive(Default)]
-struct Keep(Vec<DemSample>);
-
-impl Observer for Keep {
-    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
-        self.0.push(*s);
-        Ok(())
-    }
-}
 
 /// Runs a discharge, checking at every sample that grains in the silo + falling + removed
 /// - re-inserted = the grains at the start.
@@ -29,22 +18,6 @@ fn discharge_counting_grains(s: Scenario) -> (Simulation, Keep) {
     // the count kept from the accounts is the grains the engine holds
     assert_eq!(sim.grains_in_simulation(), sim.engine.alive_count());
     (sim, keep)
-}
-
-/// The bit patterns of every grain's position, velocity and angular velocity.
-fn fingerprint(sim: &Simulation) -> Vec<u64> {
-    let st = sim.engine.state();
-    let mut v = Vec::new();
-    for i in 0..st.pos.len() {
-        for x in st.pos[i]
-            .iter()
-            .chain(st.vel[i].iter())
-            .chain(st.omega[i].iter())
-        {
-            v.push(x.to_bits());
-        }
-    }
-    v
 }
 
 #[test]
@@ -93,19 +66,7 @@ fn a_small_discharge_conserves_grains_and_closes_its_energy_budget() {
         "the last sample ends the discharge: {}",
         last.t
     );
-    assert!(
-        last.removed > 20,
-        "the silo must discharge: {} out",
-        last.removed
-    );
-    let b = &last.budget;
-    assert!(b.gravity > 0.0 && b.dissipated_normal > 0.0 && b.dissipated_tangential > 0.0);
-    assert!(
-        b.residual().abs() < 0.01 * b.gravity,
-        "budget residual {:e} J of W_g = {:e} J: {b:?}",
-        b.residual(),
-        b.gravity
-    );
+    common::assert_discharged_with_closed_budget(last);
     // the mass out is what the removed grains weigh
     let m = sim.scenario.grains.grain_mass();
     assert!((last.mass_out - last.removed as f64 * m).abs() < 1e-9 * m);

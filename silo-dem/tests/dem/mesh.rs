@@ -3,17 +3,17 @@
 //! edges one, STL files are read back and bad ones refused by file and triangle, and silo runs
 //! with meshes are thread-count independent, resume bitwise and close their energy budget.
 
-use crate::common;
+use crate::common::{self, Keep};
 
 use std::path::Path;
 use std::sync::Arc;
 
 use nalgebra::Vector3;
+use silo_dem::Simulation;
 use silo_dem::contact::{HertzMindlin, Material};
 use silo_dem::engine::{Engine, Law, Setup};
 use silo_dem::mesh::{self, Feature, MeshError, MeshWall, TriMesh, parse_stl};
 use silo_dem::walls::Wall;
-use silo_dem::{DemError, DemSample, Observer, Simulation};
 use silo_model::{MeshWalls, Scenario};
 
 const R: f64 = 0.001;
@@ -473,16 +473,6 @@ fn with_meshes(mut s: Scenario, dir: &Path, cylinder: bool, bottom: bool) -> Sce
     s
 }
 
-#[derive(Default)]
-struct Keep(Vec<DemSample>);
-
-impl Observer for Keep {
-    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
-        self.0.push(*s);
-        Ok(())
-    }
-}
-
 fn fingerprint(sim: &Simulation) -> Vec<u64> {
     let st = &sim.engine.as_soft_sphere().unwrap().state;
     let mut v: Vec<u64> = (0..st.pos.len())
@@ -549,19 +539,7 @@ fn a_discharge_through_mesh_walls_closes_its_energy_budget() {
     let mut keep = Keep::default();
     sim.run(&mut keep, None).unwrap();
     let last = keep.0.last().unwrap();
-    assert!(
-        last.removed > 20,
-        "the silo must discharge: {} out",
-        last.removed
-    );
-    let b = &last.budget;
-    assert!(b.gravity > 0.0 && b.dissipated_normal > 0.0 && b.dissipated_tangential > 0.0);
-    assert!(
-        b.residual().abs() < 0.01 * b.gravity,
-        "budget residual {:e} J of W_g = {:e} J: {b:?}",
-        b.residual(),
-        b.gravity
-    );
+    common::assert_discharged_with_closed_budget(last);
     // the analytic silo discharges about as much (the grains' count is small: loose bounds)
     let mut analytic = Simulation::new(common::small(250, 0.12, 0.15), 1).unwrap();
     let mut keep_a = Keep::default();

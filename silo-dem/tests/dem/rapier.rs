@@ -3,21 +3,10 @@
 //! scenario switch and the refusal of bad rapier settings; the drives (vibration, gate, piston)
 //! as kinematic bodies.
 
-use crate::common;
+use crate::common::{self, Keep, fingerprint};
 
 use silo_dem::{DemError, DemSample, Observer, Quality, Simulation};
 use silo_model::{EngineKind, ModelError, Scenario};
-
-/// Keeps every sample.
-#[derive(Default)]
-struct Keep(Vec<DemSample>);
-
-impl Observer for Keep {
-    fn sample(&mut self, _sim: &Simulation, s: &DemSample) -> Result<(), DemError> {
-        self.0.push(*s);
-        Ok(())
-    }
-}
 
 /// The small silo on rapier, at rapier's step (ten times the soft-sphere engine's).
 fn small_rapier(n: usize, settle: f64, discharge: f64) -> Scenario {
@@ -25,22 +14,6 @@ fn small_rapier(n: usize, settle: f64, discharge: f64) -> Scenario {
     s.dem.engine = EngineKind::Rapier;
     s.dem.time_step = 1e-4;
     s
-}
-
-/// The bit patterns of every grain's position, velocity and angular velocity.
-fn fingerprint(sim: &Simulation) -> Vec<u64> {
-    let st = sim.engine.state();
-    let mut v = Vec::new();
-    for i in 0..st.pos.len() {
-        for x in st.pos[i]
-            .iter()
-            .chain(st.vel[i].iter())
-            .chain(st.omega[i].iter())
-        {
-            v.push(x.to_bits());
-        }
-    }
-    v
 }
 
 #[test]
