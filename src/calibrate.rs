@@ -289,6 +289,17 @@ impl Trace {
         idx.iter().map(|&k| q[k]).sum::<f64>() / idx.len().max(1) as f64
     }
 
+    /// The model's relative error of Q(t) at each compared sample ([`Trace::compared`]):
+    /// `(q_ode - q_dem) / <q_dem>`, over the run's mean DEM flow (a window in which a narrow
+    /// orifice clogged for a moment does not divide by zero) [-].
+    pub fn relative_errors(&self, q_dem: &[f64], q_ode: &[f64]) -> Vec<f64> {
+        let scale = self.mean_flow(q_dem);
+        self.compared()
+            .iter()
+            .map(|&k| (q_ode[k] - q_dem[k]) / scale)
+            .collect()
+    }
+
     /// The DEM's windowed flow rate at each sample (NaN before one window has passed) [kg/s].
     pub fn flow(&self) -> Vec<f64> {
         windowed_flow(&self.t, &self.mass)
@@ -432,20 +443,17 @@ pub struct Calibration {
     pub fitted: Vec<Fitted>,
 }
 
-/// Relative errors of Q(t) over the compared samples of `runs`, under `model`: the
-/// difference over the run's mean DEM flow (a window in which a narrow orifice clogged for a
-/// moment does not divide by zero), less `offsets` (one per compared sample, or none).
+/// Relative errors of Q(t) over the compared samples of `runs`, under `model`
+/// ([`Trace::relative_errors`]), less `offsets` (one per compared sample, or none).
 fn residuals(runs: &[&Trace], offsets: &[f64], model: &ModelParams, out: &mut [f64]) {
     let mut k = 0;
     for tr in runs {
-        let q_dem = tr.flow();
-        let scale = tr.mean_flow(&q_dem);
-        let q_ode = tr.predict_flow(model);
-        for i in tr.compared() {
-            out[k] = match &q_ode {
-                Ok(q) => (q[i] - q_dem[i]) / scale - offsets.get(k).copied().unwrap_or(0.0),
-                Err(_) => 1e3,
-            };
+        let errors = match tr.predict_flow(model) {
+            Ok(q_ode) => tr.relative_errors(&tr.flow(), &q_ode),
+            Err(_) => vec![1e3; tr.compared().len()],
+        };
+        for e in errors {
+            out[k] = e - offsets.get(k).copied().unwrap_or(0.0);
             k += 1;
         }
     }
@@ -490,13 +498,13 @@ fn reference_line(reference: &str, traces: &[Trace], model: &ModelParams) -> Opt
         .find(|t| t.name == reference)
         .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)
         .and_then(|r| {
-            let q_dem = r.flow();
-            let scale = r.mean_flow(&q_dem);
             let q_ode = r.predict_flow(model).ok()?;
+            let errors = r.relative_errors(&r.flow(), &q_ode);
             let (xs, ys): (Vec<f64>, Vec<f64>) = r
                 .compared()
                 .iter()
-                .map(|&k| (r.mass[k] / r.mass[0], (q_ode[k] - q_dem[k]) / scale))
+                .zip(errors)
+                .map(|(&k, e)| (r.mass[k] / r.mass[0], e))
                 .filter(|(_, e)| e.is_finite())
                 .unzip();
             silo_model::fit::linear_regression(&xs, &ys)
@@ -861,10 +869,10 @@ pub fn validate(traces: &[Trace], model: &ModelParams) -> Result<Vec<Validation>
             let idx = tr.compared();
             let n = idx.len().max(1) as f64;
             let mean = |q: &[f64]| idx.iter().map(|&k| q[k]).sum::<f64>() / n;
-            let scale = tr.mean_flow(&q_dem);
-            let rms = (idx
+            let rms = (tr
+                .relative_errors(&q_dem, &q_ode)
                 .iter()
-                .map(|&k| ((q_ode[k] - q_dem[k]) / scale).powi(2))
+                .map(|e| e.powi(2))
                 .sum::<f64>()
                 / n)
                 .sqrt();
@@ -912,14 +920,14 @@ pub struct ReferenceFlow {
 /// The undriven flow the drive of run `name` is measured against: the mean over its reference
 /// run and every other undriven run from the same start that rested as long as the reference
 /// (whose reference is the same run), the run itself left out. Each undriven run is one sample
-/// of the DEM's undriven flow, whose run-to-run spread (1-2% early, in drive_sweep's null runs)
-/// is as large as a weak drive's effect, and every drive of a start shares its reference's:
-/// averaging the undriven runs lowers that shared error. A rest is not pooled with no rest: a
-/// packing that rests 50 ms longer with the shutter shut (drive_sweep's null runs, as long as a
-/// piston's preload) flows 2.1% faster early through 15 mm and 3.8% slower late through 12 mm
-/// on five packings, so a piston
-/// run is measured against a null run that rested as long, and the other drives against the
-/// runs that did not rest. None for a reference run itself, or when no undriven run is there.
+/// of the DEM's undriven flow, whose run-to-run spread (2.0% early and 2.5% late, from
+/// drive_sweep's null runs on five packings) is as large as a weak drive's effect, and every
+/// drive of a start shares its reference's: averaging the undriven runs lowers that shared
+/// error. A rest is not pooled with no rest: a packing that rests 50 ms longer with the shutter
+/// shut (drive_sweep's null runs, as long as a piston's preload) flows 2.1% faster early
+/// through 15 mm and 3.8% slower late through 12 mm on five packings, so a piston run is
+/// measured against a null run that rested as long, and the other drives against the runs that
+/// did not rest. None for a reference run itself, or when no undriven run is there.
 pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Option<ReferenceFlow> {
     let reference = traces
         .iter()
