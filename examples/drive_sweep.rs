@@ -41,6 +41,14 @@ struct Args {
     /// as much as one run's scatter, and need several packings to settle their size and sign
     #[arg(long)]
     effects: bool,
+    /// realisations beyond `--seeds` (packings seeds+1 ..= seeds+N) that repeat only the runs
+    /// of `--more-runs`: more packings for the effects whose size the first ones leave open
+    #[arg(long, default_value_t = 0, requires = "more_runs")]
+    more_seeds: usize,
+    /// the runs `--more-seeds` repeats, by name without the `s0-` prefix (comma-separated;
+    /// each run's reference is repeated with it)
+    #[arg(long, value_delimiter = ',')]
+    more_runs: Vec<String>,
     /// the silo-mini particle file (default: the shared reference case; without it a seeded
     /// lattice)
     #[arg(long)]
@@ -169,7 +177,34 @@ const ENSEMBLE: [&str; 7] = [
 /// the null runs' rest.
 const PRELOAD: f64 = 0.05;
 
-fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
+/// Which runs the realisations after the first packing repeat.
+struct Repeats {
+    /// realisations 1..=seeds repeat ENSEMBLE, or every run with `effects`
+    seeds: usize,
+    effects: bool,
+    /// realisations seeds+1 ..= seeds+more_seeds repeat these runs (names without `s0-`)
+    /// and, transitively, their references
+    more_seeds: usize,
+    more_runs: Vec<String>,
+}
+
+impl Repeats {
+    fn from_args(args: &Args) -> Self {
+        Repeats {
+            seeds: args.seeds,
+            effects: args.effects,
+            more_seeds: args.more_seeds,
+            more_runs: args.more_runs.clone(),
+        }
+    }
+
+    /// The last realisation.
+    fn last(&self) -> usize {
+        self.seeds + self.more_seeds
+    }
+}
+
+fn specs(repeats: &Repeats, unit_pressure: f64, g: f64) -> Result<Vec<Spec>> {
     let mut v = Vec::new();
     let mut add = |name: &str, role, drive: Drives, orifice: f64, reference: &str| {
         v.push(Spec {
@@ -258,11 +293,29 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
     // calibrate too, so that a weak effect is fitted to several packings' runs, not to one
     // run's noise); validated and reported as ensemble means with realisation 0's run
     let first = v.clone();
-    for r in 1..=seeds {
-        for spec in first
-            .iter()
-            .filter(|s| effects || ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}")))
-        {
+    let named = |name: &str| first.iter().find(|s| s.name == format!("s0-{name}"));
+    // --more-runs with the references they need, each by its s0 name
+    let mut more: Vec<&str> = Vec::new();
+    for run in &repeats.more_runs {
+        let mut spec =
+            named(run).with_context(|| format!("--more-runs: no run is called `{run}`"))?;
+        while !more.contains(&spec.name.as_str()) {
+            more.push(&spec.name);
+            spec = first
+                .iter()
+                .find(|s| s.name == spec.reference)
+                .context("a run's reference is a run")?;
+        }
+    }
+    for r in 1..=repeats.last() {
+        let repeated = |s: &&Spec| {
+            if r > repeats.seeds {
+                more.contains(&s.name.as_str())
+            } else {
+                repeats.effects || ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}"))
+            }
+        };
+        for spec in first.iter().filter(repeated) {
             v.push(Spec {
                 name: spec.name.replacen("s0-", &format!("s{r}-"), 1),
                 reference: spec.reference.replacen("s0-", &format!("s{r}-"), 1),
@@ -271,7 +324,7 @@ fn specs(seeds: usize, effects: bool, unit_pressure: f64, g: f64) -> Vec<Spec> {
             });
         }
     }
-    v
+    Ok(v)
 }
 
 /// Beverloo's time to empty through `orifice` [m] relative to the 15 mm orifice's,
@@ -383,11 +436,15 @@ fn main() -> Result<()> {
         .or_else(|| shared.is_file().then_some(shared));
     base.dem.time_step = args.time_step;
     let g = base.gravity;
+    let repeats = Repeats::from_args(&args);
+    let roles = specs(&repeats, 0.0, g)?;
+    // the scenario's errors (a time step the contact law cannot hold, a malformed particle
+    // file) before anything is written
+    Simulation::new(base.clone(), 1).context("setting up silo-mini")?;
     std::fs::create_dir_all(&args.out)?;
 
     // with --reuse, the runs already in --out are read back and only the missing ones run
     let mut traces: Vec<Trace> = Vec::new();
-    let roles = specs(args.seeds, args.effects, 0.0, g);
     if args.reuse && args.out.is_dir() {
         // the roles and references are this program's, not the ones stored with the runs
         for dir in calibrate::run_dirs(&args.out).unwrap_or_default() {
@@ -422,7 +479,7 @@ fn main() -> Result<()> {
             .build()?;
         // settle each realisation once (or read back its settled packing)
         let settled: Vec<(PathBuf, f64)> = pool.install(|| {
-            (0..=args.seeds)
+            (0..=repeats.last())
                 .into_par_iter()
                 .map(|r| {
                     let path = args.out.join(format!("settled-s{r}.ckpt"));
@@ -441,7 +498,7 @@ fn main() -> Result<()> {
                 .collect::<Result<Vec<_>>>()
         })?;
         let unit = settled[0].1 * g * 2.0 * base.silo.radius; // rho_b g D_s
-        let mut todo: Vec<Spec> = specs(args.seeds, args.effects, unit, g)
+        let mut todo: Vec<Spec> = specs(&repeats, unit, g)?
             .into_iter()
             .filter(|s| !have(&s.name))
             .collect();
@@ -523,7 +580,7 @@ fn main() -> Result<()> {
     // each point is the mean late flow over the realisations that have the run (one run
     // scatters by 1-2%, as much as the surcharge's whole effect)
     let late_mean = |run: &str| -> Option<(f64, f64, usize)> {
-        let each: Vec<&calibrate::Validation> = (0..=args.seeds)
+        let each: Vec<&calibrate::Validation> = (0..=repeats.last())
             .filter_map(|r| row(&format!("s{r}-{run}")))
             .collect();
         let n = each.len();
@@ -584,24 +641,31 @@ fn main() -> Result<()> {
     // undriven run: the null runs rest, the other undriven runs are the references), an
     // ensemble mean that over the realisations. The RMS holds the rest's own effect too, so
     // this overstates the spread a little.
-    let realisations = args.seeds + 1;
     if !null.is_empty() {
         println!();
         println!(
             "null runs (undriven, resting {:.0} ms like a preload) against their reference run: {} \
              differences of two undriven runs, RMS {:.1}% early and {:.1}% late, so one run \
-             scatters by {:.1}% and {:.1}%, and an ensemble effect of {} realisations against one \
-             undriven run each by {:.1}% and {:.1}%",
+             scatters by {:.1}% and {:.1}%",
             PRELOAD * 1e3,
             null.len(),
             100.0 * null_early,
             100.0 * null_late,
             100.0 * null_early / 2f64.sqrt(),
             100.0 * null_late / 2f64.sqrt(),
-            realisations,
-            100.0 * null_early / (realisations as f64).sqrt(),
-            100.0 * null_late / (realisations as f64).sqrt()
         );
+        let mut sizes = vec![args.seeds + 1];
+        if args.more_seeds > 0 {
+            sizes.push(repeats.last() + 1);
+        }
+        for n in sizes {
+            println!(
+                "  an ensemble effect of {n} realisations against one undriven run each \
+                 scatters by {:.1}% early and {:.1}% late",
+                100.0 * null_early / (n as f64).sqrt(),
+                100.0 * null_late / (n as f64).sqrt()
+            );
+        }
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows

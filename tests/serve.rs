@@ -309,6 +309,20 @@ fn silo_control_drives_a_simulated_rig_over_tcp_as_it_drives_the_plant_itself() 
         &format!("plant = \"tcp\"\nrig = \"{address}\""),
     );
     assert_ne!(control, head, "the template names its plant");
+    // a rig's QP may take one sample period (20 ms) of wall clock; the run in process waits
+    // for every QP. On a loaded host a QP can take longer than 20 ms, and then the two runs
+    // differ: the comparison gives the rig run the in-process run's limit
+    let control = control.replace(
+        "[control.mpc]\n",
+        &format!(
+            "[control.mpc]\ntime_limit = {:?}\n",
+            silo::silo_control::SIMULATION_QP_TIME_LIMIT
+        ),
+    );
+    assert!(
+        control.contains("time_limit = "),
+        "the template has [control.mpc]"
+    );
     std::fs::write(tmp.path().join("tcp.toml"), &control).unwrap();
     let (ok, remote, stderr) = silo(
         &["control", "--scenario", "tcp.toml", "--out", "tcp"],
