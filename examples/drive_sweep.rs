@@ -160,9 +160,9 @@ fn gate_steps() -> Drives {
 /// `base-rest` and `base-do12-rest` are null runs: undriven, but resting for a piston's preload
 /// time ([`PRELOAD`]) with the shutter shut before the opening, as the surcharged runs do under
 /// their load, whose reference they are. Their "effect" against the unrested reference is what
-/// the rest alone does (on five packings +2.1 +- 0.6% early through 15 mm, -3.8 +- 0.9% late
-/// through 12 mm, nothing through 18 mm), and their scatter the DEM's own spread of a paired
-/// effect.
+/// the rest alone does (on ten packings, `--more-seeds 5`: +1.2 +- 1.0% early through 15 mm,
+/// -1.6 +- 0.9% late through 12 mm, nothing through 18 mm; within twice the error), and their
+/// scatter the DEM's own spread of a paired effect.
 const ENSEMBLE: [&str; 7] = [
     "base",
     "base-rest",

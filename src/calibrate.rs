@@ -19,10 +19,11 @@
 //! flow: two from the same packing differ by 2.8-3.5% RMS early and late (drive_sweep's null
 //! runs, on five packings), as much as a weak drive's effect, and every drive of a start shares
 //! its reference's error. So a weak effect is calibrated and judged on several packings' runs
-//! (drive_sweep `--seeds 2 --effects`). A rest is not noise: a packing that rests 50 ms longer
-//! with the shutter shut flows 2.1 +- 0.6% faster early through 15 mm and 3.8 +- 0.9% slower
-//! late through 12 mm (five packings), so a piston run, which rests under its load before the
-//! opening, is measured and calibrated against a null run that rested as long without it.
+//! (drive_sweep `--seeds 2 --effects`). A rest is compared with a rest: a piston run, which
+//! rests under its load before the opening, is measured and calibrated against a null run that
+//! rested as long without it. (A packing that rests 50 ms longer with the shutter shut flowed
+//! 2.1 +- 0.6% faster early through 15 mm and 3.8 +- 0.9% slower late through 12 mm on five
+//! packings; on ten, +1.2 +- 1.0% and -1.6 +- 0.9%, within twice the error.)
 //!
 //! Calibration fits, in order, each on the calibration runs that carry the term, by
 //! Levenberg-Marquardt on the relative errors of Q(t) (standard errors from the Jacobian). A
@@ -923,11 +924,12 @@ pub struct ReferenceFlow {
 /// of the DEM's undriven flow, whose run-to-run spread (2.0% early and 2.5% late, from
 /// drive_sweep's null runs on five packings) is as large as a weak drive's effect, and every
 /// drive of a start shares its reference's: averaging the undriven runs lowers that shared
-/// error. A rest is not pooled with no rest: a packing that rests 50 ms longer with the shutter
-/// shut (drive_sweep's null runs, as long as a piston's preload) flows 2.1% faster early
-/// through 15 mm and 3.8% slower late through 12 mm on five packings, so a piston run is
-/// measured against a null run that rested as long, and the other drives against the runs that
-/// did not rest. None for a reference run itself, or when no undriven run is there.
+/// error. A rest is not pooled with no rest: a piston run is measured against a null run that
+/// rested as long (drive_sweep's null runs rest 50 ms with the shutter shut, as long as a
+/// piston's preload), and the other drives against the runs that did not rest, so that
+/// whatever the rest does stays out of a drive's effect (on ten packings it is within twice its
+/// error: +1.2 +- 1.0% early through 15 mm, -1.6 +- 0.9% late through 12 mm). None for a
+/// reference run itself, or when no undriven run is there.
 pub fn reference_flow(rows: &[Validation], traces: &[Trace], name: &str) -> Option<ReferenceFlow> {
     let reference = traces
         .iter()
