@@ -177,34 +177,15 @@ const ENSEMBLE: [&str; 7] = [
 /// the null runs' rest.
 const PRELOAD: f64 = 0.05;
 
-/// Which runs the realisations after the first packing repeat.
-struct Repeats {
-    /// realisations 1..=seeds repeat ENSEMBLE, or every run with `effects`
-    seeds: usize,
-    effects: bool,
-    /// realisations seeds+1 ..= seeds+more_seeds repeat these runs (names without `s0-`)
-    /// and, transitively, their references
-    more_seeds: usize,
-    more_runs: Vec<String>,
-}
-
-impl Repeats {
-    fn from_args(args: &Args) -> Self {
-        Repeats {
-            seeds: args.seeds,
-            effects: args.effects,
-            more_seeds: args.more_seeds,
-            more_runs: args.more_runs.clone(),
-        }
-    }
-
-    /// The last realisation.
-    fn last(&self) -> usize {
+impl Args {
+    /// The last realisation: `--seeds` packings after the first repeat `ENSEMBLE` (every run
+    /// with `--effects`), and `--more-seeds` after those repeat `--more-runs`.
+    fn last_realisation(&self) -> usize {
         self.seeds + self.more_seeds
     }
 }
 
-fn specs(repeats: &Repeats, unit_pressure: f64, g: f64) -> Result<Vec<Spec>> {
+fn specs(args: &Args, unit_pressure: f64, g: f64) -> Result<Vec<Spec>> {
     let mut v = Vec::new();
     let mut add = |name: &str, role, drive: Drives, orifice: f64, reference: &str| {
         v.push(Spec {
@@ -293,26 +274,23 @@ fn specs(repeats: &Repeats, unit_pressure: f64, g: f64) -> Result<Vec<Spec>> {
     // calibrate too, so that a weak effect is fitted to several packings' runs, not to one
     // run's noise); validated and reported as ensemble means with realisation 0's run
     let first = v.clone();
-    let named = |name: &str| first.iter().find(|s| s.name == format!("s0-{name}"));
+    let named = |name: &str| first.iter().find(|s| s.name == name);
     // --more-runs with the references they need, each by its s0 name
     let mut more: Vec<&str> = Vec::new();
-    for run in &repeats.more_runs {
-        let mut spec =
-            named(run).with_context(|| format!("--more-runs: no run is called `{run}`"))?;
+    for run in &args.more_runs {
+        let mut spec = named(&format!("s0-{run}"))
+            .with_context(|| format!("--more-runs: no run is called `{run}`"))?;
         while !more.contains(&spec.name.as_str()) {
             more.push(&spec.name);
-            spec = first
-                .iter()
-                .find(|s| s.name == spec.reference)
-                .context("a run's reference is a run")?;
+            spec = named(&spec.reference).context("a run's reference is a run")?;
         }
     }
-    for r in 1..=repeats.last() {
+    for r in 1..=args.last_realisation() {
         let repeated = |s: &&Spec| {
-            if r > repeats.seeds {
+            if r > args.seeds {
                 more.contains(&s.name.as_str())
             } else {
-                repeats.effects || ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}"))
+                args.effects || ENSEMBLE.iter().any(|e| s.name == format!("s0-{e}"))
             }
         };
         for spec in first.iter().filter(repeated) {
@@ -436,8 +414,7 @@ fn main() -> Result<()> {
         .or_else(|| shared.is_file().then_some(shared));
     base.dem.time_step = args.time_step;
     let g = base.gravity;
-    let repeats = Repeats::from_args(&args);
-    let roles = specs(&repeats, 0.0, g)?;
+    let roles = specs(&args, 0.0, g)?;
     // the scenario's errors (a time step the contact law cannot hold, a malformed particle
     // file) before anything is written
     Simulation::new(base.clone(), 1).context("setting up silo-mini")?;
@@ -479,7 +456,7 @@ fn main() -> Result<()> {
             .build()?;
         // settle each realisation once (or read back its settled packing)
         let settled: Vec<(PathBuf, f64)> = pool.install(|| {
-            (0..=repeats.last())
+            (0..=args.last_realisation())
                 .into_par_iter()
                 .map(|r| {
                     let path = args.out.join(format!("settled-s{r}.ckpt"));
@@ -498,7 +475,7 @@ fn main() -> Result<()> {
                 .collect::<Result<Vec<_>>>()
         })?;
         let unit = settled[0].1 * g * 2.0 * base.silo.radius; // rho_b g D_s
-        let mut todo: Vec<Spec> = specs(&repeats, unit, g)?
+        let mut todo: Vec<Spec> = specs(&args, unit, g)?
             .into_iter()
             .filter(|s| !have(&s.name))
             .collect();
@@ -580,7 +557,7 @@ fn main() -> Result<()> {
     // each point is the mean late flow over the realisations that have the run (one run
     // scatters by 1-2%, as much as the surcharge's whole effect)
     let late_mean = |run: &str| -> Option<(f64, f64, usize)> {
-        let each: Vec<&calibrate::Validation> = (0..=repeats.last())
+        let each: Vec<&calibrate::Validation> = (0..=args.last_realisation())
             .filter_map(|r| row(&format!("s{r}-{run}")))
             .collect();
         let n = each.len();
@@ -656,7 +633,7 @@ fn main() -> Result<()> {
         );
         let mut sizes = vec![args.seeds + 1];
         if args.more_seeds > 0 {
-            sizes.push(repeats.last() + 1);
+            sizes.push(args.last_realisation() + 1);
         }
         for n in sizes {
             println!(

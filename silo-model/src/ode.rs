@@ -30,7 +30,8 @@
 //!   empty silo feels `eta sigma_0 / rho_b`. With `eta = kappa_s gamma (D_o - k d) / D_s^2`
 //!   ([`FlowModel::surcharge_efficiency`]) the end of a forced discharge follows
 //!   `Q ~ sqrt(rho_b sigma_0) (D_o - k d)^3 / D_s` (Pugnaloni, Madrid & Darias 2025: D_o^3 / D_s,
-//!   here with Beverloo's empty annulus), and a weak surcharge's effect grows as D_o - k d. A velocity-controlled piston sets `Q >= rho_b A_s v_p` and the model returns the
+//!   here with Beverloo's empty annulus), and a weak surcharge's effect grows as D_o - k d. A
+//!   velocity-controlled piston sets `Q >= rho_b A_s v_p` and the model returns the
 //!   force that needs ([`FlowModel::piston_force`]).
 //! * *vertical vibration* `s(t)`: in the silo's frame gravity is `g' = g + s''(t)` exactly; it
 //!   replaces g in W_g and in the pressure closure (`W_v = M s'' v` in the balance). The flow
