@@ -140,16 +140,19 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     };
     let mut discharge_wall = 0.0;
     let mut discharge_particle_steps = 0.0;
-    while sim.driver.phase != Phase::Done {
-        let discharging = sim.driver.phase == Phase::Discharging;
-        let t0 = Instant::now();
-        let n = sim.grains_in_simulation() as f64;
-        sim.step_once(&mut obs)?;
-        if discharging {
-            discharge_wall += t0.elapsed().as_secs_f64();
-            discharge_particle_steps += n;
+    sim.on_workers(|sim| -> Result<(), DemError> {
+        while sim.driver.phase != Phase::Done {
+            let discharging = sim.driver.phase == Phase::Discharging;
+            let t0 = Instant::now();
+            let n = sim.grains_in_simulation() as f64;
+            sim.step_once(&mut obs)?;
+            if discharging {
+                discharge_wall += t0.elapsed().as_secs_f64();
+                discharge_particle_steps += n;
+            }
         }
-    }
+        Ok(())
+    })?;
     if let Some(bar) = &obs.bar {
         bar.finish_and_clear();
     }

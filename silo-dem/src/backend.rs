@@ -68,6 +68,12 @@ pub trait Engine: Send + Sync {
     fn prime(&mut self);
     /// One time step; returns the grains removed below the outlet in it (already removed).
     fn step(&mut self) -> Removed;
+    /// The engine's worker threads, if it has its own: a loop of steps run on them (see
+    /// [`crate::Simulation::on_workers`]) hands its passes to the workers without waking the
+    /// caller's thread at each step.
+    fn workers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+        None
+    }
     /// Removes grain `i` now (its mass and kinetic energy go to the accounts).
     fn remove(&mut self, i: usize);
     /// Puts removed grain `i` back at `x` [m], at rest.
@@ -133,6 +139,9 @@ impl Engine for SoftSphere {
     }
     fn step(&mut self) -> Removed {
         SoftSphere::step(self)
+    }
+    fn workers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+        self.pool.clone()
     }
     fn remove(&mut self, i: usize) {
         SoftSphere::remove(self, i)

@@ -266,7 +266,7 @@ pub struct SoftSphere {
     /// per grain, the reactions received from pairs in other chunks (single-thread pass; zero
     /// between steps)
     remote: Vec<Reaction>,
-    pool: Option<rayon::ThreadPool>,
+    pub(crate) pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     /// per mesh, each grain's candidate triangles (built with the lists)
     mesh_cand: Vec<Candidates>,
     /// the mesh contacts' forces of the last pass, per chunk (one list on one thread)
@@ -853,11 +853,11 @@ impl SoftSphere {
     /// list built before the first step; [`Engine::prime`] computes its first forces.
     pub fn new(setup: Setup, state: State) -> Result<Engine, rayon::ThreadPoolBuildError> {
         let pool = if setup.threads > 1 {
-            Some(
+            Some(std::sync::Arc::new(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(setup.threads)
                     .build()?,
-            )
+            ))
         } else {
             None
         };
@@ -1281,6 +1281,15 @@ impl SoftSphere {
 
     /// One velocity-Verlet step. Returns the grains removed in it (already removed).
     pub fn step(&mut self) -> Removed {
+        // the whole step runs on the pool: its parallel passes then start from a worker, and
+        // the caller waits once per step instead of once per pass
+        match self.pool.clone() {
+            Some(p) => p.install(|| self.step_here()),
+            None => self.step_here(),
+        }
+    }
+
+    fn step_here(&mut self) -> Removed {
         if self.state.dirty {
             self.rebuild();
         }

@@ -321,7 +321,7 @@ impl DemSample {
 }
 
 /// Callbacks of a run; every method has a do-nothing default.
-pub trait Observer {
+pub trait Observer: Send {
     /// Called at each sample, after the sample is recorded.
     fn sample(&mut self, _sim: &Simulation, _s: &DemSample) -> Result<(), DemError> {
         Ok(())
@@ -485,15 +485,17 @@ impl Simulation {
         observer: &mut dyn Observer,
         stop_after: Option<u64>,
     ) -> Result<(), DemError> {
-        let mut taken = 0u64;
-        while self.driver.phase != Phase::Done {
-            if stop_after.is_some_and(|s| taken >= s) {
-                return Ok(());
+        self.on_workers(|sim| {
+            let mut taken = 0u64;
+            while sim.driver.phase != Phase::Done {
+                if stop_after.is_some_and(|s| taken >= s) {
+                    return Ok(());
+                }
+                sim.step_once(observer)?;
+                taken += 1;
             }
-            self.step_once(observer)?;
-            taken += 1;
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     /// One step with the phase logic and the measurements.
@@ -624,12 +626,25 @@ impl Simulation {
         Ok(())
     }
 
+    /// Runs `f` on the engine's worker threads (on this thread if it has none). A loop of
+    /// steps inside hands each step's parallel passes to the workers directly; outside, every
+    /// step wakes the workers and then this thread again, which on a shared machine costs a
+    /// fifth of a two-thread step. Results do not depend on it.
+    pub fn on_workers<R: Send>(&mut self, f: impl FnOnce(&mut Simulation) -> R + Send) -> R {
+        match self.engine.workers() {
+            Some(pool) => pool.install(|| f(self)),
+            None => f(self),
+        }
+    }
+
     /// Runs the settling phase to its end (phase [`Phase::Settled`]: the shutter still closed).
     pub fn settle(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
-        while self.driver.phase == Phase::Settling {
-            self.step_once(observer)?;
-        }
-        Ok(())
+        self.on_workers(|sim| {
+            while sim.driver.phase == Phase::Settling {
+                sim.step_once(observer)?;
+            }
+            Ok(())
+        })
     }
 
     /// Lets a settled packing rest for `time` [s] with the shutter shut and no drive, before
@@ -653,9 +668,12 @@ impl Simulation {
                 ),
             });
         }
-        for _ in 0..steps_of(time, self.engine.dt()) {
-            self.engine.step();
-        }
+        let steps = steps_of(time, self.engine.dt());
+        self.on_workers(|sim| {
+            for _ in 0..steps {
+                sim.engine.step();
+            }
+        });
         if !self.engine.is_finite() {
             return Err(DemError::Unstable {
                 time: self.engine.state().time,
