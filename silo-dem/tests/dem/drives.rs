@@ -1,6 +1,7 @@
 //! The drives in the DEM: the piston's work is the integral of the force it reports over its
 //! travel, the energy budget closes with the work the moving walls do, a zero amplitude is the
-//! undriven run bit for bit, a silo shaken below Gamma = 1 with its orifice shut keeps its
+//! undriven run bit for bit, a loaded packing at rest stands on the walls with its weight and
+//! its load, a silo shaken below Gamma = 1 with its orifice shut keeps its
 //! packing at rest on the bottom (and one shaken above does not), and a gate's aperture follows
 //! its schedule and throttles the flow.
 
@@ -305,4 +306,53 @@ fn a_settled_packing_rests_with_the_shutter_shut_and_its_clock_starts_at_the_ope
         first.t
     );
     assert!(keep.0.last().unwrap().removed > 0);
+}
+
+/// A packing loaded by the piston and at rest (the preload, the orifice still shut) is in
+/// equilibrium: the bottom, the shutter and the side wall push up on the grains with their
+/// weight plus the piston's push (to 1%; measured 0.2%), the piston pushes with its servo's
+/// load (to 5%), and the side wall carries part of the whole (Janssen's screening: with wall
+/// friction the bottom does not take all of it; measured 27%).
+#[test]
+fn a_loaded_packing_at_rest_stands_on_the_walls_with_its_weight_and_its_load() {
+    use silo_dem::sim::{WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER};
+    let mut s = common::small(250, 0.1, 0.01);
+    let (a_s, g) = (s.silo.section_area(), s.gravity);
+    let sigma_0 = 300.0;
+    s.drive.piston = Some(Piston::Force {
+        pressure: Schedule::Constant(sigma_0),
+        mass: 0.002,
+        preload_time: 0.06,
+    });
+    let mut sim = Simulation::new(s, 1).unwrap();
+    sim.settle(&mut ()).unwrap();
+    let weight = sim.mass_in_silo() * g;
+    // the means over the last 30 ms of the preload
+    let (mut support, mut side, mut piston, mut n) = (0.0, 0.0, 0.0, 0);
+    while sim.driver.phase.before_discharge() {
+        sim.step_once(&mut ()).unwrap();
+        if sim.driver.phase == Phase::Loading && sim.time() > -0.03 {
+            let f = &sim.engine.state().contact.walls.force;
+            support += f[WALL_BOTTOM].z + f[WALL_SHUTTER].z + f[WALL_CYLINDER].z;
+            side += f[WALL_CYLINDER].z;
+            piston += -f[WALL_PISTON].z;
+            n += 1;
+        }
+    }
+    assert!(n > 100, "{n} steps of the preload measured");
+    let (support, side, piston) = (support / n as f64, side / n as f64, piston / n as f64);
+    let load = sigma_0 * a_s;
+    assert!(
+        (piston / load - 1.0).abs() < 0.05,
+        "the piston presses with {piston} N, its servo's load is {load} N"
+    );
+    assert!(
+        (support / (weight + piston) - 1.0).abs() < 0.01,
+        "the walls hold {support} N up against a weight of {weight} N and a load of {piston} N"
+    );
+    assert!(
+        side > 0.1 * (weight + piston) && side < 0.9 * (weight + piston),
+        "the side wall carries {side} N of {} N",
+        weight + piston
+    );
 }
