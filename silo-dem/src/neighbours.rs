@@ -304,21 +304,22 @@ impl Grid {
         let c = Self::coords(&self.origin, self.inv_cell, &self.dims, &pos[i]);
         let range = |a: usize| c[a].saturating_sub(1)..=(c[a] + 1).min(self.dims[a] - 1);
         let (xi, ri) = (pos[i], radius[i]);
+        let xs = range(0);
         for cz in range(2) {
             for cy in range(1) {
-                for cx in range(0) {
-                    let cell = Self::index(&self.dims, &[cx, cy, cz]);
-                    let members = &self.order
-                        [self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
-                    for &j in members {
-                        let ju = j as usize;
-                        if ju <= i || !active[ju] {
-                            continue;
-                        }
-                        let reach = ri + radius[ju] + skin;
-                        if (pos[ju] - xi).norm_squared() < reach * reach {
-                            out.push(j);
-                        }
+                // the cells of a row along x are consecutive in `order`: one slice for the three
+                let first = Self::index(&self.dims, &[*xs.start(), cy, cz]);
+                let last = Self::index(&self.dims, &[*xs.end(), cy, cz]);
+                let members = &self.order
+                    [self.cell_start[first] as usize..self.cell_start[last + 1] as usize];
+                for &j in members {
+                    let ju = j as usize;
+                    if ju <= i || !active[ju] {
+                        continue;
+                    }
+                    let reach = ri + radius[ju] + skin;
+                    if (pos[ju] - xi).norm_squared() < reach * reach {
+                        out.push(j);
                     }
                 }
             }
