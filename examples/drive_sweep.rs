@@ -17,8 +17,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
+mod common;
+
 use anyhow::{Context, Result};
 use clap::Parser;
+use common::{PRELOAD, STOP_AT, packing, surcharge, time_to_empty_scale};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use silo::calibrate::{self, Role, RunMeta, Trace};
@@ -122,17 +125,6 @@ fn vibration(direction: Direction, gamma: f64, g: f64) -> Drives {
     }
 }
 
-fn surcharge(pressure: f64) -> Drives {
-    Drives {
-        piston: Some(Piston::Force {
-            pressure: Schedule::Constant(pressure),
-            mass: 0.005,
-            preload_time: PRELOAD,
-        }),
-        ..Drives::default()
-    }
-}
-
 /// The gate opened and closed in steps (10 ms ramps).
 fn gate_steps() -> Drives {
     let pts = [
@@ -172,10 +164,6 @@ const ENSEMBLE: [&str; 7] = [
     "base-do12-rest",
     "surcharge-2-do12",
 ];
-
-/// The piston's preload (the column loaded with the shutter shut before the opening) [s], and
-/// the null runs' rest.
-const PRELOAD: f64 = 0.05;
 
 impl Args {
     /// The last realisation: `--seeds` packings after the first repeat `ENSEMBLE` (every run
@@ -305,12 +293,6 @@ fn specs(args: &Args, unit_pressure: f64, g: f64) -> Result<Vec<Spec>> {
     Ok(v)
 }
 
-/// Beverloo's time to empty through `orifice` [m] relative to the 15 mm orifice's,
-/// (0.015 / D_o)^(5/2) [-]: how a run's longest discharge scales.
-fn time_to_empty_scale(orifice: f64) -> f64 {
-    (0.015 / orifice).powf(2.5)
-}
-
 /// The relative cost of a run, for the order the sweep runs them in: its time to empty at the
 /// narrowest orifice its gate reaches.
 fn expected_cost(spec: &Spec) -> f64 {
@@ -341,9 +323,6 @@ impl Observer for Keep {
     }
 }
 
-/// The mass share left at which a run stops [-].
-const STOP_AT: f64 = 0.95 * calibrate::COMPARE_DOWN_TO;
-
 impl Keep {
     fn nearly_empty(&self) -> bool {
         match (self.m0, self.samples.last()) {
@@ -351,34 +330,6 @@ impl Keep {
             _ => false,
         }
     }
-}
-
-fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
-    let mut s = base.clone();
-    if r > 0 {
-        s.dem.particle_file = None;
-        s.dem.seed = base.dem.seed + r as u64;
-    }
-    let mut sim = Simulation::new(s, 1).context("setting up silo-mini")?;
-    sim.settle(&mut ())?;
-    sim.save_checkpoint(path)?;
-    // the packing's bulk density, as `open_shutter` records it
-    sim.step_once(&mut ())?;
-    sim.settled_bulk_density().context("no settled packing")
-}
-
-/// The bulk density of a settled packing saved by [`settle`], as `open_shutter` records it;
-/// `None` if it was settled with another time step than `time_step` [s].
-fn settled_density(path: &Path, time_step: f64) -> Result<Option<f64>> {
-    let mut sim = Simulation::resume_with(path, 1, |_| {})
-        .with_context(|| format!("reading {}", path.display()))?;
-    if sim.scenario.dem.time_step != time_step {
-        return Ok(None);
-    }
-    sim.step_once(&mut ())?;
-    sim.settled_bulk_density()
-        .context("no settled packing")
-        .map(Some)
 }
 
 fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace, Vec<DemSample>)> {
@@ -460,15 +411,7 @@ fn main() -> Result<()> {
                 .into_par_iter()
                 .map(|r| {
                     let path = args.out.join(format!("settled-s{r}.ckpt"));
-                    let reused = if args.reuse && path.is_file() {
-                        settled_density(&path, args.time_step)?
-                    } else {
-                        None
-                    };
-                    let rho_b = match reused {
-                        Some(rho_b) => rho_b,
-                        None => settle(&base, r, &path)?,
-                    };
+                    let rho_b = packing(&base, r, &path, args.reuse)?;
                     eprintln!("realisation {r}: settled, rho_b = {rho_b:.2} kg/m^3");
                     Ok((path, rho_b))
                 })

@@ -17,10 +17,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use common::{PRELOAD, STOP_AT, packing, surcharge, time_to_empty_scale};
 use rayon::prelude::*;
 use silo::silo_dem::sim::{WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER};
 use silo::silo_dem::{Phase, Simulation};
-use silo::silo_model::{Drives, Piston, Scenario, Schedule};
+use silo::silo_model::{Drives, Scenario};
+
+mod common;
 
 #[derive(Parser)]
 struct Args {
@@ -44,12 +47,8 @@ struct Args {
     out: PathBuf,
 }
 
-/// The piston's preload [s] (drive_sweep's), and the undriven run's rest.
-const PRELOAD: f64 = 0.05;
 /// Means over this long [s].
 const EVERY: f64 = 0.005;
-/// A run stops when this share of the mass is left [-].
-const STOP_AT: f64 = 0.19;
 /// Windows of the mass left [-], top to bottom.
 const WINDOWS: [(f64, f64); 8] = [
     (0.9, 1.0),
@@ -70,7 +69,7 @@ fn run(ck: &Path, orifice: f64, drive: Drives, rest: f64, csv: &Path) -> Result<
     let mut sim = Simulation::resume_with(ck, 1, |s| {
         s.drive = drive;
         s.silo.orifice_diameter = orifice;
-        s.dem.discharge_time = 2.5 * (0.015 / orifice).powf(2.5);
+        s.dem.discharge_time = 2.5 * time_to_empty_scale(orifice);
         s.dem.sample_interval = 0.01;
     })?;
     sim.rest(rest)?;
@@ -155,29 +154,10 @@ fn main() -> Result<()> {
         (0..args.packings)
             .into_par_iter()
             .map(|k| -> Result<_> {
-                let mut s = base.clone();
-                if k > 0 {
-                    s.dem.particle_file = None;
-                    s.dem.seed = base.dem.seed + k as u64;
-                }
                 let ck = args.out.join(format!("settled-s{k}.ckpt"));
-                if !ck.is_file() {
-                    let mut sim = Simulation::new(s, 1)?;
-                    sim.settle(&mut ())?;
-                    sim.save_checkpoint(&ck)?;
-                }
-                let mut sim = Simulation::resume_with(&ck, 1, |_| {})?;
-                sim.step_once(&mut ())?;
-                let rho_b = sim.settled_bulk_density().context("no settled packing")?;
+                let rho_b = packing(&base, k, &ck, true)?;
                 let pressure = args.surcharge * rho_b * base.gravity * 2.0 * base.silo.radius;
-                let load = Drives {
-                    piston: Some(Piston::Force {
-                        pressure: Schedule::Constant(pressure),
-                        mass: 0.005,
-                        preload_time: PRELOAD,
-                    }),
-                    ..Drives::default()
-                };
+                let load = surcharge(pressure);
                 let out = |name: &str| args.out.join(format!("{name}-s{k}.csv"));
                 let null = run(&ck, args.orifice, Drives::default(), PRELOAD, &out("null"))?;
                 let loaded = run(&ck, args.orifice, load, 0.0, &out("load"))?;
