@@ -71,7 +71,7 @@ pub trait Engine: Send + Sync {
     /// The engine's worker threads, if it has its own: a loop of steps run on them (see
     /// [`crate::Simulation::on_workers`]) hands its passes to the workers without waking the
     /// caller's thread at each step.
-    fn workers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+    fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
         None
     }
     /// Removes grain `i` now (its mass and kinetic energy go to the accounts).
@@ -140,7 +140,7 @@ impl Engine for SoftSphere {
     fn step(&mut self) -> Removed {
         SoftSphere::step(self)
     }
-    fn workers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+    fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
         self.pool.clone()
     }
     fn remove(&mut self, i: usize) {

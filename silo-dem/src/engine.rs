@@ -18,13 +18,13 @@
 use std::sync::Arc;
 
 use nalgebra::Vector3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
 use crate::kernel::{Batch, SUB_BATCH};
 use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
 use crate::neighbours::{CHUNK, NeighbourList};
+use crate::team::Workers;
 use crate::walls::Wall;
 
 /// Where a removed grain is parked, far from everything, until the next list rebuild drops it.
@@ -266,7 +266,7 @@ pub struct SoftSphere {
     /// per grain, the reactions received from pairs in other chunks (single-thread pass; zero
     /// between steps)
     remote: Vec<Reaction>,
-    pub(crate) pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pub(crate) pool: Option<Arc<Workers>>,
     /// per mesh, each grain's candidate triangles (built with the lists)
     mesh_cand: Vec<Candidates>,
     /// the mesh contacts' forces of the last pass, per chunk (one list on one thread)
@@ -853,11 +853,7 @@ impl SoftSphere {
     /// list built before the first step; [`Engine::prime`] computes its first forces.
     pub fn new(setup: Setup, state: State) -> Result<Engine, rayon::ThreadPoolBuildError> {
         let pool = if setup.threads > 1 {
-            Some(std::sync::Arc::new(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(setup.threads)
-                    .build()?,
-            ))
+            Some(Arc::new(Workers::new(setup.threads)?))
         } else {
             None
         };
@@ -1070,9 +1066,7 @@ impl SoftSphere {
                 (counts, tri)
             };
             let parts: Vec<(Vec<u32>, Vec<u32>)> = match &self.pool {
-                Some(p) => {
-                    p.install(|| (0..n.div_ceil(CHUNK)).into_par_iter().map(chunk).collect())
-                }
+                Some(p) => p.map((0..n.div_ceil(CHUNK)).collect(), chunk),
                 None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
             };
             let mut cand = Candidates {
@@ -1152,24 +1146,16 @@ impl SoftSphere {
             }
             st.alive.retain(|a| *a);
         }
-        let parallel = self.pool.is_some();
         let old = std::mem::take(&mut st.list);
         let (pos, radius, alive, skin) = (&st.pos, &st.radius, &st.alive, self.setup.skin);
-        let build = || {
-            NeighbourList::build(
-                pos,
-                radius,
-                alive,
-                skin,
-                (!old.start.is_empty()).then_some((&old, map.as_slice())),
-                parallel,
-            )
-        };
-        let list = match &self.pool {
-            Some(p) => p.install(build),
-            None => build(),
-        };
-        st.list = list;
+        st.list = NeighbourList::build(
+            pos,
+            radius,
+            alive,
+            skin,
+            (!old.start.is_empty()).then_some((&old, map.as_slice())),
+            self.pool.as_deref(),
+        );
         let reach = self.setup.skin;
         for m in st.wall_motion.iter_mut() {
             m.travel = 0.0;
@@ -1350,7 +1336,6 @@ impl SoftSphere {
             }
             sums
         };
-        let parallel = self.pool.is_some();
         let chunks = st
             .pos
             .chunks_mut(CHUNK)
@@ -1358,14 +1343,9 @@ impl SoftSphere {
             .zip(st.omega.chunks_mut(CHUNK))
             .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK)))
             .enumerate();
-        let sums: Vec<(f64, f64, f64, f64)> = if parallel {
-            let v: Vec<_> = chunks.collect();
-            self.pool
-                .as_ref()
-                .unwrap()
-                .install(|| v.into_par_iter().map(work).collect())
-        } else {
-            chunks.map(work).collect()
+        let sums: Vec<(f64, f64, f64, f64)> = match &self.pool {
+            Some(p) => p.map(chunks.collect(), work),
+            None => chunks.map(work).collect(),
         };
         let mut max_d2: f64 = 0.0;
         for s in sums {
@@ -1596,7 +1576,7 @@ impl SoftSphere {
             )
         };
         let sums: Vec<ContactSums> = match &self.pool {
-            Some(p) => p.install(|| units.into_par_iter().map(work).collect()),
+            Some(p) => p.map(units, work),
             None => units.into_iter().map(work).collect(),
         };
         let mut cs = ContactState::default();
@@ -1653,10 +1633,7 @@ impl SoftSphere {
             .zip(self.local.chunks_mut(CHUNK))
             .enumerate();
         let parts: Vec<(Vec<usize>, (f64, f64))> = match &self.pool {
-            Some(p) => {
-                let v: Vec<_> = chunks.collect();
-                p.install(|| v.into_par_iter().map(work).collect())
-            }
+            Some(p) => p.map(chunks.collect(), work),
             None => chunks.map(work).collect(),
         };
         let mut removed = Vec::new();

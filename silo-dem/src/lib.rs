@@ -8,7 +8,8 @@
 //! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`mesh`] — walls of
 //!   triangles from STL files; [`timescale`] — Rayleigh time.
 //! * [`neighbours`] — cell list and Verlet list with pair history.
-//! * [`engine`] — the soft-sphere integrator and the force passes.
+//! * [`engine`] — the soft-sphere integrator and the force passes; [`team`] — its worker
+//!   threads.
 //! * [`backend`] — the [`Engine`] trait the driver runs; [`rapier_engine`] — the same silo on
 //!   rapier3d (rigid balls, mesh walls).
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
@@ -27,6 +28,7 @@ pub mod neighbours;
 pub mod particles;
 pub mod rapier_engine;
 pub mod sim;
+pub mod team;
 pub mod timescale;
 pub mod vtk;
 pub mod walls;

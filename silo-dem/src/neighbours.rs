@@ -6,8 +6,8 @@
 //! Everything here is deterministic: rows are built independently and concatenated in order, so
 //! the list does not depend on the number of threads.
 
+use crate::team::Workers;
 use nalgebra::Vector3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Rows per work unit in every parallel loop. Fixed, so that sums reduced chunk by chunk do not
@@ -58,7 +58,7 @@ impl NeighbourList {
         active: &[bool],
         skin: f64,
         previous: Option<(&NeighbourList, &[Option<u32>])>,
-        parallel: bool,
+        workers: Option<&Workers>,
     ) -> NeighbourList {
         let n = pos.len();
         let grid = Grid::new(pos, radius, active, skin);
@@ -77,15 +77,10 @@ impl NeighbourList {
             }
             (counts, partners)
         };
-        let chunks: Vec<(Vec<u32>, Vec<u32>)> = if parallel {
-            (0..n.div_ceil(CHUNK))
-                .into_par_iter()
-                .map(|c| rows(c * CHUNK..((c + 1) * CHUNK).min(n)))
-                .collect()
-        } else {
-            (0..n.div_ceil(CHUNK))
-                .map(|c| rows(c * CHUNK..((c + 1) * CHUNK).min(n)))
-                .collect()
+        let chunk = |c: usize| rows(c * CHUNK..((c + 1) * CHUNK).min(n));
+        let chunks: Vec<(Vec<u32>, Vec<u32>)> = match workers {
+            Some(w) => w.map((0..n.div_ceil(CHUNK)).collect(), chunk),
+            None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
         };
         let total: usize = chunks.iter().map(|c| c.1.len()).sum();
         let mut start = Vec::with_capacity(n + 1);
@@ -349,7 +344,7 @@ mod tests {
         let (pos, radius) = cloud(700, 1);
         let active = vec![true; pos.len()];
         let skin = 3e-4;
-        let list = NeighbourList::build(&pos, &radius, &active, skin, None, false);
+        let list = NeighbourList::build(&pos, &radius, &active, skin, None, None);
         let mut brute = 0;
         for i in 0..pos.len() {
             for j in i + 1..pos.len() {
@@ -378,7 +373,8 @@ mod tests {
             })
             .sum::<usize>();
         assert_eq!(crossing, expected);
-        let parallel = NeighbourList::build(&pos, &radius, &active, skin, None, true);
+        let workers = Workers::new(2).unwrap();
+        let parallel = NeighbourList::build(&pos, &radius, &active, skin, None, Some(&workers));
         assert_eq!(parallel.partner, list.partner);
     }
 
@@ -386,7 +382,7 @@ mod tests {
     fn history_follows_the_pairs_through_a_renumbering() {
         let (pos, radius) = cloud(300, 2);
         let active = vec![true; pos.len()];
-        let mut list = NeighbourList::build(&pos, &radius, &active, 5e-4, None, false);
+        let mut list = NeighbourList::build(&pos, &radius, &active, 5e-4, None, None);
         for k in 0..list.len() {
             list.shear[k] = Vector3::new(k as f64, 1.0, 0.0);
         }
@@ -407,7 +403,7 @@ mod tests {
             &vec![true; n - 1],
             5e-4,
             Some((&list, &map)),
-            false,
+            None,
         );
         for i in 1..n {
             for k in list.start[i] as usize..list.start[i + 1] as usize {

@@ -626,13 +626,13 @@ impl Simulation {
         Ok(())
     }
 
-    /// Runs `f` on the engine's worker threads (on this thread if it has none). A loop of
-    /// steps inside hands each step's parallel passes to the workers directly; outside, every
-    /// step wakes the workers and then this thread again, which on a shared machine costs a
-    /// fifth of a two-thread step. Results do not depend on it.
+    /// Runs `f` on the engine's worker threads (on this thread if it has none), the other
+    /// workers waiting for the passes of the steps it takes ([`crate::team::Workers::run`]).
+    /// Outside, every pass wakes the workers and then this thread again, which on a shared
+    /// machine costs a fifth of a two-thread step. Results do not depend on it.
     pub fn on_workers<R: Send>(&mut self, f: impl FnOnce(&mut Simulation) -> R + Send) -> R {
         match self.engine.workers() {
-            Some(pool) => pool.install(|| f(self)),
+            Some(w) => w.run(|| f(self)),
             None => f(self),
         }
     }
@@ -1271,7 +1271,7 @@ pub const MAX_START_OVERLAP: f64 = 0.05;
 /// Refuses a start where two grains overlap by more than [`MAX_START_OVERLAP`], naming both.
 fn check_overlaps(pos: &[Vector3<f64>], radius: &[f64], id: &[u32]) -> Result<(), DemError> {
     let active = vec![true; pos.len()];
-    let list = crate::neighbours::NeighbourList::build(pos, radius, &active, 0.0, None, false);
+    let list = crate::neighbours::NeighbourList::build(pos, radius, &active, 0.0, None, None);
     for i in 0..pos.len() {
         for &j in &list.partner[list.start[i] as usize..list.start[i + 1] as usize] {
             let j = j as usize;
