@@ -2,7 +2,8 @@
 //! (as LIGGGHTS' `fix nve/sphere`), pair and wall contacts with tangential history, a Verlet
 //! list rebuilt on displacement, and the running energy accounts of the budget.
 //!
-//! One step works on fixed chunks of [`CHUNK`] grains that rayon may run in parallel:
+//! One step works on fixed chunks of [`CHUNK`] grains that the worker threads ([`crate::team`])
+//! may run in parallel:
 //! 1. half kick and drift (gravity work, crossings of the orifice plane, largest displacement);
 //! 2. contact forces of each chunk: its touching pairs are batched and computed together
 //!    (the `kernel` module); each grain's sums within its chunk are kept in pair order, the

@@ -6,7 +6,7 @@
 //! tens of microseconds on a virtual machine, which a two-thread step paid at almost every pass
 //! (measured: the second thread started the gather pass 17 us late on average, of a 72 us pass).
 //! So while a loop of steps runs ([`Workers::run`]), the other threads of the pool stay in
-//! [`Team::help`]: they spin for the next pass, then yield, and only after milliseconds without
+//! a helper loop: they spin for the next pass, then yield, and only after milliseconds without
 //! one do they sleep briefly.
 //!
 //! Each thread owns an equal range of every pass's items and takes them in order; one that has
