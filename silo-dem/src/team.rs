@@ -47,8 +47,6 @@ pub(crate) struct Team {
     /// the pass: points at a [`Job`] on the stack of the thread that runs [`Team::run`], valid
     /// while an item of the pass is unfinished
     job: AtomicPtr<()>,
-    /// items in the pass
-    len: AtomicUsize,
     /// items finished
     done: AtomicUsize,
     /// threads in [`Team::help`] now
@@ -68,7 +66,6 @@ impl Team {
             pass: AtomicU64::new(0),
             todo: (0..threads).map(|_| AtomicU64::new(0)).collect(),
             job: AtomicPtr::new(std::ptr::null_mut()),
-            len: AtomicUsize::new(0),
             done: AtomicUsize::new(0),
             helpers: AtomicUsize::new(0),
             stop: AtomicBool::new(false),
@@ -85,10 +82,10 @@ impl Team {
             "a pass of {n} items is too long for the team"
         );
         let job: *const Job = &job;
-        // what a claim reads is stored before the ranges it claims from (a helper that
-        // claims an item reads the job afterwards, so it runs the item of this pass)
+        // the job is stored before the ranges: a thread that claims an item from them reads
+        // the job afterwards, so it runs this pass's item (even a helper that read a range of
+        // the last pass, if the range is the same)
         self.job.store(job as *mut (), SeqCst);
-        self.len.store(n, SeqCst);
         self.done.store(0, SeqCst);
         let t = self.todo.len();
         for (r, todo) in self.todo.iter().enumerate() {
