@@ -69,8 +69,8 @@ pub trait Engine: Send + Sync {
     /// One time step; returns the grains removed below the outlet in it (already removed).
     fn step(&mut self) -> Removed;
     /// The engine's worker threads, if it has its own: a loop of steps run on them (see
-    /// [`crate::Simulation::on_workers`]) hands its passes to the workers without waking the
-    /// caller's thread at each step.
+    /// [`crate::Simulation::on_workers`]) keeps them waiting for each pass, instead of waking
+    /// them for each one.
     fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
         None
     }

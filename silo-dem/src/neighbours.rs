@@ -51,7 +51,8 @@ impl NeighbourList {
 
     /// Builds the list for `pos`/`radius`, skipping grains with `active[i] == false`, and carries
     /// over the history of `previous` (whose grain indices map to the new ones by `map`:
-    /// `map[old] = Some(new)`, or `None` for a grain that is gone).
+    /// `map[old] = Some(new)`, or `None` for a grain that is gone). With `workers` the rows are
+    /// found in parallel, chunk by chunk; the list is the same.
     pub fn build(
         pos: &[Vector3<f64>],
         radius: &[f64],
