@@ -102,12 +102,7 @@ fn main() -> anyhow::Result<()> {
     let steps0 = sim.engine.state().step;
     let rebuilds0 = sim.engine.state().rebuilds;
     let t_dis = Instant::now();
-    sim.on_workers(|sim| -> anyhow::Result<()> {
-        while sim.driver.phase != Phase::Done {
-            sim.step_once(&mut obs)?;
-        }
-        Ok(())
-    })?;
+    sim.run(&mut obs, None)?;
     let wall = t_dis.elapsed().as_secs_f64();
     let steps = sim.engine.state().step - steps0;
     let mean_alive = obs.alive.iter().sum::<usize>() as f64 / obs.alive.len().max(1) as f64;

@@ -177,16 +177,10 @@ impl Plant for DemPlant {
         self.in_force = self.input;
         let before = self.mass;
         let steps = (dt / self.sim.engine.dt()).round() as u64;
-        self.sim.on_workers(|sim| {
-            for _ in 0..steps {
-                if sim.driver.phase == Phase::Done {
-                    break;
-                }
-                sim.step_once(&mut ())
-                    .map_err(|e| ControlError::Plant(e.to_string()))?;
-            }
-            Ok::<(), ControlError>(())
-        })?;
+        // to the end of the interval, or of the discharge if that comes first
+        self.sim
+            .run(&mut (), Some(steps))
+            .map_err(|e| ControlError::Plant(e.to_string()))?;
         self.mass = self.sim.mass_in_silo();
         self.interval_flow = (before - self.mass) / dt;
         let reading = match self.cell.sensor().load_cell {

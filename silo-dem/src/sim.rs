@@ -479,7 +479,8 @@ impl Simulation {
     }
 
     /// Runs from where the run stands (a fresh one, or one resumed from a checkpoint) to the end
-    /// of the discharge; `stop_after` ends early after that many steps (for checkpoint tests).
+    /// of the discharge; `stop_after` ends early after that many steps (a checkpoint test, a
+    /// control plant's sample interval).
     pub fn run(
         &mut self,
         observer: &mut dyn Observer,
