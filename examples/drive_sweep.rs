@@ -21,7 +21,7 @@ mod common;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use common::{PRELOAD, STOP_AT, packing, surcharge, time_to_empty_scale};
+use common::{PRELOAD, STOP_AT, packing, start_run, surcharge, time_to_empty_scale};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use silo::calibrate::{self, Role, RunMeta, Trace};
@@ -333,15 +333,8 @@ impl Keep {
 }
 
 fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace, Vec<DemSample>)> {
-    let mut sim = Simulation::resume_with(settled, 1, |s| {
-        s.name = spec.name.clone();
-        s.drive = spec.drive.clone();
-        s.silo.orifice_diameter = spec.orifice;
-        s.dem.discharge_time = t_max * time_to_empty_scale(spec.orifice);
-        s.dem.sample_interval = 0.01;
-    })
-    .with_context(|| format!("run {}", spec.name))?;
-    sim.rest(spec.rest)?;
+    let drive = spec.drive.clone();
+    let mut sim = start_run(settled, &spec.name, spec.orifice, drive, t_max, spec.rest)?;
     let mut keep = Keep::default();
     while sim.driver.phase != Phase::Done && !keep.nearly_empty() {
         sim.step_once(&mut keep)?;

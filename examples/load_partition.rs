@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use common::{PRELOAD, STOP_AT, packing, surcharge, time_to_empty_scale};
+use common::{PRELOAD, STOP_AT, packing, start_run, surcharge};
 use rayon::prelude::*;
 use silo::silo_dem::sim::{WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER};
 use silo::silo_dem::{Phase, Simulation};
@@ -66,13 +66,8 @@ const WINDOWS: [(f64, f64); 8] = [
 type Row = [f64; 5];
 
 fn run(ck: &Path, orifice: f64, drive: Drives, rest: f64, csv: &Path) -> Result<Vec<Row>> {
-    let mut sim = Simulation::resume_with(ck, 1, |s| {
-        s.drive = drive;
-        s.silo.orifice_diameter = orifice;
-        s.dem.discharge_time = 2.5 * time_to_empty_scale(orifice);
-        s.dem.sample_interval = 0.01;
-    })?;
-    sim.rest(rest)?;
+    let name = csv.file_stem().unwrap_or_default().to_string_lossy();
+    let mut sim = start_run(ck, &name, orifice, drive, 2.5, rest)?;
     let every = (EVERY / sim.engine.dt()).round() as u64;
     let mut rows = Vec::new();
     let (mut acc, mut k) = ([0.0f64; 3], 0u64);

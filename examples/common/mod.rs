@@ -37,6 +37,30 @@ pub fn time_to_empty_scale(orifice: f64) -> f64 {
     (0.015 / orifice).powf(2.5)
 }
 
+/// A run from the settled packing at `settled`, called `name`: `drive` through `orifice` [m],
+/// discharging for at most `t_max` [s] (the 15 mm orifice's, scaled to this one by
+/// [`time_to_empty_scale`]) with samples every 0.01 s, after resting `rest` [s] with the
+/// shutter shut.
+pub fn start_run(
+    settled: &Path,
+    name: &str,
+    orifice: f64,
+    drive: Drives,
+    t_max: f64,
+    rest: f64,
+) -> Result<Simulation> {
+    let mut sim = Simulation::resume_with(settled, 1, |s| {
+        s.name = name.to_string();
+        s.drive = drive;
+        s.silo.orifice_diameter = orifice;
+        s.dem.discharge_time = t_max * time_to_empty_scale(orifice);
+        s.dem.sample_interval = 0.01;
+    })
+    .with_context(|| format!("run {name}"))?;
+    sim.rest(rest)?;
+    Ok(sim)
+}
+
 /// Settles realisation `r` of `base` (0: as given; r > 0: seeded insertion with seed + r),
 /// saves it to `path`, and returns its bulk density [kg/m^3].
 pub fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
