@@ -55,7 +55,10 @@
 //!     runs allow; either sign: drive_sweep's Gamma 1, 2 and 4 on three packings, each run
 //!     fitted against its own packing's undriven flow, give c_h = -0.17 +- 0.04 with c_A =
 //!     1.07 and c_mu = 0.062, and the model then predicts Gamma 1.5 and 3 within the DEM's
-//!     scatter).
+//!     scatter; on five packings c_h = -0.18 +- 0.04 with c_A = 0.77 and c_mu = 0.058, and
+//!     the late effect at Gamma 3 falls short by three of its standard errors (within the
+//!     pooled scatter), -2.5% against -3.7 +- 0.4%: the DEM's late effects do not fall
+//!     monotonically with Gamma, README).
 //! * *gate*: D_o(t) sets A_o, hence the outflow coefficient c, and gamma of the paper's law; a
 //!   gate narrower than k d stops the flow.
 
