@@ -9,7 +9,8 @@
 //!
 //! Prints the calibrated parameters, a table (run, drive, Q from the DEM and the ODE, the RMS
 //! relative error of Q(t), the drive's effect on Q early and late in the discharge from both),
-//! the exponents of the late flow rate against surcharge and orifice diameter, and ends with
+//! the exponents of the late flow rate against surcharge and orifice diameter, each validation
+//! effect against the DEM's scatter of it (`silo::calibrate::effect_checks`), and ends with
 //! `name = value` lines. The traces are left in `--out` (default `target/drive_sweep`), where
 //! `silo fit --traces` reads them again.
 
@@ -580,6 +581,24 @@ fn main() -> Result<()> {
             );
         }
     }
+    // each validation effect against the DEM's scatter of it: one realisation's effect
+    // scatters as the null runs' differences do
+    let checks = if null.is_empty() {
+        Vec::new()
+    } else {
+        calibrate::effect_checks(&rows, &traces, &ens, (null_early, null_late))
+    };
+    if !checks.is_empty() {
+        println!();
+        println!(
+            "validation effects against the DEM's scatter (one realisation's effect scatters by \
+             {:.1}% early and {:.1}% late, an ensemble of n by that over sqrt n; ! beyond twice \
+             it, dir: the model's sign is wrong):",
+            100.0 * null_early,
+            100.0 * null_late
+        );
+        print!("{}", calibrate::effect_table(&checks));
+    }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows
         .iter()
@@ -600,5 +619,14 @@ fn main() -> Result<()> {
     println!("exponent_Do_ode = {ed_ode:.4}");
     println!("null_effect_rms_early = {null_early:.4}");
     println!("null_effect_rms_late = {null_late:.4}");
+    if !checks.is_empty() {
+        let beyond = checks.iter().filter(|c| c.miss() > 2.0).count();
+        let wrong = checks.iter().filter(|c| c.wrong_direction()).count();
+        let max_miss = checks.iter().map(|c| c.miss()).fold(0.0, f64::max);
+        println!("effects_checked = {}", checks.len());
+        println!("effects_beyond_twice_scatter = {beyond}");
+        println!("effects_wrong_direction = {wrong}");
+        println!("max_effect_miss_in_scatters = {max_miss:.2}");
+    }
     Ok(())
 }

@@ -1115,6 +1115,118 @@ pub fn ensemble_table(ensembles: &[Ensemble]) -> String {
     t
 }
 
+/// One validation effect (a drive's effect early or late) as the model predicts it, against
+/// the DEM's scatter of that effect: the issue's test of "the direction and size of each
+/// effect", which the RMS error of Q(t) cannot make for a drive that moves Q by a few percent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EffectCheck {
+    /// the run (an ensemble's name, without its realisation tag)
+    pub name: String,
+    /// "early" (90-70% of the mass left) or "late" (40-20%)
+    pub window: &'static str,
+    /// realisations averaged [-]
+    pub runs: usize,
+    /// the drive's effect, Q over the reference flow less 1, DEM and ODE [-]
+    pub dem: f64,
+    /// see `dem`
+    pub ode: f64,
+    /// the DEM's scatter of the effect: one realisation's (the null runs' spread) over
+    /// sqrt(`runs`) [-]
+    pub scatter: f64,
+}
+
+impl EffectCheck {
+    /// How far the model is off, in units of the DEM's scatter [-].
+    pub fn miss(&self) -> f64 {
+        (self.ode - self.dem).abs() / self.scatter
+    }
+
+    /// The DEM's effect stands out of its scatter (beyond twice it) and the model's has the
+    /// other sign, or none.
+    pub fn wrong_direction(&self) -> bool {
+        self.dem.abs() > 2.0 * self.scatter && self.dem * self.ode <= 0.0
+    }
+}
+
+/// The validation runs' effects, early and late, each against the DEM's scatter: an ensemble
+/// by its mean effect over its `runs` realisations (scatter `one / sqrt(runs)`), a single run by
+/// its own effect ([`reference_flow`]; scatter `one`). `one` is the scatter of one
+/// realisation's effect, early and late [-], as drive_sweep measures it from its null runs.
+/// Undriven runs (whose drive reads "none") and runs without a reference are left out: the
+/// model gives them no effect, and their DEM "effect" is that scatter itself.
+pub fn effect_checks(
+    rows: &[Validation],
+    traces: &[Trace],
+    ensembles: &[Ensemble],
+    one: (f64, f64),
+) -> Vec<EffectCheck> {
+    let mut out: Vec<EffectCheck> = Vec::new();
+    for r in rows.iter().filter(|r| r.role == Role::Validate) {
+        let name = ensemble_name(&r.name);
+        if r.drive.starts_with("none") || out.iter().any(|c| c.name == name) {
+            continue;
+        }
+        let effects = match ensembles.iter().find(|e| e.name == name) {
+            Some(e) if e.role == Role::Calibrate => continue,
+            Some(e) => (e.members.len(), e.early_effect, e.late_effect),
+            None => {
+                let Some(b) = reference_flow(rows, traces, &r.name) else {
+                    continue;
+                };
+                let early = (r.early_dem / b.early.0 - 1.0, r.early_ode / b.early.1 - 1.0);
+                let late = (r.late_dem / b.late.0 - 1.0, r.late_ode / b.late.1 - 1.0);
+                (1, early, late)
+            }
+        };
+        let (runs, early, late) = effects;
+        for (window, (dem, ode), spread) in [("early", early, one.0), ("late", late, one.1)] {
+            if dem.is_nan() || ode.is_nan() {
+                continue;
+            }
+            out.push(EffectCheck {
+                name: name.to_string(),
+                window,
+                runs,
+                dem,
+                ode,
+                scatter: spread / (runs as f64).sqrt(),
+            });
+        }
+    }
+    out
+}
+
+/// The effect checks as a table: run, window, realisations, DEM and ODE effect, the scatter,
+/// and the miss in scatters (`!` beyond twice it, `dir` where the model's sign is wrong).
+pub fn effect_table(checks: &[EffectCheck]) -> String {
+    use std::fmt::Write;
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "{:<22} {:<6} {:>3} {:>8} {:>8} {:>8} {:>6}",
+        "run", "window", "n", "dem", "ode", "scatter", "miss"
+    );
+    for c in checks {
+        let flag = match (c.miss() > 2.0, c.wrong_direction()) {
+            (_, true) => " ! dir",
+            (true, false) => " !",
+            _ => "",
+        };
+        let _ = writeln!(
+            t,
+            "{:<22} {:<6} {:>3} {:>+7.1}% {:>+7.1}% {:>7.1}% {:>6.2}{flag}",
+            c.name,
+            c.window,
+            c.runs,
+            100.0 * c.dem,
+            100.0 * c.ode,
+            100.0 * c.scatter,
+            c.miss()
+        );
+    }
+    t
+}
+
 /// The ensembles of runs with two or more realisations among `traces` (whose
 /// [`validate`] rows are `rows`), by [`ensemble_name`], sorted by name.
 pub fn ensembles(

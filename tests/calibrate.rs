@@ -357,3 +357,87 @@ fn a_drive_is_measured_against_every_undriven_run_of_its_start() {
     assert_eq!(back, traces[3].meta);
     assert!(!toml::to_string(&traces[0].meta).unwrap().contains("rest"));
 }
+
+/// Each validation effect is judged against the DEM's scatter of it: a single run's is one
+/// realisation's, an ensemble's that over the square root of its realisations. Undriven and
+/// calibrating runs are not judged.
+#[test]
+fn validation_effects_are_judged_against_the_dem_scatter() {
+    let named = |mut t: Trace, reference: &str| {
+        t.meta.reference = Some(reference.into());
+        t
+    };
+    // "DEM" traces whose surcharge reaches the orifice four times as much as the model has it
+    let mut stronger = truth();
+    stronger.drive.surcharge_efficiency *= 4.0;
+    let traces = vec![
+        named(
+            trace("s0-base", Role::Calibrate, Drives::default()),
+            "s0-base",
+        ),
+        named(
+            trace("s1-base", Role::Calibrate, Drives::default()),
+            "s1-base",
+        ),
+        named(trace("s0-load", Role::Validate, load(700.0)), "s0-base"),
+        named(trace("s1-load", Role::Validate, load(700.0)), "s1-base"),
+        named(
+            trace_made_by(&stronger, "s0-strong", Role::Validate, load(700.0)),
+            "s0-base",
+        ),
+        named(
+            trace("s0-null", Role::Validate, Drives::default()),
+            "s0-base",
+        ),
+        named(trace("s0-fitted", Role::Calibrate, load(300.0)), "s0-base"),
+    ];
+    let rows = calibrate::validate(&traces, &truth()).unwrap();
+    let ens = calibrate::ensembles(&traces, &rows, &truth()).unwrap();
+    let one = (0.02, 0.03);
+    let checks = calibrate::effect_checks(&rows, &traces, &ens, one);
+    let judged: Vec<(&str, &str, usize)> = checks
+        .iter()
+        .map(|c| (c.name.as_str(), c.window, c.runs))
+        .collect();
+    assert_eq!(
+        judged,
+        [
+            ("load", "early", 2),
+            ("load", "late", 2),
+            ("strong", "early", 1),
+            ("strong", "late", 1)
+        ]
+    );
+    // the ensemble's scatter is one realisation's over sqrt 2, a single run's its own
+    assert_eq!(checks[0].scatter, 0.02 / 2f64.sqrt());
+    assert_eq!(checks[1].scatter, 0.03 / 2f64.sqrt());
+    assert_eq!((checks[2].scatter, checks[3].scatter), one);
+    // the model made the load's traces: it gets their effect
+    for c in &checks[..2] {
+        assert!(c.miss() < 0.05 && !c.wrong_direction(), "{c:?}");
+    }
+    // a load that reaches the orifice four times as much speeds the end more than the model
+    // says, and the miss is that difference in scatters
+    let late = &checks[3];
+    assert!(late.dem > late.ode && late.ode > 0.0, "{late:?}");
+    assert_eq!(late.miss(), (late.dem - late.ode) / 0.03);
+
+    // the direction: wrong only where the DEM's effect stands out of its scatter and the
+    // model's sign differs (or it has none)
+    let check = |dem: f64, ode: f64| calibrate::EffectCheck {
+        name: "x".into(),
+        window: "early",
+        runs: 1,
+        dem,
+        ode,
+        scatter: 0.01,
+    };
+    assert!(check(0.05, -0.01).wrong_direction());
+    assert!(check(-0.05, 0.0).wrong_direction());
+    assert!(!check(0.05, 0.01).wrong_direction());
+    assert!(!check(0.015, -0.01).wrong_direction());
+    let table = calibrate::effect_table(&[check(0.05, 0.01), check(0.05, 0.04)]);
+    let lines: Vec<&str> = table.lines().collect();
+    assert!(lines[1].ends_with("4.00 !"), "{table}");
+    assert!(lines[2].ends_with("1.00"), "{table}");
+}
