@@ -535,34 +535,20 @@ fn main() -> Result<()> {
     }
     // the null runs: an undriven rest against its reference run, realisation by realisation:
     // the difference of two undriven runs, whose RMS is sqrt 2 times one run's spread
-    let null: Vec<(f64, f64)> = rows
-        .iter()
-        .filter(|r| r.name.ends_with("-rest"))
-        .filter_map(|r| {
-            let tr = traces.iter().find(|t| t.name == r.name)?;
-            let b = row(tr.meta.reference.as_deref()?)?;
-            Some((
-                r.early_dem / b.early_dem - 1.0,
-                r.late_dem / b.late_dem - 1.0,
-            ))
-        })
-        .collect();
-    let null_rms = |pick: fn(&(f64, f64)) -> f64| {
-        (null.iter().map(|e| pick(e).powi(2)).sum::<f64>() / null.len().max(1) as f64).sqrt()
-    };
-    let (null_early, null_late) = (null_rms(|e| e.0), null_rms(|e| e.1));
+    let null = calibrate::null_scatter(&rows, &traces);
+    let (null_early, null_late) = null.map_or((f64::NAN, f64::NAN), |n| (n.early, n.late));
     // an effect of one realisation has twice the run's variance (its reference is one
     // undriven run: the null runs rest, the other undriven runs are the references), an
     // ensemble mean that over the realisations. The RMS holds the rest's own effect too, so
     // this overstates the spread a little.
-    if !null.is_empty() {
+    if let Some(null) = null {
         println!();
         println!(
             "null runs (undriven, resting {:.0} ms like a preload) against their reference run: {} \
              differences of two undriven runs, RMS {:.1}% early and {:.1}% late, so one run \
              scatters by {:.1}% and {:.1}%",
             PRELOAD * 1e3,
-            null.len(),
+            null.runs,
             100.0 * null_early,
             100.0 * null_late,
             100.0 * null_early / 2f64.sqrt(),
@@ -583,11 +569,9 @@ fn main() -> Result<()> {
     }
     // each validation effect against the DEM's scatter of it: one realisation's effect
     // scatters as the null runs' differences do
-    let checks = if null.is_empty() {
-        Vec::new()
-    } else {
-        calibrate::effect_checks(&rows, &traces, &ens, (null_early, null_late))
-    };
+    let checks = null.map_or_else(Vec::new, |n| {
+        calibrate::effect_checks(&rows, &traces, &ens, (n.early, n.late))
+    });
     if !checks.is_empty() {
         println!();
         println!(

@@ -1115,6 +1115,55 @@ pub fn ensemble_table(ensembles: &[Ensemble]) -> String {
     t
 }
 
+/// The DEM's run-to-run scatter of an effect, from its null runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullScatter {
+    /// null runs [-]
+    pub runs: usize,
+    /// RMS over the null runs of their "effect" early and late [-]: each is the difference of
+    /// two undriven runs, so this is the scatter of one realisation's effect (an effect is a
+    /// run against one undriven run), and sqrt 2 times one run's own scatter. Whatever the rest
+    /// itself does is in it too, so it overstates the scatter a little.
+    pub early: f64,
+    /// see `early`
+    pub late: f64,
+}
+
+/// The scatter of one realisation's effect from the null runs among `traces`: the undriven
+/// runs whose reference is another run (drive_sweep's runs that only rest before the opening,
+/// against the undriven run of their packing that did not). None without null runs.
+pub fn null_scatter(rows: &[Validation], traces: &[Trace]) -> Option<NullScatter> {
+    let row = |n: &str| rows.iter().find(|r| r.name == n);
+    let null: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.drive.starts_with("none"))
+        .filter_map(|r| {
+            let reference = traces
+                .iter()
+                .find(|t| t.name == r.name)?
+                .meta
+                .reference
+                .as_deref()?;
+            let b = row(reference).filter(|b| b.name != r.name)?;
+            Some((
+                r.early_dem / b.early_dem - 1.0,
+                r.late_dem / b.late_dem - 1.0,
+            ))
+        })
+        .collect();
+    if null.is_empty() {
+        return None;
+    }
+    let rms = |pick: fn(&(f64, f64)) -> f64| {
+        (null.iter().map(|e| pick(e).powi(2)).sum::<f64>() / null.len() as f64).sqrt()
+    };
+    Some(NullScatter {
+        runs: null.len(),
+        early: rms(|e| e.0),
+        late: rms(|e| e.1),
+    })
+}
+
 /// One validation effect (a drive's effect early or late) as the model predicts it, against
 /// the DEM's scatter of that effect: the issue's test of "the direction and size of each
 /// effect", which the RMS error of Q(t) cannot make for a drive that moves Q by a few percent.

@@ -386,6 +386,29 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
             "max_validation_rms_error_single_runs",
             single.iter().map(|r| r.rms_error).fold(0.0, f64::max),
         );
+    // each validation effect against the DEM's scatter of it, where null runs measure that
+    let null = calibrate::null_scatter(&rows, &traces);
+    let checks = null.map_or_else(Vec::new, |n| {
+        calibrate::effect_checks(&rows, &traces, &ens, (n.early, n.late))
+    });
+    if let Some(n) = null {
+        summary
+            .num("null_effect_rms_early", n.early)
+            .num("null_effect_rms_late", n.late)
+            .text("effects_checked", checks.len())
+            .text(
+                "effects_beyond_twice_scatter",
+                checks.iter().filter(|c| c.miss() > 2.0).count(),
+            )
+            .text(
+                "effects_wrong_direction",
+                checks.iter().filter(|c| c.wrong_direction()).count(),
+            )
+            .num(
+                "max_effect_miss_in_scatters",
+                checks.iter().map(|c| c.miss()).fold(0.0, f64::max),
+            );
+    }
     std::fs::write(
         dir.join("calibrated_model.toml"),
         toml::to_string_pretty(&cal.model)?,
@@ -428,6 +451,14 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
     if !ens.is_empty() {
         println!();
         print!("{}", calibrate::ensemble_table(&ens));
+    }
+    if !checks.is_empty() {
+        println!();
+        println!(
+            "validation effects against the DEM's scatter (from the null runs; ! beyond twice it, \
+             dir: the model's sign is wrong):"
+        );
+        print!("{}", calibrate::effect_table(&checks));
     }
     print!("{}", summary.render());
     println!("output = {}", dir.display());

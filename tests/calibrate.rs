@@ -441,3 +441,37 @@ fn validation_effects_are_judged_against_the_dem_scatter() {
     assert!(lines[1].ends_with("4.00 !"), "{table}");
     assert!(lines[2].ends_with("1.00"), "{table}");
 }
+
+/// The scatter of one realisation's effect comes from the null runs: undriven runs against
+/// another undriven run of their start. The references themselves and driven runs are not
+/// null runs.
+#[test]
+fn the_null_runs_give_the_scatter_of_an_effect() {
+    let named = |name: &str, drive: Drives, scale: f64| {
+        let mut t = trace(name, Role::Validate, drive);
+        t.meta.reference = Some(format!("{}-base", &name[..2]));
+        t.mass.iter_mut().for_each(|m| *m *= scale);
+        t
+    };
+    let without = vec![
+        named("s0-base", Drives::default(), 1.0),
+        named("s0-load", load(700.0), 1.0),
+    ];
+    let rows = calibrate::validate(&without, &truth()).unwrap();
+    assert!(calibrate::null_scatter(&rows, &without).is_none());
+    // two null runs whose flows are 3% below and 1% above their references'
+    let traces = vec![
+        named("s0-base", Drives::default(), 1.0),
+        named("s0-base-rest", Drives::default(), 0.97),
+        named("s0-load", load(700.0), 1.0),
+        named("s1-base", Drives::default(), 1.0),
+        named("s1-base-rest", Drives::default(), 1.01),
+    ];
+    let rows = calibrate::validate(&traces, &truth()).unwrap();
+    let n = calibrate::null_scatter(&rows, &traces).unwrap();
+    assert_eq!(n.runs, 2);
+    let rms = (0.5f64 * (0.03 * 0.03 + 0.01 * 0.01)).sqrt();
+    for s in [n.early, n.late] {
+        assert!((s / rms - 1.0).abs() < 1e-9, "{n:?} against {rms}");
+    }
+}
