@@ -582,6 +582,7 @@ fn main() -> Result<()> {
             100.0 * null_late
         );
         print!("{}", calibrate::effect_table(&checks));
+        calibrate::write_effects(&checks, &args.out.join("effects.csv"))?;
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
     let single_worst = rows

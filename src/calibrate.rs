@@ -1245,6 +1245,37 @@ pub fn effect_checks(
     out
 }
 
+/// Writes the effect checks to `path` as CSV: run, window, realisations, DEM and ODE effect,
+/// the scatter, the miss in scatters, and whether the model's sign is wrong (1) or not (0).
+pub fn write_effects(checks: &[EffectCheck], path: &Path) -> Result<()> {
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    w.write_record([
+        "run",
+        "window",
+        "realisations [-]",
+        "effect_dem [-]",
+        "effect_ode [-]",
+        "scatter [-]",
+        "miss [scatters]",
+        "wrong_direction [-]",
+    ])?;
+    for c in checks {
+        w.write_record([
+            c.name.clone(),
+            c.window.to_string(),
+            c.runs.to_string(),
+            format!("{:.9e}", c.dem),
+            format!("{:.9e}", c.ode),
+            format!("{:.9e}", c.scatter),
+            format!("{:.9e}", c.miss()),
+            u8::from(c.wrong_direction()).to_string(),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
 /// The effect checks as a table: run, window, realisations, DEM and ODE effect, the scatter,
 /// and the miss in scatters (`!` beyond twice it, `dir` where the model's sign is wrong).
 pub fn effect_table(checks: &[EffectCheck]) -> String {

@@ -392,6 +392,7 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
         calibrate::effect_checks(&rows, &traces, &ens, (n.early, n.late))
     });
     if let Some(n) = null {
+        calibrate::write_effects(&checks, &dir.join("effects.csv"))?;
         summary
             .num("null_effect_rms_early", n.early)
             .num("null_effect_rms_late", n.late)

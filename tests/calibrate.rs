@@ -440,6 +440,17 @@ fn validation_effects_are_judged_against_the_dem_scatter() {
     let lines: Vec<&str> = table.lines().collect();
     assert!(lines[1].ends_with("4.00 !"), "{table}");
     assert!(lines[2].ends_with("1.00"), "{table}");
+    // and as CSV, with units in the header
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("effects.csv");
+    calibrate::write_effects(&checks, &path).unwrap();
+    let mut r = csv::Reader::from_path(&path).unwrap();
+    assert_eq!(r.headers().unwrap().get(6), Some("miss [scatters]"));
+    let recs: Vec<csv::StringRecord> = r.records().map(|x| x.unwrap()).collect();
+    assert_eq!(recs.len(), checks.len());
+    assert_eq!((&recs[3][0], &recs[3][1]), ("strong", "late"));
+    let miss: f64 = recs[3][6].parse().unwrap();
+    assert!((miss / late.miss() - 1.0).abs() < 1e-9);
 }
 
 /// The scatter of one realisation's effect comes from the null runs: undriven runs against
