@@ -15,6 +15,13 @@
 //! 3 gathers what 2 left with the pairs. The same terms are added in the same order either way,
 //! and every sum is reduced chunk by chunk in chunk order, so results are bitwise identical
 //! whatever the number of threads.
+//!
+//! The chunks hold neighbours only while the grains are numbered in space. The flow mixes them
+//! (in silo-mini's discharge the mean index distance of a pair grows from 106 to 198 in 0.6 s,
+//! and the pairs across chunks from 20% to 34%), so every [`SORT_EVERY`]-th list rebuild
+//! renumbers a system of [`SORT_MIN`] grains or more layer by layer ([`spatial_order`]), as
+//! LIGGGHTS' `atom_modify sort` does. The ids stay with the grains, and the pair histories are
+//! carried over to the new numbers.
 
 use std::sync::Arc;
 
@@ -849,6 +856,51 @@ type GatherChunk<'a> = (
 /// Grains removed in the last step, in index order.
 pub type Removed = Vec<usize>;
 
+/// Grains fewer than this keep their numbering at a rebuild: their arrays fit in a core's
+/// cache, where the order of the grains costs nothing.
+pub const SORT_MIN: usize = 1024;
+
+/// Every this many list rebuilds (counting from the first), a system of [`SORT_MIN`] grains or
+/// more is renumbered in space ([`spatial_order`]). The flow mixes the grains over hundreds of
+/// milliseconds and a rebuild comes every few: renumbering at every rebuild would only cost.
+pub const SORT_EVERY: u64 = 16;
+
+/// The grains still in the simulation in the order a rebuild gives them. With `sort` and
+/// [`SORT_MIN`] grains or more: by cells of two largest radii, layer by layer from the bottom
+/// (z, then y, then x; ties by index), so that a grain's partners lie close to it in the arrays
+/// and mostly in its own chunk, whatever mixing the flow has done since the grains were
+/// numbered. Otherwise in index order. It depends on the positions alone (not on the threads),
+/// so runs stay bitwise identical on any number of threads and through a resume.
+pub fn spatial_order(
+    pos: &[Vector3<f64>],
+    radius: &[f64],
+    alive: &[bool],
+    sort: bool,
+) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..pos.len()).filter(|&i| alive[i]).collect();
+    if !sort || order.len() < SORT_MIN {
+        return order;
+    }
+    let h = 2.0 * order.iter().map(|&i| radius[i]).fold(0.0, f64::max);
+    let mut low = Vector3::repeat(f64::INFINITY);
+    for &i in &order {
+        low = low.inf(&pos[i]);
+    }
+    let cell = |x: f64, l: f64| ((x - l) / h).floor().clamp(0.0, 2.0e6) as u64;
+    let mut keyed: Vec<(u64, usize)> = order
+        .iter()
+        .map(|&i| {
+            let p = pos[i];
+            let key = (cell(p.z, low.z) << 42) | (cell(p.y, low.y) << 21) | cell(p.x, low.x);
+            (key, i)
+        })
+        .collect();
+    keyed.sort_unstable();
+    order.clear();
+    order.extend(keyed.into_iter().map(|(_, i)| i));
+    order
+}
+
 impl SoftSphere {
     /// An engine over `state`. A state without a matching Verlet list (a fresh one) gets its
     /// list built before the first step; [`Engine::prime`] computes its first forces.
@@ -1087,65 +1139,50 @@ impl SoftSphere {
         self.mesh_cand = out;
     }
 
-    /// Rebuilds the Verlet list, dropping removed grains from the arrays (renumbering the rest
-    /// in order).
+    /// Rebuilds the Verlet list, dropping removed grains from the arrays: the rest keep their
+    /// order, or at every [`SORT_EVERY`]-th rebuild of a large system take the space order of
+    /// [`spatial_order`] (the indices change, the ids do not).
     pub fn rebuild(&mut self) {
         let st = &mut self.state;
         let n = st.pos.len();
+        let order = spatial_order(
+            &st.pos,
+            &st.radius,
+            &st.alive,
+            st.rebuilds % SORT_EVERY == 0,
+        );
         let mut map: Vec<Option<u32>> = (0..n as u32).map(Some).collect();
-        if st.alive.iter().any(|a| !a) {
-            let nw = self.setup.walls.len();
-            let mut next = 0u32;
-            for (i, m) in map.iter_mut().enumerate() {
-                if st.alive[i] {
-                    *m = Some(next);
-                    next += 1;
-                } else {
-                    *m = None;
-                }
+        if order.len() != n || order.iter().enumerate().any(|(k, &i)| k != i) {
+            map = vec![None; n];
+            for (new, &old) in order.iter().enumerate() {
+                map[old] = Some(new as u32);
             }
-            let keep = |v: &mut Vec<Vector3<f64>>, alive: &[bool]| {
-                let mut k = 0;
-                v.retain(|_| {
-                    k += 1;
-                    alive[k - 1]
-                });
-            };
-            let alive = st.alive.clone();
-            keep(&mut st.pos, &alive);
-            keep(&mut st.vel, &alive);
-            keep(&mut st.omega, &alive);
-            keep(&mut st.force, &alive);
-            keep(&mut st.torque, &alive);
-            let mut k = 0;
-            st.radius.retain(|_| {
-                k += 1;
-                alive[k - 1]
-            });
-            k = 0;
-            st.mass.retain(|_| {
-                k += 1;
-                alive[k - 1]
-            });
-            k = 0;
-            st.id.retain(|_| {
-                k += 1;
-                alive[k - 1]
-            });
-            k = 0;
-            st.wall_shear.retain(|_| {
-                k += 1;
-                alive[(k - 1) / nw]
-            });
+            fn gather<T: Clone>(v: &mut Vec<T>, order: &[usize]) {
+                *v = order.iter().map(|&i| v[i].clone()).collect();
+            }
+            gather(&mut st.pos, &order);
+            gather(&mut st.vel, &order);
+            gather(&mut st.omega, &order);
+            gather(&mut st.force, &order);
+            gather(&mut st.torque, &order);
+            gather(&mut st.radius, &order);
+            gather(&mut st.mass, &order);
+            gather(&mut st.id, &order);
+            let nw = self.setup.walls.len();
+            st.wall_shear = order
+                .iter()
+                .flat_map(|&i| st.wall_shear[i * nw..(i + 1) * nw].iter().copied())
+                .collect();
             let nm = self.setup.meshes.len();
             if nm > 0 {
-                k = 0;
-                st.mesh_shear.retain(|_| {
-                    k += 1;
-                    alive[(k - 1) / nm]
-                });
+                let mut old = std::mem::take(&mut st.mesh_shear);
+                st.mesh_shear = order
+                    .iter()
+                    .flat_map(|&i| (0..nm).map(move |m| i * nm + m))
+                    .map(|k| std::mem::take(&mut old[k]))
+                    .collect();
             }
-            st.alive.retain(|a| *a);
+            st.alive = vec![true; order.len()];
         }
         let old = std::mem::take(&mut st.list);
         let (pos, radius, alive, skin) = (&st.pos, &st.radius, &st.alive, self.setup.skin);

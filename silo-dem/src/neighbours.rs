@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 /// Rows per work unit in every parallel loop. Fixed, so that sums reduced chunk by chunk do not
 /// depend on the number of threads. Large enough that most partners of a grain lie in its own
-/// chunk (the grains are numbered roughly in layers).
+/// chunk (the engine numbers the grains in layers: `engine::spatial_order`).
 pub const CHUNK: usize = 512;
 
 /// The half Verlet list with its pair history.

@@ -246,3 +246,142 @@ fn tempdir() -> tempfile::TempDir {
         .tempdir()
         .unwrap()
 }
+
+/// A rebuild renumbers a system of `SORT_MIN` grains or more in space, and changes no grain:
+/// every grain keeps its state under its id, and every contact its tangential history. Here
+/// 1331 grains on a jittered lattice numbered from the top down (against the space order, which
+/// starts at the bottom), stirred, fall onto a plane for 300 steps first.
+#[test]
+fn renumbering_in_space_keeps_every_grain_and_every_contact() {
+    use nalgebra::Vector3;
+    use silo_dem::contact::{HertzMindlin, Material};
+    use silo_dem::engine::{Engine, Law, SORT_EVERY, SORT_MIN, Setup, spatial_order};
+    use silo_dem::walls::Wall;
+    use std::collections::BTreeMap;
+
+    let r = 0.001;
+    let side = 11;
+    let mut pos = Vec::new();
+    for layer in (0..side).rev() {
+        for row in 0..side {
+            for col in 0..side {
+                // 1.98 r apart (touching from the start) with a deterministic jitter
+                let jitter = 1e-5 * (((layer * 7 + row * 13 + col * 29) % 11) as f64 - 5.0);
+                pos.push(Vector3::new(
+                    1.98 * r * col as f64 + jitter,
+                    1.98 * r * row as f64 - jitter,
+                    r + 1.98 * r * layer as f64,
+                ));
+            }
+        }
+    }
+    let n = pos.len();
+    assert!(n >= SORT_MIN);
+    let law = Law::Hertz(
+        HertzMindlin::new(&Material {
+            youngs_modulus: 5e6,
+            poisson_ratio: 0.3,
+            restitution: 0.5,
+            friction: 0.5,
+        })
+        .unwrap(),
+    );
+    let setup = Setup {
+        dt: 1e-5,
+        gravity: Vector3::new(0.0, 0.0, -9.81),
+        law,
+        walls: vec![Wall::Plane {
+            point: Vector3::zeros(),
+            normal: Vector3::z(),
+        }],
+        meshes: vec![],
+        skin: 2e-4,
+        bottom_z: -1.0,
+        removal_z: -2.0,
+        threads: 1,
+    };
+    let mut state = Engine::initial_state(pos, vec![r; n], (0..n as u32).collect(), 2000.0, 1);
+    // stirred, so that the contacts build tangential history
+    for (k, v) in state.vel.iter_mut().enumerate() {
+        let w = |m: usize| ((k * m) % 17) as f64 / 8.0 - 1.0;
+        *v = 0.02 * Vector3::new(w(37), w(53), w(71));
+    }
+    let mut e = Engine::new(setup, state).unwrap();
+    e.prime();
+    for _ in 0..300 {
+        e.step();
+    }
+    type Grain = [u64; 15];
+    let grains = |e: &Engine| -> BTreeMap<u32, Grain> {
+        let st = &e.state;
+        (0..st.pos.len())
+            .map(|i| {
+                let mut g = [0u64; 15];
+                let parts = [
+                    st.pos[i],
+                    st.vel[i],
+                    st.omega[i],
+                    st.force[i],
+                    st.wall_shear[i],
+                ];
+                for (p, v) in parts.iter().enumerate() {
+                    for c in 0..3 {
+                        g[3 * p + c] = v[c].to_bits();
+                    }
+                }
+                (st.id[i], g)
+            })
+            .collect()
+    };
+    // the history of each contact, by its grains' ids (the lower id's displacement relative
+    // to the higher's)
+    let history = |e: &Engine| -> BTreeMap<(u32, u32), [u64; 3]> {
+        let (st, l) = (&e.state, &e.state.list);
+        let mut h = BTreeMap::new();
+        for i in 0..st.pos.len() {
+            for k in l.start[i] as usize..l.start[i + 1] as usize {
+                let (a, b) = (st.id[i], st.id[l.partner[k] as usize]);
+                let s = if a < b { l.shear[k] } else { -l.shear[k] };
+                if s != Vector3::zeros() {
+                    h.insert((a.min(b), a.max(b)), [s.x, s.y, s.z].map(f64::to_bits));
+                }
+            }
+        }
+        h
+    };
+    let (before, contacts) = (grains(&e), history(&e));
+    assert!(
+        contacts.len() > 20,
+        "the packing must hold contacts with history: {}",
+        contacts.len()
+    );
+    // the next rebuild renumbers
+    e.state.rebuilds = SORT_EVERY * (e.state.rebuilds / SORT_EVERY + 1);
+    e.rebuild();
+    let st = &e.state;
+    assert!(
+        st.id.windows(2).any(|w| w[0] > w[1]),
+        "the grains were renumbered"
+    );
+    let alive = vec![true; n];
+    assert_eq!(
+        spatial_order(&st.pos, &st.radius, &alive, true),
+        (0..n).collect::<Vec<_>>(),
+        "in space order: layer by layer from the bottom"
+    );
+    assert_eq!(grains(&e), before);
+    assert_eq!(history(&e), contacts);
+    // below SORT_MIN, and between renumberings, a rebuild keeps the order
+    let few = spatial_order(
+        &e.state.pos[..100],
+        &e.state.radius[..100],
+        &alive[..100],
+        true,
+    );
+    assert_eq!(few, (0..100).collect::<Vec<_>>());
+    let mut dead = alive.clone();
+    dead[3] = false;
+    let kept = spatial_order(&e.state.pos, &e.state.radius, &dead, false);
+    assert_eq!(kept.len(), n - 1);
+    assert!(kept.windows(2).all(|w| w[0] < w[1]) && !kept.contains(&3));
+}
