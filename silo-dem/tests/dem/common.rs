@@ -1,6 +1,21 @@
 //! Small DEM systems shared by the integration tests.
 
+use silo_dem::contact::{HertzMindlin, Material};
+use silo_dem::engine::Law;
 use silo_model::Scenario;
+
+/// Hertz-Mindlin with the silo-mini material (E = 5 MPa, nu = 0.3, e = 0.5) and friction 0.5.
+pub fn hertz() -> Law {
+    Law::Hertz(
+        HertzMindlin::new(&Material {
+            youngs_modulus: 5e6,
+            poisson_ratio: 0.3,
+            restitution: 0.5,
+            friction: 0.5,
+        })
+        .unwrap(),
+    )
+}
 
 /// A small silo: R_s = 6 mm, D_o = 10 mm (5 grains), `n` grains of 2 mm inserted on the seeded
 /// lattice; the silo-mini material; short phases.

@@ -254,8 +254,7 @@ fn tempdir() -> tempfile::TempDir {
 #[test]
 fn renumbering_in_space_keeps_every_grain_and_every_contact() {
     use nalgebra::Vector3;
-    use silo_dem::contact::{HertzMindlin, Material};
-    use silo_dem::engine::{Engine, Law, SORT_EVERY, SORT_MIN, Setup, spatial_order};
+    use silo_dem::engine::{Engine, SORT_EVERY, SORT_MIN, Setup, spatial_order};
     use silo_dem::walls::Wall;
     use std::collections::BTreeMap;
 
@@ -277,15 +276,7 @@ fn renumbering_in_space_keeps_every_grain_and_every_contact() {
     }
     let n = pos.len();
     assert!(n >= SORT_MIN);
-    let law = Law::Hertz(
-        HertzMindlin::new(&Material {
-            youngs_modulus: 5e6,
-            poisson_ratio: 0.3,
-            restitution: 0.5,
-            friction: 0.5,
-        })
-        .unwrap(),
-    );
+    let law = common::hertz();
     let setup = Setup {
         dt: 1e-5,
         gravity: Vector3::new(0.0, 0.0, -9.81),

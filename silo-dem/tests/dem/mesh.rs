@@ -10,8 +10,7 @@ use std::sync::Arc;
 
 use nalgebra::Vector3;
 use silo_dem::Simulation;
-use silo_dem::contact::{HertzMindlin, Material};
-use silo_dem::engine::{Engine, Law, Setup};
+use silo_dem::engine::{Engine, Setup};
 use silo_dem::mesh::{self, Feature, MeshError, MeshWall, TriMesh, parse_stl};
 use silo_dem::walls::Wall;
 use silo_model::{MeshWalls, Scenario};
@@ -19,24 +18,12 @@ use silo_model::{MeshWalls, Scenario};
 const R: f64 = 0.001;
 const DT: f64 = 1e-5;
 
-fn law() -> Law {
-    Law::Hertz(
-        HertzMindlin::new(&Material {
-            youngs_modulus: 5e6,
-            poisson_ratio: 0.3,
-            restitution: 0.5,
-            friction: 0.5,
-        })
-        .unwrap(),
-    )
-}
-
 /// One grain of radius R at `x` with velocity `v` over `wall` (and its meshes).
 fn one_grain(wall: Wall, meshes: Vec<Arc<MeshWall>>, x: Vector3<f64>, v: Vector3<f64>) -> Engine {
     let setup = Setup {
         dt: DT,
         gravity: Vector3::new(0.0, 0.0, -9.81),
-        law: law(),
+        law: common::hertz(),
         walls: vec![wall],
         meshes,
         skin: 2e-4,
