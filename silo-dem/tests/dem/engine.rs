@@ -376,3 +376,32 @@ fn renumbering_in_space_keeps_every_grain_and_every_contact() {
     assert_eq!(kept.len(), n - 1);
     assert!(kept.windows(2).all(|w| w[0] < w[1]) && !kept.contains(&3));
 }
+
+/// A system large enough to be renumbered in space resumes bitwise too: the checkpoint falls
+/// between two renumberings, and the resumed run renumbers at the same rebuilds.
+#[test]
+fn a_renumbered_run_resumes_bitwise() {
+    use silo_dem::engine::SORT_EVERY;
+    let s = common::small(1300, 0.02, 0.02);
+    let mut straight = Simulation::new(s.clone(), 1).unwrap();
+    straight.run(&mut (), None).unwrap();
+    let dir = tempdir();
+    let path = dir.path().join("ckpt.bin");
+    let mut first = Simulation::new(s, 2).unwrap();
+    first.run(&mut (), Some(2_000)).unwrap();
+    let at = first.engine.state().rebuilds;
+    first.save_checkpoint(&path).unwrap();
+    drop(first);
+    let mut second = Simulation::resume(&path, 1).unwrap();
+    second.run(&mut (), None).unwrap();
+    let end = second.engine.state().rebuilds;
+    assert!(
+        (at + 1..end).any(|r| r % SORT_EVERY == 0),
+        "a renumbering after the checkpoint: rebuilds {at} to {end}"
+    );
+    assert_eq!(fingerprint(&second), fingerprint(&straight));
+    assert_eq!(
+        second.engine.state().accounts,
+        straight.engine.state().accounts
+    );
+}
