@@ -605,13 +605,11 @@ fn main() -> Result<()> {
     println!("null_effect_rms_early = {null_early:.4}");
     println!("null_effect_rms_late = {null_late:.4}");
     if !checks.is_empty() {
-        let beyond = checks.iter().filter(|c| c.miss() > 2.0).count();
-        let wrong = checks.iter().filter(|c| c.wrong_direction()).count();
-        let max_miss = checks.iter().map(|c| c.miss()).fold(0.0, f64::max);
-        println!("effects_checked = {}", checks.len());
-        println!("effects_beyond_twice_scatter = {beyond}");
-        println!("effects_wrong_direction = {wrong}");
-        println!("max_effect_miss_in_scatters = {max_miss:.2}");
+        let e = calibrate::EffectSummary::of(&checks);
+        println!("effects_checked = {}", e.checked);
+        println!("effects_beyond_twice_scatter = {}", e.beyond_twice);
+        println!("effects_wrong_direction = {}", e.wrong_direction);
+        println!("max_effect_miss_in_scatters = {:.2}", e.max_miss);
     }
     Ok(())
 }

@@ -1190,10 +1190,41 @@ impl EffectCheck {
         (self.ode - self.dem).abs() / self.scatter
     }
 
+    /// The model is off by more than twice the DEM's scatter.
+    pub fn beyond_twice(&self) -> bool {
+        self.miss() > 2.0
+    }
+
     /// The DEM's effect stands out of its scatter (beyond twice it) and the model's has the
     /// other sign, or none.
     pub fn wrong_direction(&self) -> bool {
         self.dem.abs() > 2.0 * self.scatter && self.dem * self.ode <= 0.0
+    }
+}
+
+/// What a set of effect checks comes to: how many, how many beyond twice the scatter, how many
+/// with the wrong sign, and the largest miss in scatters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EffectSummary {
+    /// effects checked [-]
+    pub checked: usize,
+    /// of them beyond twice the DEM's scatter [-]
+    pub beyond_twice: usize,
+    /// of them with the wrong sign [-]
+    pub wrong_direction: usize,
+    /// the largest miss [scatters]
+    pub max_miss: f64,
+}
+
+impl EffectSummary {
+    /// The summary of `checks`.
+    pub fn of(checks: &[EffectCheck]) -> EffectSummary {
+        EffectSummary {
+            checked: checks.len(),
+            beyond_twice: checks.iter().filter(|c| c.beyond_twice()).count(),
+            wrong_direction: checks.iter().filter(|c| c.wrong_direction()).count(),
+            max_miss: checks.iter().map(|c| c.miss()).fold(0.0, f64::max),
+        }
     }
 }
 
@@ -1287,7 +1318,7 @@ pub fn effect_table(checks: &[EffectCheck]) -> String {
         "run", "window", "n", "dem", "ode", "scatter", "miss"
     );
     for c in checks {
-        let flag = match (c.miss() > 2.0, c.wrong_direction()) {
+        let flag = match (c.beyond_twice(), c.wrong_direction()) {
             (_, true) => " ! dir",
             (true, false) => " !",
             _ => "",

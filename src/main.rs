@@ -393,22 +393,14 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
     });
     if let Some(n) = null {
         calibrate::write_effects(&checks, &dir.join("effects.csv"))?;
+        let e = calibrate::EffectSummary::of(&checks);
         summary
             .num("null_effect_rms_early", n.early)
             .num("null_effect_rms_late", n.late)
-            .text("effects_checked", checks.len())
-            .text(
-                "effects_beyond_twice_scatter",
-                checks.iter().filter(|c| c.miss() > 2.0).count(),
-            )
-            .text(
-                "effects_wrong_direction",
-                checks.iter().filter(|c| c.wrong_direction()).count(),
-            )
-            .num(
-                "max_effect_miss_in_scatters",
-                checks.iter().map(|c| c.miss()).fold(0.0, f64::max),
-            );
+            .text("effects_checked", e.checked)
+            .text("effects_beyond_twice_scatter", e.beyond_twice)
+            .text("effects_wrong_direction", e.wrong_direction)
+            .num("max_effect_miss_in_scatters", e.max_miss);
     }
     std::fs::write(
         dir.join("calibrated_model.toml"),

@@ -440,6 +440,10 @@ fn validation_effects_are_judged_against_the_dem_scatter() {
     let lines: Vec<&str> = table.lines().collect();
     assert!(lines[1].ends_with("4.00 !"), "{table}");
     assert!(lines[2].ends_with("1.00"), "{table}");
+    let e =
+        calibrate::EffectSummary::of(&[check(0.05, 0.01), check(0.05, 0.04), check(0.05, -0.01)]);
+    assert_eq!((e.checked, e.beyond_twice, e.wrong_direction), (3, 2, 1));
+    assert!((e.max_miss - 6.0).abs() < 1e-12, "{e:?}");
     // and as CSV, with units in the header
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("effects.csv");

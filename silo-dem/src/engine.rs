@@ -1151,12 +1151,11 @@ impl SoftSphere {
             &st.alive,
             st.rebuilds % SORT_EVERY == 0,
         );
-        let mut map: Vec<Option<u32>> = (0..n as u32).map(Some).collect();
+        let mut map: Vec<Option<u32>> = vec![None; n];
+        for (new, &old) in order.iter().enumerate() {
+            map[old] = Some(new as u32);
+        }
         if order.len() != n || order.iter().enumerate().any(|(k, &i)| k != i) {
-            map = vec![None; n];
-            for (new, &old) in order.iter().enumerate() {
-                map[old] = Some(new as u32);
-            }
             fn gather<T: Clone>(v: &mut Vec<T>, order: &[usize]) {
                 *v = order.iter().map(|&i| v[i].clone()).collect();
             }
