@@ -35,8 +35,12 @@
 //!    paper's pressure law alpha cancels from Q, so only P can fix it);
 //! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
 //!    runs span two or more orifices;
-//! 3. kappa_s and the screening length lambda_s / D_s, to the surcharged runs (lambda_s only
-//!    with runs at two or more pressures, else it stays Janssen's): the DEM's top load reaches
+//! 3. kappa_s, the screening length lambda_s / D_s and the start-up share epsilon_s, to the
+//!    surcharged runs (lambda_s and epsilon_s only with runs at two or more pressures, else they
+//!    stay as the start has them), against their references' error point by point in
+//!    time (`Offsets`: the start-up is a feature of the first 0.2 s, where the quasi-static model
+//!    runs 10-30% above every DEM run, loaded or not; against a straight line through the
+//!    reference's error the fit drives epsilon_s to 0). The DEM's top load reaches
 //!    the orifice over a depth of the order of Janssen's wall-friction length or shorter
 //!    (drive_sweep on five packings, each loaded run against the null run that rested as long:
 //!    0.61 +- 0.07 silo diameters, against Janssen's 0.91; with the rest pooled into the
@@ -460,56 +464,116 @@ fn residuals(runs: &[&Trace], offsets: &[f64], model: &ModelParams, out: &mut [f
     }
 }
 
+/// How a drive step reads the undriven model's error on a run's reference ([`reference_offsets`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Offsets {
+    /// as a straight line in the mass share left (a fit, so that the reference's own
+    /// window-to-window noise stays out): for the steady terms of the vibrations
+    Line,
+    /// point by point, interpolated at the run's time since the opening: for the surcharge,
+    /// whose start-up is a feature of the first 0.2 s that a line through the whole discharge
+    /// cannot follow (and a feature in time: read at the mass share, the loaded run's faster
+    /// start would meet its reference's at a later, smaller deficit). A loaded run's
+    /// reference starts from the same packing, so the two runs' noise is partly shared and
+    /// subtracting it point by point costs little.
+    Points,
+}
+
+/// The undriven model's relative error on one reference run, as [`Offsets`] reads it.
+enum ReferenceError {
+    /// slope and intercept in the mass share left
+    Line(f64, f64),
+    /// (time since the opening [s], error), ascending in time
+    Points(Vec<(f64, f64)>),
+}
+
+impl ReferenceError {
+    /// The error at mass share `share` and time `t` [s] (beyond the reference's samples, the
+    /// nearest end's).
+    fn at(&self, share: f64, t: f64) -> f64 {
+        match self {
+            ReferenceError::Line(slope, intercept) => intercept + slope * share,
+            ReferenceError::Points(p) => {
+                let k = p.partition_point(|&(x, _)| x < t);
+                if k == 0 || k == p.len() {
+                    return p[k.min(p.len() - 1)].1;
+                }
+                let ((xa, ya), (xb, yb)) = (p[k - 1], p[k]);
+                ya + (t - xa) / (xb - xa) * (yb - ya)
+            }
+        }
+    }
+}
+
 /// The undriven model's error on each driven run's own packing, at each compared sample of
 /// `runs`: the relative error of Q(t) on its reference run (`RunMeta::reference`, found in
-/// `traces`), as a straight line in the mass share left (a fit, so that the reference's own
-/// window-to-window noise stays out), read at the run's share. Subtracted from a drive step's
+/// `traces`), read at the run's mass share as `how` says. Subtracted from a drive step's
 /// residuals, it leaves the drive's effect to be fitted: a packing that flows 2% above the
-/// undriven model would otherwise be read as a drive that speeds the flow by 2%. Zero for a
-/// run without an undriven reference among `traces`.
-fn reference_offsets(runs: &[&Trace], traces: &[Trace], model: &ModelParams) -> Vec<f64> {
-    // each reference's line once (most of a step's runs share one reference per packing)
-    let mut lines: Vec<(&str, Option<(f64, f64)>)> = Vec::new();
+/// undriven model would otherwise be read as a drive that speeds the flow by 2%, and the
+/// start-up the quasi-static model lacks (the flow of the first 0.1-0.2 s is 10-30% below it,
+/// in the driven runs and their references alike) as a drive that slows it. Zero for a run
+/// without an undriven reference among `traces`.
+fn reference_offsets(
+    runs: &[&Trace],
+    traces: &[Trace],
+    model: &ModelParams,
+    how: Offsets,
+) -> Vec<f64> {
+    // each reference's error once (most of a step's runs share one reference per packing)
+    let mut known: Vec<(&str, Option<ReferenceError>)> = Vec::new();
     let mut out = Vec::new();
     for tr in runs {
         let idx = tr.compared();
         let reference = tr.meta.reference.as_deref().filter(|r| *r != tr.name);
-        let line = reference.and_then(|r| match lines.iter().find(|(n, _)| *n == r) {
-            Some(&(_, line)) => line,
-            None => {
-                let line = reference_line(r, traces, model);
-                lines.push((r, line));
-                line
-            }
+        let error = reference.and_then(|r| {
+            let k = match known.iter().position(|(n, _)| *n == r) {
+                Some(k) => k,
+                None => {
+                    known.push((r, reference_error(r, traces, model, how)));
+                    known.len() - 1
+                }
+            };
+            known[k].1.as_ref()
         });
-        out.extend(idx.iter().map(|&k| {
-            line.map_or(0.0, |(slope, intercept)| {
-                intercept + slope * tr.mass[k] / tr.mass[0]
-            })
-        }));
+        out.extend(
+            idx.iter()
+                .map(|&k| error.map_or(0.0, |e| e.at(tr.mass[k] / tr.mass[0], tr.t[k]))),
+        );
     }
     out
 }
 
 /// The undriven model's relative error of Q(t) on the undriven run `reference` of `traces`, as
-/// a straight line (slope, intercept) in the mass share left; `None` without such a run.
-fn reference_line(reference: &str, traces: &[Trace], model: &ModelParams) -> Option<(f64, f64)> {
-    traces
+/// `how` reads it; `None` without such a run.
+fn reference_error(
+    reference: &str,
+    traces: &[Trace],
+    model: &ModelParams,
+    how: Offsets,
+) -> Option<ReferenceError> {
+    let r = traces
         .iter()
         .find(|t| t.name == reference)
-        .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)
-        .and_then(|r| {
-            let q_ode = r.predict_flow(model).ok()?;
-            let errors = r.relative_errors(&r.flow(), &q_ode);
-            let (xs, ys): (Vec<f64>, Vec<f64>) = r
-                .compared()
-                .iter()
-                .zip(errors)
-                .map(|(&k, e)| (r.mass[k] / r.mass[0], e))
-                .filter(|(_, e)| e.is_finite())
-                .unzip();
+        .filter(|r| drive_kind(&r.scenario) == DriveKind::Free)?;
+    let q_ode = r.predict_flow(model).ok()?;
+    let errors = r.relative_errors(&r.flow(), &q_ode);
+    let points = r
+        .compared()
+        .into_iter()
+        .zip(errors)
+        .filter(|(_, e)| e.is_finite());
+    match how {
+        Offsets::Points => {
+            let p: Vec<(f64, f64)> = points.map(|(k, e)| (r.t[k], e)).collect();
+            (!p.is_empty()).then_some(ReferenceError::Points(p))
+        }
+        Offsets::Line => {
+            let (xs, ys): (Vec<f64>, Vec<f64>) =
+                points.map(|(k, e)| (r.mass[k] / r.mass[0], e)).unzip();
             silo_model::fit::linear_regression(&xs, &ys)
-        })
+                .map(|(slope, intercept)| ReferenceError::Line(slope, intercept))
+        }
+    }
 }
 
 /// Fits the parameters `set` writes (from `p0`) to the relative errors of Q(t) of `runs`,
@@ -710,22 +774,29 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                 "model.drive.screening_length",
                 model.drive.screening_length.max(0.05),
             ),
+            Param::log(
+                "model.drive.surcharge_startup",
+                model.drive.surcharge_startup.max(0.3),
+            ),
         ];
-        let fitting = if pressures >= 2 { 2 } else { 1 };
+        let fitting = if pressures >= 2 { 3 } else { 1 };
         fit_step(
             &sur,
-            &reference_offsets(&sur, traces, &model),
+            &reference_offsets(&sur, traces, &model, Offsets::Points),
             &mut model,
             &params[..fitting],
             // the late effect the two give together is what the data fix: a strong
             // transmission screened over a short depth and a weak one over a long depth give
             // about the same, and from Janssen's depth the search can stall where the
             // transmission saturates (eta = 1)
-            &[&[0.2, 0.25], &[0.05, 0.5]],
+            &[&[0.2, 0.25, 0.3], &[0.05, 0.5, 0.3]],
             &|m, v| {
                 m.drive.surcharge_efficiency = v[0];
                 if let Some(&lambda) = v.get(1) {
                     m.drive.screening_length = lambda;
+                }
+                if let Some(&eps) = v.get(2) {
+                    m.drive.surcharge_startup = eps.min(1.0);
                 }
             },
             &mut fitted,
@@ -743,7 +814,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         ];
         fit_step(
             &vert,
-            &reference_offsets(&vert, traces, &model),
+            &reference_offsets(&vert, traces, &model, Offsets::Line),
             &mut model,
             &params[..vert.len().min(2)],
             &[],
@@ -777,7 +848,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
         ];
         fit_step(
             &horiz,
-            &reference_offsets(&horiz, traces, &model),
+            &reference_offsets(&horiz, traces, &model, Offsets::Line),
             &mut model,
             &params[..horiz.len().min(3)],
             &[],

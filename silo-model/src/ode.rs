@@ -30,7 +30,15 @@
 //!   empty silo feels `eta sigma_0 / rho_b`. With `eta = kappa_s gamma (D_o - k d) / D_s^2`
 //!   ([`FlowModel::surcharge_efficiency`]) the end of a forced discharge follows
 //!   `Q ~ sqrt(rho_b sigma_0) (D_o - k d)^3 / D_s` (Pugnaloni, Madrid & Darias 2025: D_o^3 / D_s,
-//!   here with Beverloo's empty annulus), and a weak surcharge's effect grows as D_o - k d. A
+//!   here with Beverloo's empty annulus), and a weak surcharge's effect grows as D_o - k d.
+//!   The screening is the flowing column's: in the start-up a share
+//!   `phi(t) = epsilon_s / (1 + (t / t_s)^8)` of it is not yet built, and the transmission is
+//!   `eta (phi + (1 - phi) e^(-h / lambda_s))` ([`FlowModel::surcharge_startup`]; epsilon_s
+//!   calibrated, t_s = 0.16 s the DEM's). The column was loaded at rest, and at the opening
+//!   the load is carried down to the orifice before the flow has spread through the column:
+//!   drive_sweep's DEM has a surcharge of 2 rho_b g D_s speed the first 0.17 s of the flow by
+//!   5-10% through 15 and 18 mm alike, and the next 0.2 s by under 1%. Through 18 mm that
+//!   first stretch is a third of the early window, through 15 mm it precedes it. A
 //!   velocity-controlled piston sets `Q >= rho_b A_s v_p` and the model returns the
 //!   force that needs ([`FlowModel::piston_force`]).
 //! * *vertical vibration* `s(t)`: in the silo's frame gravity is `g' = g + s''(t)` exactly; it
@@ -158,6 +166,10 @@ pub struct Actuation {
     pub horizontal_vibration: f64,
     /// downward speed of a velocity-controlled piston [m/s] (0: none, the flow is free)
     pub piston_speed: f64,
+    /// the share of the surcharge's screening not yet built in the start-up, phi(t) of
+    /// [`crate::DriveCoefficients::surcharge_startup`] [-] (0 once the flow is established,
+    /// and for the controller's linearisations)
+    pub surcharge_startup: f64,
 }
 
 /// What every power term needs to know about the column at one state.
@@ -304,6 +316,7 @@ impl FlowModel {
             vertical_vibration: 0.0,
             horizontal_vibration: 0.0,
             piston_speed: 0.0,
+            surcharge_startup: 0.0,
         }
     }
 
@@ -314,7 +327,10 @@ impl FlowModel {
         a.orifice_diameter = d.orifice_diameter(t, self.orifice_diameter);
         if let Some(p) = &d.piston {
             match p {
-                Piston::Force { pressure, .. } => a.surcharge = pressure.value(t),
+                Piston::Force { pressure, .. } => {
+                    a.surcharge = pressure.value(t);
+                    a.surcharge_startup = self.surcharge_startup(t);
+                }
                 Piston::Velocity { speed, .. } => a.piston_speed = speed.value(t),
             }
         }
@@ -380,10 +396,24 @@ impl FlowModel {
 
     /// The surcharge's share of the driving energy at the orifice once the column of height
     /// `h` has screened it: `eta exp(-h / lambda_s)` with eta of
-    /// [`FlowModel::surcharge_efficiency`] (see [`DriveCoefficients`]) [-].
-    pub fn surcharge_transmission(&self, height: f64, orifice_diameter: f64) -> f64 {
+    /// [`FlowModel::surcharge_efficiency`] (see [`DriveCoefficients`]) [-]; in the start-up,
+    /// with the share `phi` of the screening not yet built ([`FlowModel::surcharge_startup`]),
+    /// `eta (phi + (1 - phi) exp(-h / lambda_s))`.
+    pub fn surcharge_transmission(&self, height: f64, orifice_diameter: f64, phi: f64) -> f64 {
         let lambda = self.coefficients.screening_length * 2.0 * self.radius;
-        self.surcharge_efficiency(orifice_diameter).0 * (-height.max(0.0) / lambda).exp()
+        let screened = (-height.max(0.0) / lambda).exp();
+        self.surcharge_efficiency(orifice_diameter).0 * (phi + (1.0 - phi) * screened)
+    }
+
+    /// The share of a surcharge's screening that the column has not built `t` seconds after
+    /// the orifice opened: `phi(t) = epsilon_s / (1 + (t / t_s)^8)` [-]
+    /// ([`DriveCoefficients::surcharge_startup`]).
+    pub fn surcharge_startup(&self, t: f64) -> f64 {
+        let c = &self.coefficients;
+        if c.surcharge_startup == 0.0 {
+            return 0.0;
+        }
+        c.surcharge_startup / (1.0 + (t.max(0.0) / c.surcharge_startup_time).powi(8))
     }
 
     /// The share eta of the piston's work that reaches an orifice of diameter `orifice_diameter`
@@ -430,7 +460,8 @@ impl FlowModel {
         let p = match self.pressure {
             PressureLaw::Paper { mu } => {
                 let extra = if s0 > 0.0 {
-                    let share = self.surcharge_transmission(h, act.orifice_diameter);
+                    let share =
+                        self.surcharge_transmission(h, act.orifice_diameter, act.surcharge_startup);
                     s0 * (1.0 - share) / (mu * (2.0 * h / ctx.radius + ctx.alpha))
                 } else {
                     0.0

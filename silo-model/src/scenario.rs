@@ -250,6 +250,17 @@ pub struct DriveCoefficients {
     /// response)
     #[serde(default)]
     pub vibration_response_time: f64,
+    /// epsilon_s: the share of a surcharge's screening that the column has not yet built when
+    /// the orifice opens [-] (0 to 1). Through the start-up the load reaches the orifice
+    /// unscreened, in the share `phi(t) = epsilon_s / (1 + (t / t_s)^8)`: the column was
+    /// loaded at rest, and the flow has yet to spread through it (drive_sweep's DEM: a load
+    /// speeds the first 0.17 s of the flow by 5-10% through 15 and 18 mm alike, and barely
+    /// the next 0.2 s, while the screened transmission gives it 1%)
+    #[serde(default)]
+    pub surcharge_startup: f64,
+    /// t_s: the duration of that start-up [s]
+    #[serde(default = "DriveCoefficients::default_startup_time")]
+    pub surcharge_startup_time: f64,
 }
 
 impl DriveCoefficients {
@@ -261,6 +272,9 @@ impl DriveCoefficients {
     }
     fn default_orifice_sweep() -> f64 {
         4.0 / std::f64::consts::PI
+    }
+    fn default_startup_time() -> f64 {
+        0.16
     }
 
     /// Checks the ranges; fields are named under `model.drive`.
@@ -279,6 +293,18 @@ impl DriveCoefficients {
             self.horizontal_orifice_sweep,
         )?;
         require_non_negative("model.drive.horizontal_friction", self.horizontal_friction)?;
+        require_non_negative("model.drive.surcharge_startup", self.surcharge_startup)?;
+        if self.surcharge_startup > 1.0 {
+            return Err(invalid(
+                "model.drive.surcharge_startup",
+                self.surcharge_startup,
+                "must be at most 1 (a share of the screening)",
+            ));
+        }
+        require_positive(
+            "model.drive.surcharge_startup_time",
+            self.surcharge_startup_time,
+        )?;
         for (f, v) in [
             ("model.drive.vertical_vibration", self.vertical_vibration),
             (
@@ -304,6 +330,8 @@ impl Default for DriveCoefficients {
             horizontal_orifice_sweep: Self::default_orifice_sweep(),
             horizontal_friction: 0.0,
             vibration_response_time: 0.0,
+            surcharge_startup: 0.0,
+            surcharge_startup_time: Self::default_startup_time(),
         }
     }
 }

@@ -146,6 +146,77 @@ fn surcharge_is_screened_by_a_tall_column_and_felt_by_an_empty_one() {
     }
 }
 
+/// Through the start-up the column has not built its screening: a share phi(t) =
+/// epsilon_s / (1 + (t / t_s)^8) of the load reaches the orifice as if the column were empty.
+/// With epsilon_s = 1 a tall column feels the load at the opening as an empty one does; the
+/// share is gone after a few t_s, and with epsilon_s = 0 nothing changes, bit for bit.
+#[test]
+fn a_load_reaches_the_orifice_unscreened_through_the_start_up() {
+    let s0 = 2.0 * 1160.0 * 9.81 * 0.03;
+    let plain = FlowModel::new(&loaded(s0)).unwrap();
+    let mut s = loaded(s0);
+    s.model.drive.surcharge_startup = 1.0;
+    s.model.drive.surcharge_startup_time = 0.16;
+    let start = FlowModel::new(&s).unwrap();
+    let free = FlowModel::new(&loaded(0.0)).unwrap();
+    assert_eq!(start.surcharge_startup(0.0), 1.0);
+    assert_eq!(start.surcharge_startup(0.16), 0.5);
+    assert!(start.surcharge_startup(0.5) < 1e-3);
+    assert_eq!(plain.surcharge_startup(0.0), 0.0);
+    let tall = plain.bulk_density * plain.section_area() * 0.2;
+    let (e, g) = (plain.gamma(), 9.81);
+    // at the opening: the unscreened share of the empty silo, eta sigma_0 / rho_b over g gamma
+    let open = 0.015 - plain.beverloo_k * plain.grain_diameter;
+    let eta = open.powi(6) / (0.015f64.powi(4) * 0.03f64.powi(2));
+    let q0 = start.quasi_static_flow_under(tall, &start.actuation(0.0));
+    let q_free = free.quasi_static_flow(tall);
+    let expected = (1.0 + eta * s0 / (plain.bulk_density * g * e)).sqrt();
+    assert!(
+        (q0 / q_free / expected - 1.0).abs() < 1e-10,
+        "{} vs {expected}",
+        q0 / q_free
+    );
+    let screened = plain.quasi_static_flow_under(tall, &plain.actuation(0.0));
+    assert!(q0 > screened * 1.05, "{q0} vs {screened}");
+    // half of it at t_s, nothing after a few
+    let half = start.quasi_static_flow_under(tall, &start.actuation(0.16));
+    assert!(half > screened && half < q0, "{screened} {half} {q0}");
+    let later = start.quasi_static_flow_under(tall, &start.actuation(1.6));
+    assert!(
+        (later / screened - 1.0).abs() < 1e-6,
+        "{later} vs {screened}"
+    );
+    // epsilon_s = 0 is the screened model exactly
+    let mut none = loaded(s0);
+    none.model.drive.surcharge_startup = 0.0;
+    let none = FlowModel::new(&none).unwrap();
+    for t in [0.0, 0.1, 0.3] {
+        assert_eq!(
+            none.quasi_static_flow_under(tall, &none.actuation(t))
+                .to_bits(),
+            plain
+                .quasi_static_flow_under(tall, &plain.actuation(t))
+                .to_bits()
+        );
+    }
+    // the whole discharge: more mass out early, and the balance still closes
+    let sol = start.solve(OdeForm::QuasiStatic, &s.solver).unwrap();
+    let base = plain
+        .solve(OdeForm::QuasiStatic, &loaded(s0).solver)
+        .unwrap();
+    let at = |sol: &silo_model::ode::Solution, t: f64| {
+        sol.samples.iter().find(|x| x.t >= t - 1e-12).unwrap().mass
+    };
+    assert!(at(&sol, 0.3) < at(&base, 0.3));
+    for x in &sol.samples {
+        let p = &x.powers;
+        assert!(
+            p.residual().abs() <= 1e-9 * (p.gravity + p.forcing),
+            "{p:?}"
+        );
+    }
+}
+
 /// A weak surcharge's effect on an empty column grows with the free orifice D_o - k d
 /// (eta = kappa_s gamma (D_o - k d) / D_s^2 over the driving energy g gamma), as drive_sweep's
 /// DEM shows from 12 to 18 mm; and a load that dominates gravity gives the forced flow

@@ -612,7 +612,7 @@ fn a_tall_column_screens_the_surcharge_a_nearly_empty_one_does_not() {
     // and both as the closed form: with mu = mu_p, e = g gamma (or g h below gamma) plus the
     // transmitted share of sigma_0 / rho_b, Q = rho_o A_o sqrt(2 e)
     for (height, j) in [(0.1, jt), (0.003, je)] {
-        let share = model.surcharge_transmission(height, input.orifice_diameter);
+        let share = model.surcharge_transmission(height, input.orifice_diameter, 0.0);
         let e = model.gravity * height.min(model.gamma())
             + share * input.surcharge / model.bulk_density;
         let area = 0.25 * PI * input.orifice_diameter.powi(2);
@@ -768,7 +768,7 @@ fn the_surcharge_gain_at_zero_pressure_is_the_right_derivative() {
         0.0
     );
     let j = model.flow_jacobian(mass, &input, 0.0);
-    let share = model.surcharge_transmission(height, input.orifice_diameter);
+    let share = model.surcharge_transmission(height, input.orifice_diameter, 0.0);
     let e = model.gravity * height;
     let c = model.outflow_coefficient_for(input.orifice_diameter);
     assert!((j.q / (e / c).sqrt() - 1.0).abs() < 1e-14);

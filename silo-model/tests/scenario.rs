@@ -159,6 +159,27 @@ fn out_of_range_model_parameters_are_refused() {
         "model.pressure.mu",
         "0",
     );
+    // the surcharge's start-up: a share of the screening (0 to 1) over a positive time
+    expect_invalid(
+        &with("model.drive", "surcharge_startup", "1.5"),
+        "model.drive.surcharge_startup",
+        "1.5",
+    );
+    expect_invalid(
+        &with("model.drive", "surcharge_startup", "-0.1"),
+        "model.drive.surcharge_startup",
+        "-0.1",
+    );
+    expect_invalid(
+        &with("model.drive", "surcharge_startup_time", "0.0"),
+        "model.drive.surcharge_startup_time",
+        "0",
+    );
+    expect_invalid(
+        &with("model.drive", "surcharge_startup_time", "nan"),
+        "model.drive.surcharge_startup_time",
+        "NaN",
+    );
 }
 
 #[test]

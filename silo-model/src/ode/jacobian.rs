@@ -116,6 +116,7 @@ impl Input {
             vertical_vibration,
             horizontal_vibration,
             piston_speed: 0.0,
+            surcharge_startup: 0.0,
         }
     }
 
@@ -535,15 +536,18 @@ impl FlowModel {
                 let c = &self.coefficients;
                 let (eta, deta_ddo) = self.surcharge_efficiency(act.orifice_diameter);
                 let lambda = c.screening_length * 2.0 * self.radius;
+                let phi = act.surcharge_startup;
                 let screen = (-h / lambda).exp();
-                let share = eta * screen;
+                let unscreened = phi + (1.0 - phi) * screen;
+                let share = eta * unscreened;
+                // -d(share)/dh
+                let fall = eta * (1.0 - phi) * screen / lambda;
                 // the surcharge term sigma_0 (1 - share) / (mu b), present for sigma_0 > 0
                 // (the right derivative in sigma_0 at 0)
                 let (extra, extra_h, extra_s0, extra_do) = if s0 >= 0.0 {
                     let per = (1.0 - share) / (mu * b);
-                    let per_h =
-                        (share / lambda * b - (1.0 - share) * 2.0 / ctx.radius) / (mu * b * b);
-                    let per_do = -screen * deta_ddo / (mu * b);
+                    let per_h = (fall * b - (1.0 - share) * 2.0 / ctx.radius) / (mu * b * b);
+                    let per_do = -unscreened * deta_ddo / (mu * b);
                     (s0 * per, s0 * per_h, per, s0 * per_do)
                 } else {
                     (0.0, 0.0, 0.0, 0.0)
