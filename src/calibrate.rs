@@ -35,19 +35,19 @@
 //!    paper's pressure law alpha cancels from Q, so only P can fix it);
 //! 2. rho_o / rho_b, to the undriven runs' Q(t), and Beverloo's k with it when the undriven
 //!    runs span two or more orifices;
-//! 3. kappa_s, the screening length lambda_s / D_s and the start-up share epsilon_s, to the
-//!    surcharged runs (lambda_s and epsilon_s only with runs at two or more pressures, else they
-//!    stay as the start has them), against their references' error point by point in
-//!    time (`Offsets`: the start-up is a feature of the first 0.2 s, where the quasi-static model
-//!    runs 10-30% above every DEM run, loaded or not; against a straight line through the
-//!    reference's error the fit drives epsilon_s to 0). The DEM's top load reaches
-//!    the orifice over a depth of the order of Janssen's wall-friction length or shorter
-//!    (drive_sweep on five packings, each loaded run against the null run that rested as long:
-//!    0.61 +- 0.07 silo diameters, against Janssen's 0.91; with the rest pooled into the
-//!    reference, 0.85 +- 0.16; fitted to absolute Q(t), without the reference offsets, 0.21),
-//!    so it is felt late and not early. The two trade off (a strong transmission over a short
-//!    depth gives about the late effect of a weak one over a longer depth), so the search also
-//!    starts from two such pairs and keeps the best fit;
+//! 3. kappa_s, the screening length lambda_s / D_s, the start-up share epsilon_s and its
+//!    duration t_s, to the surcharged runs (the last three only with runs at two or more
+//!    pressures, else they stay as the start has them). Against each loaded run's reference
+//!    point by point in time (`Offsets::Points`): the start-up is a feature of the first
+//!    0.1-0.2 s, where the quasi-static model runs 10-30% above every DEM run, loaded or not;
+//!    against a straight line through the reference's error (sessions 14-15) that deficit
+//!    stays in the loaded runs' residuals and the fit drives epsilon_s or t_s to 0. The DEM's
+//!    top load reaches the orifice over a depth of the order of Janssen's wall-friction length
+//!    or shorter (drive_sweep on ten packings: 0.34 +- 0.05 silo diameters with the start-up
+//!    share, 2.6 +- 0.8 against the line without it; Janssen's is 0.91), so it is felt late
+//!    and not early, except in the start-up. kappa_s and lambda_s trade off (a strong
+//!    transmission over a short depth gives about the late effect of a weak one over a longer
+//!    depth), so the search also starts from two such pairs and keeps the best fit;
 //! 4. c_v and tau_v, to the vertically vibrated runs (tau_v only with two or more of them);
 //! 5. the horizontal vibration's fluidised friction c_mu, to the horizontally vibrated runs, the
 //!    orifice's sweep c_A with it when there are two or more (else c_A stays geometric, 4 / pi),
@@ -778,8 +778,12 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                 "model.drive.surcharge_startup",
                 model.drive.surcharge_startup.max(0.3),
             ),
+            Param::log(
+                "model.drive.surcharge_startup_time",
+                model.drive.surcharge_startup_time,
+            ),
         ];
-        let fitting = if pressures >= 2 { 3 } else { 1 };
+        let fitting = if pressures >= 2 { 4 } else { 1 };
         fit_step(
             &sur,
             &reference_offsets(&sur, traces, &model, Offsets::Points),
@@ -789,7 +793,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
             // transmission screened over a short depth and a weak one over a long depth give
             // about the same, and from Janssen's depth the search can stall where the
             // transmission saturates (eta = 1)
-            &[&[0.2, 0.25, 0.3], &[0.05, 0.5, 0.3]],
+            &[&[0.2, 0.25, 0.3, 0.16], &[0.05, 0.5, 0.3, 0.16]],
             &|m, v| {
                 m.drive.surcharge_efficiency = v[0];
                 if let Some(&lambda) = v.get(1) {
@@ -797,6 +801,9 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                 }
                 if let Some(&eps) = v.get(2) {
                     m.drive.surcharge_startup = eps.min(1.0);
+                }
+                if let Some(&t_s) = v.get(3) {
+                    m.drive.surcharge_startup_time = t_s;
                 }
             },
             &mut fitted,

@@ -18,6 +18,7 @@ fn truth() -> ModelParams {
     // the load reaches the orifice a quarter unscreened through the start-up, as drive_sweep
     // finds
     m.drive.surcharge_startup = 0.25;
+    m.drive.surcharge_startup_time = 0.2;
     m.drive.vertical_vibration = 0.8;
     m.drive.horizontal_friction = 0.3;
     m.drive.horizontal_orifice_sweep = 1.8;
@@ -126,6 +127,10 @@ fn calibration_recovers_the_parameters_that_made_the_traces() {
         ),
         ("model.drive.screening_length", t.drive.screening_length),
         ("model.drive.surcharge_startup", t.drive.surcharge_startup),
+        (
+            "model.drive.surcharge_startup_time",
+            t.drive.surcharge_startup_time,
+        ),
         ("model.drive.vertical_vibration", t.drive.vertical_vibration),
         (
             "model.drive.horizontal_friction",

@@ -33,8 +33,8 @@
 //!   here with Beverloo's empty annulus), and a weak surcharge's effect grows as D_o - k d.
 //!   The screening is the flowing column's: in the start-up a share
 //!   `phi(t) = epsilon_s / (1 + (t / t_s)^8)` of it is not yet built, and the transmission is
-//!   `eta (phi + (1 - phi) e^(-h / lambda_s))` ([`FlowModel::surcharge_startup`]; epsilon_s
-//!   calibrated, t_s = 0.16 s the DEM's). The column was loaded at rest, and at the opening
+//!   `eta (phi + (1 - phi) e^(-h / lambda_s))` ([`FlowModel::surcharge_startup`]; epsilon_s and
+//!   t_s calibrated). The column was loaded at rest, and at the opening
 //!   the load is carried down to the orifice before the flow has spread through the column:
 //!   drive_sweep's DEM has a surcharge of 2 rho_b g D_s speed the first 0.17 s of the flow by
 //!   5-10% through 15 and 18 mm alike, and the next 0.2 s by under 1%. Through 18 mm that

@@ -258,7 +258,8 @@ pub struct DriveCoefficients {
     /// the next 0.2 s, while the screened transmission gives it 1%)
     #[serde(default)]
     pub surcharge_startup: f64,
-    /// t_s: the duration of that start-up [s]
+    /// t_s: the duration of that start-up [s] (calibrated with epsilon_s; the default, 0.16 s,
+    /// is where the DEM's surge ends through 15 and 18 mm)
     #[serde(default = "DriveCoefficients::default_startup_time")]
     pub surcharge_startup_time: f64,
 }
