@@ -594,12 +594,50 @@ fn fit_params(
     .map_err(Into::into)
 }
 
-/// One parameter of a calibration step: its name, its starting value, and whether it is
-/// searched as its logarithm (a parameter that must stay positive).
+/// How a parameter of a calibration step is searched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Scale {
+    /// as it is
+    Linear,
+    /// as its logarithm (a parameter that must stay positive)
+    Log,
+    /// as the logit ln(x / (1 - x)) (a share, between 0 and 1)
+    Share,
+}
+
+impl Scale {
+    /// The value at searched coordinate `p`.
+    fn value(self, p: f64) -> f64 {
+        match self {
+            Scale::Linear => p,
+            Scale::Log => p.exp(),
+            Scale::Share => 1.0 / (1.0 + (-p).exp()),
+        }
+    }
+    /// The searched coordinate of value `x`.
+    fn searched(self, x: f64) -> f64 {
+        match self {
+            Scale::Linear => x,
+            Scale::Log => x.ln(),
+            Scale::Share => (x / (1.0 - x)).ln(),
+        }
+    }
+    /// dx/dp at value `x` (a searched coordinate's error times it is the value's, to first
+    /// order).
+    fn slope(self, x: f64) -> f64 {
+        match self {
+            Scale::Linear => 1.0,
+            Scale::Log => x,
+            Scale::Share => x * (1.0 - x),
+        }
+    }
+}
+
+/// One parameter of a calibration step: its name, its starting value, and how it is searched.
 struct Param {
     name: &'static str,
     start: f64,
-    log: bool,
+    scale: Scale,
 }
 
 impl Param {
@@ -607,14 +645,21 @@ impl Param {
         Self {
             name,
             start,
-            log: false,
+            scale: Scale::Linear,
         }
     }
     fn log(name: &'static str, start: f64) -> Self {
         Self {
             name,
             start,
-            log: true,
+            scale: Scale::Log,
+        }
+    }
+    fn share(name: &'static str, start: f64) -> Self {
+        Self {
+            name,
+            start,
+            scale: Scale::Share,
         }
     }
 }
@@ -634,16 +679,22 @@ fn fit_step(
     set: &dyn Fn(&mut ModelParams, &[f64]),
     fitted: &mut Vec<Fitted>,
 ) -> Result<()> {
-    // the searched coordinates (a log-parameter's logarithm) from the values, and back
-    let through = |v: &[f64], f: fn(f64) -> f64| -> Vec<f64> {
+    // the searched coordinates (a log-parameter's logarithm, a share's logit) from the values,
+    // and back
+    let values = |p: &[f64]| -> Vec<f64> {
+        params
+            .iter()
+            .zip(p)
+            .map(|(q, &x)| q.scale.value(x))
+            .collect()
+    };
+    let searched = |v: &[f64]| -> Vec<f64> {
         params
             .iter()
             .zip(v)
-            .map(|(q, &x)| if q.log { f(x) } else { x })
+            .map(|(q, &x)| q.scale.searched(x))
             .collect()
     };
-    let values = |p: &[f64]| through(p, f64::exp);
-    let searched = |v: &[f64]| through(v, f64::ln);
     let first: Vec<f64> = params.iter().map(|q| q.start).collect();
     let mut best: Option<silo_model::fit::LeastSquares> = None;
     for start in std::iter::once(&first[..]).chain(also.iter().map(|a| &a[..params.len()])) {
@@ -661,12 +712,10 @@ fn fit_step(
     let best = values(&lsq.params);
     set(model, &best);
     for (k, q) in params.iter().enumerate() {
-        // a log-parameter's error, to first order
-        let scale = if q.log { best[k] } else { 1.0 };
         fitted.push(Fitted {
             name: q.name,
             value: best[k],
-            stderr: scale * lsq.stderr[k],
+            stderr: q.scale.slope(best[k]) * lsq.stderr[k],
             runs: runs.len(),
             rms: lsq.rms_residual,
         });
@@ -774,9 +823,13 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                 "model.drive.screening_length",
                 model.drive.screening_length.max(0.05),
             ),
-            Param::log(
+            Param::share(
                 "model.drive.surcharge_startup",
-                model.drive.surcharge_startup.max(0.3),
+                if model.drive.surcharge_startup > 0.0 && model.drive.surcharge_startup < 1.0 {
+                    model.drive.surcharge_startup
+                } else {
+                    0.3
+                },
             ),
             Param::log(
                 "model.drive.surcharge_startup_time",
@@ -800,7 +853,7 @@ pub fn calibrate(traces: &[Trace], start: &ModelParams) -> Result<Calibration> {
                     m.drive.screening_length = lambda;
                 }
                 if let Some(&eps) = v.get(2) {
-                    m.drive.surcharge_startup = eps.min(1.0);
+                    m.drive.surcharge_startup = eps;
                 }
                 if let Some(&t_s) = v.get(3) {
                     m.drive.surcharge_startup_time = t_s;
