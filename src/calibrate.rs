@@ -642,25 +642,16 @@ struct Param {
 
 impl Param {
     fn linear(name: &'static str, start: f64) -> Self {
-        Self {
-            name,
-            start,
-            scale: Scale::Linear,
-        }
+        Self::on(Scale::Linear, name, start)
     }
     fn log(name: &'static str, start: f64) -> Self {
-        Self {
-            name,
-            start,
-            scale: Scale::Log,
-        }
+        Self::on(Scale::Log, name, start)
     }
     fn share(name: &'static str, start: f64) -> Self {
-        Self {
-            name,
-            start,
-            scale: Scale::Share,
-        }
+        Self::on(Scale::Share, name, start)
+    }
+    fn on(scale: Scale, name: &'static str, start: f64) -> Self {
+        Self { name, start, scale }
     }
 }
 
@@ -681,20 +672,11 @@ fn fit_step(
 ) -> Result<()> {
     // the searched coordinates (a log-parameter's logarithm, a share's logit) from the values,
     // and back
-    let values = |p: &[f64]| -> Vec<f64> {
-        params
-            .iter()
-            .zip(p)
-            .map(|(q, &x)| q.scale.value(x))
-            .collect()
+    let through = |v: &[f64], f: fn(Scale, f64) -> f64| -> Vec<f64> {
+        params.iter().zip(v).map(|(q, &x)| f(q.scale, x)).collect()
     };
-    let searched = |v: &[f64]| -> Vec<f64> {
-        params
-            .iter()
-            .zip(v)
-            .map(|(q, &x)| q.scale.searched(x))
-            .collect()
-    };
+    let values = |p: &[f64]| through(p, Scale::value);
+    let searched = |v: &[f64]| through(v, Scale::searched);
     let first: Vec<f64> = params.iter().map(|q| q.start).collect();
     let mut best: Option<silo_model::fit::LeastSquares> = None;
     for start in std::iter::once(&first[..]).chain(also.iter().map(|a| &a[..params.len()])) {

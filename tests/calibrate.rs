@@ -197,7 +197,7 @@ fn calibration_finds_a_weak_surcharge_screened_over_a_short_depth() {
 }
 
 /// Every DEM run starts up slower than the quasi-static model flows, loaded or not. With such a
-/// start-up in every trace, the loaded runs' start-up share is still found: within 15% of the
+/// start-up in every trace, the loaded runs' start-up share is still found: within 20% of the
 /// share that made them (0.21 for 0.25; the deficit multiplies a surge that falls within each
 /// 0.1 s flow window, which weighs the window towards its slow start).
 #[test]
