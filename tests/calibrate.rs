@@ -199,7 +199,9 @@ fn calibration_finds_a_weak_surcharge_screened_over_a_short_depth() {
 /// Every DEM run starts up slower than the quasi-static model flows, loaded or not. With such a
 /// start-up in every trace, the loaded runs' start-up share is still found: within 20% of the
 /// share that made them (0.21 for 0.25; the deficit multiplies a surge that falls within each
-/// 0.1 s flow window, which weighs the window towards its slow start).
+/// 0.1 s flow window, which weighs the window towards its slow start). Against a straight line
+/// through the reference's error instead (as the vibration steps read it) the same traces give
+/// 0.19.
 #[test]
 fn the_start_up_of_the_flow_is_not_read_as_the_load() {
     let made = truth();
