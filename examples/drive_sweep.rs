@@ -535,7 +535,7 @@ fn main() -> Result<()> {
     }
     // the null runs: an undriven rest against its reference run, realisation by realisation:
     // the difference of two undriven runs, whose RMS is sqrt 2 times one run's spread
-    let null = calibrate::null_scatter(&rows, &traces);
+    let (null, checks) = calibrate::checks_against_null_runs(&rows, &traces, &ens);
     let (null_early, null_late) = null.map_or((f64::NAN, f64::NAN), |n| (n.early, n.late));
     // an effect of one realisation has twice the run's variance (its reference is one
     // undriven run: the null runs rest, the other undriven runs are the references), an
@@ -567,11 +567,8 @@ fn main() -> Result<()> {
             );
         }
     }
-    // each validation effect against the DEM's scatter of it: one realisation's effect
-    // scatters as the null runs' differences do
-    let checks = null.map_or_else(Vec::new, |n| {
-        calibrate::effect_checks(&rows, &traces, &ens, (n.early, n.late))
-    });
+    // each validation effect against the DEM's scatter of it (`checks`): one realisation's
+    // effect scatters as the null runs' differences do
     if !checks.is_empty() {
         println!();
         println!(

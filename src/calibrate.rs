@@ -1389,6 +1389,20 @@ pub fn effect_checks(
     out
 }
 
+/// The null runs' scatter ([`null_scatter`]) and, with it, the validation effects' checks
+/// ([`effect_checks`]); no checks without null runs.
+pub fn checks_against_null_runs(
+    rows: &[Validation],
+    traces: &[Trace],
+    ensembles: &[Ensemble],
+) -> (Option<NullScatter>, Vec<EffectCheck>) {
+    let null = null_scatter(rows, traces);
+    let checks = null.map_or_else(Vec::new, |n| {
+        effect_checks(rows, traces, ensembles, (n.early, n.late))
+    });
+    (null, checks)
+}
+
 /// Writes the effect checks to `path` as CSV: run, window, realisations, DEM and ODE effect,
 /// the scatter, the miss in scatters, and whether the model's sign is wrong (1) or not (0).
 pub fn write_effects(checks: &[EffectCheck], path: &Path) -> Result<()> {

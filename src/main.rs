@@ -387,10 +387,7 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
             single.iter().map(|r| r.rms_error).fold(0.0, f64::max),
         );
     // each validation effect against the DEM's scatter of it, where null runs measure that
-    let null = calibrate::null_scatter(&rows, &traces);
-    let checks = null.map_or_else(Vec::new, |n| {
-        calibrate::effect_checks(&rows, &traces, &ens, (n.early, n.late))
-    });
+    let (null, checks) = calibrate::checks_against_null_runs(&rows, &traces, &ens);
     if let Some(n) = null {
         calibrate::write_effects(&checks, &dir.join("effects.csv"))?;
         let e = calibrate::EffectSummary::of(&checks);
