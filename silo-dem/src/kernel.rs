@@ -20,20 +20,24 @@ pub(crate) const SUB_BATCH: usize = 128;
 
 /// The touching pairs of a chunk (`who`), and structure-of-arrays buffers for up to
 /// [`SUB_BATCH`] of them at a time.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
     /// stored tangential displacement (3)
     inp: [Vec<f64>; IN],
-    /// outputs: force on i f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's
-    /// lever x (n x f_t) (3), grain i's lever x (n x f_t) (3), new displacement (3), normal and
-    /// tangential elastic energy, f_n times the centre distance
-    out: Vec<[f64; OUT]>,
+    /// outputs, one array per quantity (so that the kernel stores whole vectors): force on i
+    /// f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's lever x (n x f_t)
+    /// (3), grain i's lever x (n x f_t) (3), new displacement (3), normal and tangential
+    /// elastic energy, f_n times the centre distance
+    out: Box<Outputs>,
     /// (grain i, grain j, pair index) of each contact
     pub(crate) who: Vec<(u32, u32, u32)>,
     /// contacts in the batch
     pub(crate) len: usize,
 }
+
+/// The kernel's outputs for one sub-batch: quantity `q` of contact `c` is `[q][c]`.
+pub(crate) type Outputs = [[f64; SUB_BATCH]; OUT];
 
 /// One contact's results, read back from a batch.
 #[derive(Debug, Clone, Copy)]
@@ -49,6 +53,17 @@ pub(crate) struct PairResult {
     pub virial: f64,
 }
 
+impl Default for Batch {
+    fn default() -> Self {
+        Self {
+            inp: Default::default(),
+            out: Box::new([[0.0; SUB_BATCH]; OUT]),
+            who: Vec::new(),
+            len: 0,
+        }
+    }
+}
+
 impl Batch {
     /// Makes room for up to `n` contacts and empties the batch.
     pub(crate) fn reset(&mut self, n: usize) {
@@ -57,9 +72,6 @@ impl Batch {
             if v.len() < sub {
                 v.resize(sub, 0.0);
             }
-        }
-        if self.out.len() < sub {
-            self.out.resize(sub, [0.0; OUT]);
         }
         if self.who.len() < n {
             self.who.resize(n, (0, 0, 0));
@@ -170,7 +182,8 @@ impl Batch {
         let m = part.len();
         Results {
             who: &self.who[part],
-            rows: &self.out[..m],
+            rows: &self.out,
+            m,
         }
     }
 }
@@ -178,22 +191,24 @@ impl Batch {
 /// The results of a batch: `who` and one row of outputs per contact.
 pub(crate) struct Results<'a> {
     pub(crate) who: &'a [(u32, u32, u32)],
-    rows: &'a [[f64; OUT]],
+    rows: &'a Outputs,
+    m: usize,
 }
 
 impl Results<'_> {
     /// The results of contact `c`.
     #[inline(always)]
     pub(crate) fn get(&self, c: usize) -> PairResult {
-        let o = &self.rows[c];
-        let v = |a: usize| Vector3::new(o[a], o[a + 1], o[a + 2]);
+        assert!(c < self.m, "contact {c} of a sub-batch of {}", self.m);
+        let o = |q: usize| self.rows[q][c];
+        let v = |a: usize| Vector3::new(o(a), o(a + 1), o(a + 2));
         PairResult {
-            out: PairOut(o[..12].try_into().expect("12 outputs")),
+            out: PairOut(std::array::from_fn(o)),
             torque_i: v(12),
             shear: v(15),
-            elastic_normal: o[18],
-            elastic_tangential: o[19],
-            virial: o[20],
+            elastic_normal: o(18),
+            elastic_tangential: o(19),
+            virial: o(20),
         }
     }
 }
@@ -223,10 +238,53 @@ fn compute_slices<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) 
         sy,
         sz,
     ] = &batch.inp;
+    let [
+        fx,
+        fy,
+        fz,
+        fdx,
+        fdy,
+        fdz,
+        ftx,
+        fty,
+        ftz,
+        tjx,
+        tjy,
+        tjz,
+        tix,
+        tiy,
+        tiz,
+        shx,
+        shy,
+        shz,
+        en,
+        et,
+        vir,
+    ] = &mut *batch.out;
     contact_loop(
         law,
         dt,
-        &mut batch.out[..m],
+        &mut fx[..m],
+        &mut fy[..m],
+        &mut fz[..m],
+        &mut fdx[..m],
+        &mut fdy[..m],
+        &mut fdz[..m],
+        &mut ftx[..m],
+        &mut fty[..m],
+        &mut ftz[..m],
+        &mut tjx[..m],
+        &mut tjy[..m],
+        &mut tjz[..m],
+        &mut tix[..m],
+        &mut tiy[..m],
+        &mut tiz[..m],
+        &mut shx[..m],
+        &mut shy[..m],
+        &mut shz[..m],
+        &mut en[..m],
+        &mut et[..m],
+        &mut vir[..m],
         &dx[..m],
         &dy[..m],
         &dz[..m],
@@ -262,7 +320,27 @@ fn compute_avx2<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) {
 fn contact_loop<L: ContactLaw>(
     law: &L,
     dt: f64,
-    out: &mut [[f64; OUT]],
+    fx: &mut [f64],
+    fy: &mut [f64],
+    fz: &mut [f64],
+    fdx: &mut [f64],
+    fdy: &mut [f64],
+    fdz: &mut [f64],
+    ftx: &mut [f64],
+    fty: &mut [f64],
+    ftz: &mut [f64],
+    tjx: &mut [f64],
+    tjy: &mut [f64],
+    tjz: &mut [f64],
+    tix: &mut [f64],
+    tiy: &mut [f64],
+    tiz: &mut [f64],
+    shx: &mut [f64],
+    shy: &mut [f64],
+    shz: &mut [f64],
+    en: &mut [f64],
+    et: &mut [f64],
+    vir: &mut [f64],
     dx: &[f64],
     dy: &[f64],
     dz: &[f64],
@@ -316,28 +394,26 @@ fn contact_loop<L: ContactLaw>(
         let fd = n * k.damping;
         let cr = n.cross(&k.tangential);
         let (tj, ti) = (cr * cj, cr * ci);
-        out[c] = [
-            f.x,
-            f.y,
-            f.z,
-            fd.x,
-            fd.y,
-            fd.z,
-            k.tangential.x,
-            k.tangential.y,
-            k.tangential.z,
-            tj.x,
-            tj.y,
-            tj.z,
-            ti.x,
-            ti.y,
-            ti.z,
-            shear.x,
-            shear.y,
-            shear.z,
-            k.elastic_normal,
-            k.elastic_tangential,
-            k.normal * dist,
-        ];
+        fx[c] = f.x;
+        fy[c] = f.y;
+        fz[c] = f.z;
+        fdx[c] = fd.x;
+        fdy[c] = fd.y;
+        fdz[c] = fd.z;
+        ftx[c] = k.tangential.x;
+        fty[c] = k.tangential.y;
+        ftz[c] = k.tangential.z;
+        tjx[c] = tj.x;
+        tjy[c] = tj.y;
+        tjz[c] = tj.z;
+        tix[c] = ti.x;
+        tiy[c] = ti.y;
+        tiz[c] = ti.z;
+        shx[c] = shear.x;
+        shy[c] = shear.y;
+        shz[c] = shear.z;
+        en[c] = k.elastic_normal;
+        et[c] = k.elastic_tangential;
+        vir[c] = k.normal * dist;
     }
 }
