@@ -587,13 +587,18 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
     // grain i's own contacts are consecutive and come after every reaction it receives from
     // the chunk (those come from rows < i): its sums are loaded once, summed in registers and
     // stored once, in the same order as one by one
-    let (mut row, mut own, mut above) = (usize::MAX, Reaction::default(), false);
+    let (mut row, mut own) = (usize::MAX, Reaction::default());
     // the touching pairs go through the kernel in sub-batches small enough that their inputs
     // and outputs stay in the first-level cache between the gather, the law and the read-back
     for part in (0..batch.len).step_by(SUB_BATCH) {
         let part = part..(part + SUB_BATCH).min(batch.len);
-        batch.gather(part.clone(), g.xr, g.vw, shear, k0);
+        batch.gather(part.clone(), (g.xr, g.vw), shear, k0, env.bottom);
         batch.compute(part.len(), law, env.dt);
+        let b = batch.sums(part.len());
+        sums.elastic_normal += b.elastic_normal;
+        sums.elastic_tangential += b.elastic_tangential;
+        sums.virial_silo += b.virial;
+        sums.contacts += part.len() as u64;
         let results = batch.results(part);
         for (c, &(i, j, k)) in results.who.iter().enumerate() {
             let (i, j, k) = (i as usize, j as usize, k as usize);
@@ -601,7 +606,7 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
                 if row != usize::MAX {
                     local[row - row0] = own;
                 }
-                (row, own, above) = (i, local[i - row0], g.xr[i][2] > env.bottom);
+                (row, own) = (i, local[i - row0]);
             }
             let r = results.get(c);
             shear[k - k0] = r.shear;
@@ -611,11 +616,6 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
             } else {
                 sink.touch(k, j, &r.out);
             }
-            sums.elastic_normal += r.elastic_normal;
-            sums.elastic_tangential += r.elastic_tangential;
-            // no branch: the sum starts at +0, so adding +0 leaves it bitwise as it was
-            sums.virial_silo += if above { r.virial } else { 0.0 };
-            sums.contacts += 1;
         }
     }
     if row != usize::MAX {

@@ -10,7 +10,7 @@ use crate::contact::ContactLaw;
 use crate::engine::PairOut;
 
 /// Inputs per contact.
-const IN: usize = 19;
+const IN: usize = 20;
 /// Outputs per contact.
 const OUT: usize = 21;
 
@@ -23,7 +23,7 @@ pub(crate) const SUB_BATCH: usize = 128;
 #[derive(Debug, Clone)]
 pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
-    /// stored tangential displacement (3)
+    /// stored tangential displacement (3), 1 if grain i is above the bottom else 0
     inp: [Vec<f64>; IN],
     /// outputs, one array per quantity (so that the kernel stores whole vectors): force on i
     /// f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's lever x (n x f_t)
@@ -47,9 +47,15 @@ pub(crate) struct PairResult {
     /// grain i's lever arm times n x f_t: its torque is minus this
     pub torque_i: Vector3<f64>,
     pub shear: Vector3<f64>,
+}
+
+/// What the contacts of a sub-batch hold together: the elastic energies of their normal and
+/// tangential springs [J], and the sum of f_n times the centre distance over the contacts of
+/// grains above the bottom (their share of Tr(sigma) V) [J].
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct BatchSums {
     pub elastic_normal: f64,
     pub elastic_tangential: f64,
-    /// f_n times the centre distance (the contact's share of Tr(sigma) V)
     pub virial: f64,
 }
 
@@ -81,14 +87,15 @@ impl Batch {
 
     /// Copies the data of the touching pairs `part` (at most [`SUB_BATCH`] of them) into the
     /// input arrays: positions and radii `xr`, velocities, masses and angular velocities `vw`,
-    /// and the stored displacements `shear` (indexed by pair minus `k0`).
+    /// the stored displacements `shear` (indexed by pair minus `k0`), and whether grain i is
+    /// above `bottom` [m].
     pub(crate) fn gather(
         &mut self,
         part: std::ops::Range<usize>,
-        xr: &[[f64; 4]],
-        vw: &[[f64; 8]],
+        (xr, vw): (&[[f64; 4]], &[[f64; 8]]),
         shear: &[Vector3<f64>],
         k0: usize,
+        bottom: f64,
     ) {
         let m = part.len();
         let who = &self.who[part];
@@ -112,6 +119,7 @@ impl Batch {
             sx,
             sy,
             sz,
+            up,
         ] = &mut self.inp;
         let (dx, dy, dz, vx, vy, vz) = (
             &mut dx[..m],
@@ -129,7 +137,7 @@ impl Batch {
             &mut wjy[..m],
             &mut wjz[..m],
         );
-        let (ri, rj, mi, mj, sx, sy, sz) = (
+        let (ri, rj, mi, mj, sx, sy, sz, up) = (
             &mut ri[..m],
             &mut rj[..m],
             &mut mi[..m],
@@ -137,6 +145,7 @@ impl Batch {
             &mut sx[..m],
             &mut sy[..m],
             &mut sz[..m],
+            &mut up[..m],
         );
         for (c, &(i, j, k)) in who.iter().enumerate() {
             let (a, b) = (&xr[i as usize], &xr[j as usize]);
@@ -161,6 +170,7 @@ impl Batch {
             sx[c] = s.x;
             sy[c] = s.y;
             sz[c] = s.z;
+            up[c] = if a[2] > bottom { 1.0 } else { 0.0 };
         }
     }
 
@@ -175,6 +185,31 @@ impl Batch {
             return;
         }
         compute_slices(self, m, law, dt);
+    }
+
+    /// The elastic energies and the virial of the first `m` contacts computed last, summed
+    /// in four interleaved partial sums (contact c into sum c mod 4, combined as
+    /// (s0 + s1) + (s2 + s3)): a fixed order, whatever the processor's vectors.
+    pub(crate) fn sums(&self, m: usize) -> BatchSums {
+        let sum = |q: usize| {
+            let x = &self.out[q][..m];
+            let mut acc = [0.0f64; 4];
+            let mut quads = x.chunks_exact(4);
+            for quad in quads.by_ref() {
+                for (a, v) in acc.iter_mut().zip(quad) {
+                    *a += v;
+                }
+            }
+            for (a, v) in acc.iter_mut().zip(quads.remainder()) {
+                *a += v;
+            }
+            (acc[0] + acc[1]) + (acc[2] + acc[3])
+        };
+        BatchSums {
+            elastic_normal: sum(18),
+            elastic_tangential: sum(19),
+            virial: sum(20),
+        }
     }
 
     /// The results of the touching pairs `part`, gathered and computed last.
@@ -206,9 +241,6 @@ impl Results<'_> {
             out: PairOut(std::array::from_fn(o)),
             torque_i: v(12),
             shear: v(15),
-            elastic_normal: o(18),
-            elastic_tangential: o(19),
-            virial: o(20),
         }
     }
 }
@@ -237,6 +269,7 @@ fn compute_slices<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) 
         sx,
         sy,
         sz,
+        up,
     ] = &batch.inp;
     let [
         fx,
@@ -304,6 +337,7 @@ fn compute_slices<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) 
         &sx[..m],
         &sy[..m],
         &sz[..m],
+        &up[..m],
     );
 }
 
@@ -360,6 +394,7 @@ fn contact_loop<L: ContactLaw>(
     sx: &[f64],
     sy: &[f64],
     sz: &[f64],
+    up: &[f64],
 ) {
     let m = dx.len();
     for c in 0..m {
@@ -414,6 +449,6 @@ fn contact_loop<L: ContactLaw>(
         shz[c] = shear.z;
         en[c] = k.elastic_normal;
         et[c] = k.elastic_tangential;
-        vir[c] = k.normal * dist;
+        vir[c] = k.normal * dist * up[c];
     }
 }
