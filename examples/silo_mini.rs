@@ -3,7 +3,7 @@
 //! per line: Q, Q over Beverloo, rho_b, particle-steps per second of the discharge phase and its
 //! wall time, in the form `run_liggghts.sh` prints LIGGGHTS's figures.
 //!
-//! `cargo run --release --example silo_mini -- --threads N [--trace FILE.csv]`
+//! `cargo run --release --example silo_mini -- --threads N [--trace FILE.csv] [--no-avx2]`
 
 use std::time::Instant;
 
@@ -42,6 +42,10 @@ struct Args {
     /// check. A settled checkpoint keeps the step it was settled with
     #[arg(long, conflicts_with = "from_settled")]
     time_step: Option<f64>,
+    /// run the hot loops without AVX2 even where the processor has it (the results are the
+    /// same bits; for a check, or a comparison of speed)
+    #[arg(long)]
+    no_avx2: bool,
 }
 
 /// Counts the grains in the simulation at each discharge sample, and keeps the samples.
@@ -67,6 +71,7 @@ impl Observer for Counter {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    silo_dem::isa::allow_avx2(!args.no_avx2);
     let mut scenario = Scenario::silo_mini();
     let particles = args.particles.unwrap_or_else(|| {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -147,6 +152,7 @@ fn main() -> anyhow::Result<()> {
     println!("wall_s = {wall:.2}");
     println!("settle_wall_s = {settle_wall:.2}");
     println!("threads = {}", args.threads);
+    println!("instruction_set = {}", silo_dem::isa::instruction_set());
     println!("grains_removed = {}", last.removed);
     println!(
         "energy_residual_over_gravity_work = {:.3e}",

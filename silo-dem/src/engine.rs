@@ -512,6 +512,7 @@ impl Sink for ParallelSink<'_> {
 /// the chunk's sums (`local`, one per row: each grain's own contacts and the reactions of pairs
 /// within the chunk, in pair order) and the `sink` (partners in later chunks). `shear` holds
 /// the chunk's pairs (from pair `k0`), `wall_shear` its rows' wall histories.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn chunk_forces<L: ContactLaw, S: Sink>(
     law: &L,
@@ -674,6 +675,45 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         }
     }
     sums
+}
+
+/// The contact forces of one chunk in the parallel pass: [`chunk_forces`] with the reactions
+/// on partners in later chunks left with the pairs.
+#[inline(always)]
+fn row_unit<L: ContactLaw>(law: &L, env: &Env, ctx: &Ctx, u: RowUnit, valid: bool) -> ContactSums {
+    let mut sink = ParallelSink {
+        out: u.out,
+        k0: u.k0,
+    };
+    u.hits.clear();
+    chunk_forces(
+        law,
+        env,
+        ctx,
+        u.rows,
+        u.k0,
+        u.shear,
+        u.wall_shear,
+        u.mesh_shear,
+        u.hits,
+        u.local,
+        u.batch,
+        (u.touched, valid),
+        &mut sink,
+    )
+}
+
+/// [`row_unit`] compiled for AVX2 (see [`crate::isa`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn row_unit_avx2<L: ContactLaw>(
+    law: &L,
+    env: &Env,
+    ctx: &Ctx,
+    u: RowUnit,
+    valid: bool,
+) -> ContactSums {
+    row_unit(law, env, ctx, u, valid)
 }
 
 /// One contact of a grain with wall `w` at `(point, normal, overlap)` (in the wall's rest
@@ -1341,37 +1381,39 @@ impl SoftSphere {
         let (force, torque) = (&st.force, &st.torque);
         let inverse = &self.inverse;
         let work = |(c, (((pos, vel), omega), (xr, vw))): DriftChunk| {
-            let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
-            for l in 0..pos.len() {
-                let i = c * CHUNK + l;
-                if !alive[i] {
-                    continue;
+            crate::isa::fast(|| {
+                let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
+                for l in 0..pos.len() {
+                    let i = c * CHUNK + l;
+                    if !alive[i] {
+                        continue;
+                    }
+                    let m = mass[i];
+                    let (inv_m, inv_i) = inverse[i];
+                    vel[l] += (force[i] * inv_m + g) * (0.5 * dt);
+                    omega[l] += torque[i] * (0.5 * dt * inv_i);
+                    let step = vel[l] * dt;
+                    let z_old = pos[l].z;
+                    pos[l] += step;
+                    sums.0 += m * g.dot(&step);
+                    let z_new = pos[l].z;
+                    if (z_old >= bottom) != (z_new >= bottom) {
+                        let ke =
+                            0.5 * m * vel[l].norm_squared() + 0.5 * omega[l].norm_squared() / inv_i;
+                        let sign = if z_new < bottom { 1.0 } else { -1.0 };
+                        sums.1 += sign * ke;
+                        sums.2 += sign * m;
+                    }
+                    sums.3 = sums.3.max((pos[l] - ref_pos[i]).norm_squared());
+                    // the radius and the mass in the packed copies stay as the last rebuild wrote
+                    // them
+                    let (p, v, w) = (pos[l], vel[l], omega[l]);
+                    xr[l][..3].copy_from_slice(&[p.x, p.y, p.z]);
+                    vw[l][..3].copy_from_slice(&[v.x, v.y, v.z]);
+                    vw[l][4..7].copy_from_slice(&[w.x, w.y, w.z]);
                 }
-                let m = mass[i];
-                let (inv_m, inv_i) = inverse[i];
-                vel[l] += (force[i] * inv_m + g) * (0.5 * dt);
-                omega[l] += torque[i] * (0.5 * dt * inv_i);
-                let step = vel[l] * dt;
-                let z_old = pos[l].z;
-                pos[l] += step;
-                sums.0 += m * g.dot(&step);
-                let z_new = pos[l].z;
-                if (z_old >= bottom) != (z_new >= bottom) {
-                    let ke =
-                        0.5 * m * vel[l].norm_squared() + 0.5 * omega[l].norm_squared() / inv_i;
-                    let sign = if z_new < bottom { 1.0 } else { -1.0 };
-                    sums.1 += sign * ke;
-                    sums.2 += sign * m;
-                }
-                sums.3 = sums.3.max((pos[l] - ref_pos[i]).norm_squared());
-                // the radius and the mass in the packed copies stay as the last rebuild wrote
-                // them
-                let (p, v, w) = (pos[l], vel[l], omega[l]);
-                xr[l][..3].copy_from_slice(&[p.x, p.y, p.z]);
-                vw[l][..3].copy_from_slice(&[v.x, v.y, v.z]);
-                vw[l][4..7].copy_from_slice(&[w.x, w.y, w.z]);
-            }
-            sums
+                sums
+            })
         };
         let chunks = st
             .pos
@@ -1433,6 +1475,23 @@ impl SoftSphere {
     }
 
     fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+        #[cfg(target_arch = "x86_64")]
+        if crate::isa::has_avx2() {
+            // SAFETY: the processor supports AVX2, checked just above
+            return unsafe { self.serial_pass_avx2(law, kick) };
+        }
+        self.serial_pass_here(law, kick)
+    }
+
+    /// [`Self::serial_pass`] compiled for AVX2 (see [`crate::isa`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn serial_pass_avx2<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+        self.serial_pass_here(law, kick)
+    }
+
+    #[inline(always)]
+    fn serial_pass_here<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
         let motion = self.motion();
         let env = env(&self.setup, &motion);
         let st = &mut self.state;
@@ -1591,26 +1650,12 @@ impl SoftSphere {
             mesh_cand: &self.mesh_cand,
         };
         let work = |u: RowUnit| {
-            let mut sink = ParallelSink {
-                out: u.out,
-                k0: u.k0,
-            };
-            u.hits.clear();
-            chunk_forces(
-                law,
-                &env,
-                &ctx,
-                u.rows,
-                u.k0,
-                u.shear,
-                u.wall_shear,
-                u.mesh_shear,
-                u.hits,
-                u.local,
-                u.batch,
-                (u.touched, valid),
-                &mut sink,
-            )
+            #[cfg(target_arch = "x86_64")]
+            if crate::isa::has_avx2() {
+                // SAFETY: the processor supports AVX2, checked just above
+                return unsafe { row_unit_avx2(law, &env, &ctx, u, valid) };
+            }
+            row_unit(law, &env, &ctx, u, valid)
         };
         let sums: Vec<ContactSums> = match &self.pool {
             Some(p) => p.map(units, work),
@@ -1633,33 +1678,35 @@ impl SoftSphere {
         let (alive, pos) = (&st.alive, &st.pos);
         let (pair_out, inverse) = (&self.pair_out, &self.inverse);
         let work = |(c, ((((force, torque), vel), omega), local)): GatherChunk| {
-            let mut gone = Vec::new();
-            let mut powers = (0.0f64, 0.0f64);
-            for l in 0..force.len() {
-                let j = c * CHUNK + l;
-                let mut remote = Reaction::default();
-                for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
-                    remote.add(&pair_out[k as usize]);
+            crate::isa::fast(|| {
+                let mut gone = Vec::new();
+                let mut powers = (0.0f64, 0.0f64);
+                for l in 0..force.len() {
+                    let j = c * CHUNK + l;
+                    let mut remote = Reaction::default();
+                    for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
+                        remote.add(&pair_out[k as usize]);
+                    }
+                    let loc = std::mem::take(&mut local[l]);
+                    if finish(
+                        &env,
+                        kick,
+                        &remote,
+                        &loc,
+                        alive[j],
+                        inverse[j],
+                        &pos[j],
+                        &mut vel[l],
+                        &mut omega[l],
+                        &mut force[l],
+                        &mut torque[l],
+                        &mut powers,
+                    ) {
+                        gone.push(j);
+                    }
                 }
-                let loc = std::mem::take(&mut local[l]);
-                if finish(
-                    &env,
-                    kick,
-                    &remote,
-                    &loc,
-                    alive[j],
-                    inverse[j],
-                    &pos[j],
-                    &mut vel[l],
-                    &mut omega[l],
-                    &mut force[l],
-                    &mut torque[l],
-                    &mut powers,
-                ) {
-                    gone.push(j);
-                }
-            }
-            (gone, powers)
+                (gone, powers)
+            })
         };
         let chunks = st
             .force

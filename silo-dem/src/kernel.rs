@@ -92,6 +92,39 @@ impl Batch {
     pub(crate) fn gather(
         &mut self,
         part: std::ops::Range<usize>,
+        grains: (&[[f64; 4]], &[[f64; 8]]),
+        shear: &[Vector3<f64>],
+        k0: usize,
+        bottom: f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::isa::has_avx2() {
+            // SAFETY: the processor supports AVX2, checked just above
+            unsafe { self.gather_avx2(part, grains, shear, k0, bottom) };
+            return;
+        }
+        self.gather_here(part, grains, shear, k0, bottom);
+    }
+
+    /// [`Self::gather`] compiled for AVX2 (see [`crate::isa`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline(never)]
+    fn gather_avx2(
+        &mut self,
+        part: std::ops::Range<usize>,
+        grains: (&[[f64; 4]], &[[f64; 8]]),
+        shear: &[Vector3<f64>],
+        k0: usize,
+        bottom: f64,
+    ) {
+        self.gather_here(part, grains, shear, k0, bottom);
+    }
+
+    #[inline(always)]
+    fn gather_here(
+        &mut self,
+        part: std::ops::Range<usize>,
         (xr, vw): (&[[f64; 4]], &[[f64; 8]]),
         shear: &[Vector3<f64>],
         k0: usize,
@@ -179,7 +212,7 @@ impl Batch {
     /// multiply-add is enabled, so both give the same bits.
     pub(crate) fn compute<L: ContactLaw>(&mut self, m: usize, law: &L, dt: f64) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::isa::has_avx2() {
             // SAFETY: the processor supports AVX2, checked just above
             unsafe { compute_avx2(self, m, law, dt) };
             return;

@@ -13,7 +13,7 @@
 //! * [`backend`] — the [`Engine`] trait the driver runs; [`rapier_engine`] — the same silo on
 //!   rapier3d (rigid balls, mesh walls).
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
-//! * [`checkpoint`], [`vtk`] — output.
+//! * [`checkpoint`], [`vtk`] — output; [`isa`] — the hot loops' instruction set.
 #![warn(missing_docs)]
 
 pub mod backend;
@@ -22,6 +22,7 @@ pub mod contact;
 pub mod engine;
 pub mod error;
 pub mod fill;
+pub mod isa;
 mod kernel;
 pub mod mesh;
 pub mod neighbours;

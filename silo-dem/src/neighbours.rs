@@ -78,7 +78,7 @@ impl NeighbourList {
             }
             (counts, partners)
         };
-        let chunk = |c: usize| rows(c * CHUNK..((c + 1) * CHUNK).min(n));
+        let chunk = |c: usize| crate::isa::fast(|| rows(c * CHUNK..((c + 1) * CHUNK).min(n)));
         let chunks: Vec<(Vec<u32>, Vec<u32>)> = match workers {
             Some(w) => w.map((0..n.div_ceil(CHUNK)).collect(), chunk),
             None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
@@ -287,6 +287,7 @@ impl Grid {
     }
 
     /// Appends the active grains j > i within r_i + r_j + skin of grain i.
+    #[inline(always)]
     fn candidates(
         &self,
         i: usize,

@@ -89,7 +89,7 @@ impl Wall {
     }
 
     /// The contact of a sphere (centre `c`, radius `r`) with the wall, if they overlap.
-    #[inline]
+    #[inline(always)]
     pub fn contact(&self, c: &Vector3<f64>, r: f64) -> Option<WallContact> {
         match *self {
             Wall::Mesh { .. } => None,
