@@ -187,6 +187,12 @@ impl Simulation {
         if !consistent {
             return Err(bad("array lengths disagree".into()));
         }
+        if !rapier {
+            body.state
+                .list
+                .check(n)
+                .map_err(|e| bad(format!("the Verlet list: {e}")))?;
+        }
         let meshes = scenario.dem.mesh.as_ref().map_or(0, |m| {
             usize::from(m.cylinder.is_some()) + usize::from(m.bottom.is_some())
         });

@@ -970,6 +970,10 @@ impl SoftSphere {
         };
         if engine.state.list.start.len() != engine.state.pos.len() + 1 {
             engine.state.dirty = true;
+        } else {
+            // the rows across chunks depend on the chunk size this build was made with, not
+            // on the build that wrote a checkpoint
+            engine.state.list.transpose_rows();
         }
         let (n, nm) = (engine.state.pos.len(), engine.setup.meshes.len());
         if engine.state.mesh_shear.len() != n * nm {

@@ -163,6 +163,45 @@ impl NeighbourList {
         }
     }
 
+    /// Checks a list read from a file against `n` grains: rows ascending from 0 to the number
+    /// of pairs, every partner j of row i with i < j < n, one history per pair. Returns what is
+    /// wrong.
+    pub fn check(&self, n: usize) -> Result<(), String> {
+        if self.start.len() != n + 1 || self.start.first() != Some(&0) {
+            return Err(format!("{} row starts for {n} grains", self.start.len()));
+        }
+        if *self.start.last().expect("n + 1 starts") as usize != self.partner.len()
+            || self.shear.len() != self.partner.len()
+        {
+            return Err(format!(
+                "the rows end at {}, with {} partners and {} histories",
+                self.start[n],
+                self.partner.len(),
+                self.shear.len()
+            ));
+        }
+        for i in 0..n {
+            let (a, b) = (self.start[i] as usize, self.start[i + 1] as usize);
+            if a > b {
+                return Err(format!("row {i} starts after it ends ({a} > {b})"));
+            }
+            if let Some(&j) = self.partner[a..b]
+                .iter()
+                .find(|&&j| j as usize <= i || j as usize >= n)
+            {
+                return Err(format!("row {i} holds partner {j} (of {n} grains)"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Finds the transposed rows of the pairs across chunks (`in_start`, `in_pair`) from the
+    /// rows, for the [`CHUNK`] of this build.
+    pub fn transpose_rows(&mut self) {
+        let n = self.start.len().saturating_sub(1);
+        (self.in_start, self.in_pair) = transpose(n, &self.start, &self.partner);
+    }
+
     /// Whether a grain has moved more than half the skin since the list was built, given the
     /// largest squared displacement `max_disp2` [m^2].
     pub fn needs_rebuild(&self, max_disp2: f64) -> bool {
@@ -339,6 +378,35 @@ mod tests {
             .map(|_| 0.0008 + 0.0004 * rng.random::<f64>())
             .collect();
         (pos, radius)
+    }
+
+    #[test]
+    fn a_damaged_list_is_refused_and_the_crossing_rows_are_found_again() {
+        let (pos, radius) = cloud(1200, 3);
+        let active = vec![true; pos.len()];
+        let list = NeighbourList::build(&pos, &radius, &active, 3e-4, None, None);
+        assert!(list.len() > 100 && list.in_pair.len() > 10);
+        assert_eq!(list.check(pos.len()), Ok(()));
+        assert!(list.check(pos.len() + 1).is_err());
+        let (mut low, mut high) = (list.clone(), list.clone());
+        let i = (0..pos.len())
+            .find(|&i| list.start[i + 1] > list.start[i])
+            .unwrap();
+        low.partner[list.start[i] as usize] = i as u32;
+        let e = low.check(pos.len()).unwrap_err();
+        assert!(e.contains(&format!("row {i} holds partner {i}")), "{e}");
+        high.partner[list.start[i] as usize] = pos.len() as u32;
+        assert!(high.check(pos.len()).is_err());
+        // the rows across chunks, wiped (as a list of another build's chunk size would hold
+        // them wrong), come back the same
+        let mut again = list.clone();
+        again.in_start.clear();
+        again.in_pair.clear();
+        again.transpose_rows();
+        assert_eq!(
+            (again.in_start, again.in_pair),
+            (list.in_start, list.in_pair)
+        );
     }
 
     #[test]
