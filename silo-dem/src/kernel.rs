@@ -24,7 +24,7 @@ pub(crate) const SUB_BATCH: usize = 128;
 pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
     /// stored tangential displacement (3), 1 if grain i is above the bottom else 0
-    inp: [Vec<f64>; IN],
+    inp: Box<Inputs>,
     /// outputs, one array per quantity (so that the kernel stores whole vectors): force on i
     /// f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's lever x (n x f_t)
     /// (3), grain i's lever x (n x f_t) (3), new displacement (3), normal and tangential
@@ -35,6 +35,10 @@ pub(crate) struct Batch {
     /// contacts in the batch
     pub(crate) len: usize,
 }
+
+/// The kernel's inputs for one sub-batch: quantity `q` of contact `c` is `[q][c]` (one block,
+/// so that the gather addresses every array from one register).
+pub(crate) type Inputs = [[f64; SUB_BATCH]; IN];
 
 /// The kernel's outputs for one sub-batch: quantity `q` of contact `c` is `[q][c]`.
 pub(crate) type Outputs = [[f64; SUB_BATCH]; OUT];
@@ -62,7 +66,7 @@ pub(crate) struct BatchSums {
 impl Default for Batch {
     fn default() -> Self {
         Self {
-            inp: Default::default(),
+            inp: Box::new([[0.0; SUB_BATCH]; IN]),
             out: Box::new([[0.0; SUB_BATCH]; OUT]),
             who: Vec::new(),
             len: 0,
@@ -73,12 +77,6 @@ impl Default for Batch {
 impl Batch {
     /// Makes room for up to `n` contacts and empties the batch.
     pub(crate) fn reset(&mut self, n: usize) {
-        let sub = n.min(SUB_BATCH);
-        for v in self.inp.iter_mut() {
-            if v.len() < sub {
-                v.resize(sub, 0.0);
-            }
-        }
         if self.who.len() < n {
             self.who.resize(n, (0, 0, 0));
         }
@@ -130,80 +128,43 @@ impl Batch {
         k0: usize,
         bottom: f64,
     ) {
-        let m = part.len();
         let who = &self.who[part];
-        let [
-            dx,
-            dy,
-            dz,
-            vx,
-            vy,
-            vz,
-            wix,
-            wiy,
-            wiz,
-            wjx,
-            wjy,
-            wjz,
-            ri,
-            rj,
-            mi,
-            mj,
-            sx,
-            sy,
-            sz,
-            up,
-        ] = &mut self.inp;
-        let (dx, dy, dz, vx, vy, vz) = (
-            &mut dx[..m],
-            &mut dy[..m],
-            &mut dz[..m],
-            &mut vx[..m],
-            &mut vy[..m],
-            &mut vz[..m],
+        assert!(
+            who.len() <= SUB_BATCH,
+            "{} contacts in a sub-batch",
+            who.len()
         );
-        let (wix, wiy, wiz, wjx, wjy, wjz) = (
-            &mut wix[..m],
-            &mut wiy[..m],
-            &mut wiz[..m],
-            &mut wjx[..m],
-            &mut wjy[..m],
-            &mut wjz[..m],
-        );
-        let (ri, rj, mi, mj, sx, sy, sz, up) = (
-            &mut ri[..m],
-            &mut rj[..m],
-            &mut mi[..m],
-            &mut mj[..m],
-            &mut sx[..m],
-            &mut sy[..m],
-            &mut sz[..m],
-            &mut up[..m],
-        );
+        let inp = &mut *self.inp;
         for (c, &(i, j, k)) in who.iter().enumerate() {
             let (a, b) = (&xr[i as usize], &xr[j as usize]);
             let (u, w) = (&vw[i as usize], &vw[j as usize]);
             let s = &shear[k as usize - k0];
-            dx[c] = a[0] - b[0];
-            dy[c] = a[1] - b[1];
-            dz[c] = a[2] - b[2];
-            ri[c] = a[3];
-            rj[c] = b[3];
-            vx[c] = u[0] - w[0];
-            vy[c] = u[1] - w[1];
-            vz[c] = u[2] - w[2];
-            mi[c] = u[3];
-            mj[c] = w[3];
-            wix[c] = u[4];
-            wiy[c] = u[5];
-            wiz[c] = u[6];
-            wjx[c] = w[4];
-            wjy[c] = w[5];
-            wjz[c] = w[6];
-            sx[c] = s.x;
-            sy[c] = s.y;
-            sz[c] = s.z;
-            up[c] = if a[2] > bottom { 1.0 } else { 0.0 };
+            // in the order of [`Batch::inp`]
+            let row = [
+                a[0] - b[0],
+                a[1] - b[1],
+                a[2] - b[2],
+                u[0] - w[0],
+                u[1] - w[1],
+                u[2] - w[2],
+                u[4],
+                u[5],
+                u[6],
+                w[4],
+                w[5],
+                w[6],
+                a[3],
+                b[3],
+                u[3],
+                w[3],
+                s.x,
+                s.y,
+                s.z,
+                if a[2] > bottom { 1.0 } else { 0.0 },
+            ];
+            for (q, v) in row.into_iter().enumerate() {
+                inp[q][c] = v;
+            }
         }
     }
 
@@ -303,7 +264,7 @@ fn compute_slices<L: ContactLaw>(batch: &mut Batch, m: usize, law: &L, dt: f64) 
         sy,
         sz,
         up,
-    ] = &batch.inp;
+    ] = &*batch.inp;
     let [
         fx,
         fy,
