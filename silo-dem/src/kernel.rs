@@ -14,9 +14,12 @@ const IN: usize = 20;
 /// Outputs per contact.
 const OUT: usize = 21;
 
-/// Contacts that go through the kernel at once: their inputs and outputs (40 values each,
-/// 40 kB in all) stay in the first-level cache between the gather, the law and the read-back.
-pub(crate) const SUB_BATCH: usize = 128;
+/// Contacts that go through the kernel at once: their inputs and outputs (41 values each,
+/// 10.5 kB in all) stay in the first-level cache between the gather, the law and the
+/// read-back, beside the chunk's sums and the grains the read-back touches. Measured on
+/// silo-mini (session 17, `par.sh`/`ab.sh` side by side): 32 is 7-9% faster than 64 on one
+/// and two threads, 64 is 9% faster than 128, and 16 is 7% slower than 32.
+pub(crate) const SUB_BATCH: usize = 32;
 
 /// The touching pairs of a chunk (`who`), and structure-of-arrays buffers for up to
 /// [`SUB_BATCH`] of them at a time.
