@@ -1,8 +1,9 @@
 //! The hot loops compiled twice: for the x86-64 baseline (SSE2) and for AVX2, chosen at run
-//! time. The AVX2 code holds a grain's 12 contact sums in three registers instead of six,
-//! has 16 more registers' worth of three-operand instructions, and runs the law four contacts
-//! wide. Fused multiply-add is not enabled, so both give the same bits (measured:
-//! `silo_mini`'s output is the same to the last digit).
+//! time. The AVX2 code can hold a grain's 12 contact sums in three registers instead of six,
+//! its three-operand (VEX) instructions save the register copies SSE2 needs, and it runs the
+//! law four contacts wide. Fused multiply-add is not enabled, so both give the same bits
+//! (`tests/isa.rs` checks it; `silo_mini`'s output is the same to the last digit). silo-mini
+//! ran 4.8% faster with it on one thread (session 17).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
