@@ -211,27 +211,24 @@ impl Batch {
 
     /// The results of the touching pairs `part`, gathered and computed last.
     pub(crate) fn results(&self, part: std::ops::Range<usize>) -> Results<'_> {
-        let m = part.len();
         Results {
             who: &self.who[part],
             rows: &self.out,
-            m,
         }
     }
 }
 
-/// The results of a batch: `who` and one row of outputs per contact.
+/// The results of a sub-batch: `who`, and the outputs, one array per quantity (contact `c` of
+/// `who` at index `c`).
 pub(crate) struct Results<'a> {
     pub(crate) who: &'a [(u32, u32, u32)],
     rows: &'a Outputs,
-    m: usize,
 }
 
 impl Results<'_> {
     /// The results of contact `c`.
     #[inline(always)]
     pub(crate) fn get(&self, c: usize) -> PairResult {
-        assert!(c < self.m, "contact {c} of a sub-batch of {}", self.m);
         let o = |q: usize| self.rows[q][c];
         let v = |a: usize| Vector3::new(o(a), o(a + 1), o(a + 2));
         PairResult {

@@ -1,6 +1,12 @@
 //! The hot loops give the same bits with AVX2 and without (a process of its own: the choice is
 //! global).
 
+// the engine tests' small systems (this test needs a process of its own, so it cannot be one
+// of their modules)
+#[path = "dem/common.rs"]
+#[allow(dead_code)]
+mod common;
+
 use silo_dem::Simulation;
 use silo_model::Scenario;
 
@@ -31,15 +37,8 @@ fn run(s: &Scenario, threads: usize) -> (Vec<u64>, [u64; 4]) {
 
 #[test]
 fn avx2_and_the_baseline_give_the_same_bits() {
-    // the silo-mini material in a narrow silo, as the engine tests' small systems
-    let mut s = Scenario::silo_mini();
-    s.silo.radius = 0.006;
-    s.silo.orifice_diameter = 0.010;
-    s.dem.grains = Some(1300);
-    s.dem.settle_time = 0.02;
-    s.dem.settle_max_time = s.dem.settle_max_time.max(0.02);
-    s.dem.discharge_time = 0.02;
-    s.dem.sample_interval = 0.005;
+    // as the engine's thread-count test: more grains than one chunk
+    let s = common::small(1300, 0.02, 0.02);
     let vector = silo_dem::isa::instruction_set();
     // one thread (the fused serial pass) and two (the parallel passes)
     let fast = [run(&s, 1), run(&s, 2)];
