@@ -68,6 +68,12 @@ pub trait Engine: Send + Sync {
     fn prime(&mut self);
     /// One time step; returns the grains removed below the outlet in it (already removed).
     fn step(&mut self) -> Removed;
+    /// One time step that may also make part of the next one (see
+    /// [`SoftSphere::step_ahead`]), with the same results as [`Engine::step`]. The caller
+    /// must neither read nor change the engine before its next step.
+    fn step_ahead(&mut self) -> Removed {
+        self.step()
+    }
     /// The engine's worker threads, if it has its own: a loop of steps run on them (see
     /// [`crate::Simulation::on_workers`]) keeps them waiting for each pass, instead of waking
     /// them for each one.
@@ -139,6 +145,9 @@ impl Engine for SoftSphere {
     }
     fn step(&mut self) -> Removed {
         SoftSphere::step(self)
+    }
+    fn step_ahead(&mut self) -> Removed {
+        SoftSphere::step_ahead(self)
     }
     fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
         self.pool.clone()

@@ -51,6 +51,14 @@ impl Simulation {
         // what follows the body: a soft-sphere run's mesh histories (if it has meshes), a
         // rapier run's world
         let (magic, tail) = if let Some(soft) = self.engine.as_soft_sphere() {
+            if soft.is_ahead() {
+                return Err(DemError::Checkpoint {
+                    path: path.display().to_string(),
+                    message: "the engine is half way through a step (step_ahead): take the \
+                              checkpoint after a plain step"
+                        .into(),
+                });
+            }
             let mesh = if soft.setup.meshes.is_empty() {
                 Vec::new()
             } else {

@@ -279,6 +279,9 @@ pub struct SoftSphere {
     mesh_cand: Vec<Candidates>,
     /// the mesh contacts' forces of the last pass, per chunk (one list on one thread)
     mesh_hits: Vec<Vec<MeshHit>>,
+    /// the last step ([`SoftSphere::step_ahead`]) has also made the next step's first half
+    /// kick and drift; the largest squared displacement since the last rebuild it left [m^2]
+    ahead: Option<f64>,
     /// per mesh, the loads on its triangles
     mesh_loads: Vec<MeshLoads>,
 }
@@ -835,7 +838,8 @@ fn start_touched(touched: &mut Vec<Vec<u32>>, valid: &mut bool, chunks: usize) -
 /// Completes a grain: the reactions from other chunks (`remote`) plus the sums from its own
 /// chunk (`local`), always added in that order; then (if `kick`) the second half kick, the
 /// powers of its damping and tangential forces at the full-step velocity, and whether it has
-/// fallen below the outlet.
+/// fallen below the outlet. A grain that stays, with `ahead`, also makes the next step's first
+/// half kick and drift (see [`SoftSphere::step_ahead`]), its sums added to the second item.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn finish(
@@ -845,12 +849,13 @@ fn finish(
     local: &Reaction,
     alive: bool,
     (inv_m, inv_i): (f64, f64),
-    pos: &Vector3<f64>,
+    pos: &mut Vector3<f64>,
     vel: &mut Vector3<f64>,
     omega: &mut Vector3<f64>,
     force: &mut Vector3<f64>,
     torque: &mut Vector3<f64>,
     powers: &mut (f64, f64),
+    ahead: Option<(Drift, &mut DriftSums)>,
 ) -> bool {
     let mut sum = [0.0; 12];
     for (s, (r, l)) in sum.iter_mut().zip(remote.0.iter().zip(&local.0)) {
@@ -868,11 +873,84 @@ fn finish(
     // memory right after a partial store stalls the pipeline (a failed store forward)
     let v = *vel + (f * inv_m + env.gravity) * (0.5 * dt);
     let w = *omega + tq * (0.5 * dt * inv_i);
-    *vel = v;
-    *omega = w;
     powers.0 += fd.dot(&v);
     powers.1 += ft.dot(&v) + tq.dot(&w);
-    pos.z < env.removal_z
+    let gone = pos.z < env.removal_z;
+    (*vel, *omega) = match ahead {
+        Some((grain, sums)) if !gone => {
+            let consts = (dt, &env.gravity, env.bottom);
+            kick_drift_grain(consts, (inv_m, inv_i), (&f, &tq), (v, w), pos, grain, sums)
+        }
+        _ => (v, w),
+    };
+    gone
+}
+
+/// What the first half kick and the drift of a chunk's grains add up: the gravity work [J],
+/// the kinetic energy [J] and the mass [kg] that crossed the bottom downwards (net), and the
+/// largest squared displacement since the last rebuild [m^2].
+#[derive(Debug, Clone, Copy, Default)]
+struct DriftSums {
+    gravity_work: f64,
+    orifice_kinetic: f64,
+    orifice_mass: f64,
+    max_d2: f64,
+}
+
+impl DriftSums {
+    /// Adds a chunk's sums to the accounts; returns its largest squared displacement.
+    fn book(&self, accounts: &mut Accounts) -> f64 {
+        accounts.gravity_work += self.gravity_work;
+        accounts.orifice_kinetic += self.orifice_kinetic;
+        accounts.orifice_mass += self.orifice_mass;
+        self.max_d2
+    }
+}
+
+/// What the drift of one grain needs besides its centre: its centre at the last rebuild [m],
+/// its packed copies (see [`Grains`]) and its mass [kg].
+struct Drift<'a> {
+    ref_pos: &'a Vector3<f64>,
+    xr: &'a mut [f64; 4],
+    vw: &'a mut [f64; 8],
+    mass: f64,
+}
+
+/// The first half kick of one grain from its force and torque (`f`, `tq`) and its drift:
+/// v += dt/2 (f/m + g), w += dt/2 tq/I, x += dt v. With `(dt, gravity, bottom height)`,
+/// `(1/m, 1/I)` and the velocities `(v, w)` before the kick; returns them after it. The sums
+/// go to `sums`. The same operations whether the drift is a pass of its own or made with the
+/// last step's second half kick.
+#[inline(always)]
+fn kick_drift_grain(
+    (dt, g, bottom): (f64, &Vector3<f64>, f64),
+    (inv_m, inv_i): (f64, f64),
+    (f, tq): (&Vector3<f64>, &Vector3<f64>),
+    (v, w): (Vector3<f64>, Vector3<f64>),
+    pos: &mut Vector3<f64>,
+    grain: Drift,
+    sums: &mut DriftSums,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let m = grain.mass;
+    let v = v + (f * inv_m + g) * (0.5 * dt);
+    let w = w + tq * (0.5 * dt * inv_i);
+    let step = v * dt;
+    let z_old = pos.z;
+    let p = *pos + step;
+    sums.gravity_work += m * g.dot(&step);
+    if (z_old >= bottom) != (p.z >= bottom) {
+        let ke = 0.5 * m * v.norm_squared() + 0.5 * w.norm_squared() / inv_i;
+        let sign = if p.z < bottom { 1.0 } else { -1.0 };
+        sums.orifice_kinetic += sign * ke;
+        sums.orifice_mass += sign * m;
+    }
+    sums.max_d2 = sums.max_d2.max((p - grain.ref_pos).norm_squared());
+    *pos = p;
+    // the radius and the mass in the packed copies stay as the last rebuild wrote them
+    grain.xr[..3].copy_from_slice(&[p.x, p.y, p.z]);
+    grain.vw[..3].copy_from_slice(&[v.x, v.y, v.z]);
+    grain.vw[4..7].copy_from_slice(&[w.x, w.y, w.z]);
+    (v, w)
 }
 
 /// A chunk of one per-grain vector array.
@@ -886,11 +964,14 @@ type DriftChunk<'a> = (
         (&'a mut [[f64; 4]], &'a mut [[f64; 8]]),
     ),
 );
-/// The chunk of the gather pass: index, forces, torques, velocities, angular velocities and
-/// the reactions from inside the chunk.
+/// The chunk of the gather pass: index, forces, torques, velocities, angular velocities, the
+/// reactions from inside the chunk, and the positions and packed copies.
 type GatherChunk<'a> = (
     usize,
-    ((((V3s<'a>, V3s<'a>), V3s<'a>), V3s<'a>), &'a mut [Reaction]),
+    (
+        ((((V3s<'a>, V3s<'a>), V3s<'a>), V3s<'a>), &'a mut [Reaction]),
+        (V3s<'a>, (&'a mut [[f64; 4]], &'a mut [[f64; 8]])),
+    ),
 );
 
 /// Grains removed in the last step, in index order.
@@ -967,6 +1048,7 @@ impl SoftSphere {
             mesh_cand: Vec::new(),
             mesh_hits: Vec::new(),
             mesh_loads: Vec::new(),
+            ahead: None,
         };
         if engine.state.list.start.len() != engine.state.pos.len() + 1 {
             engine.state.dirty = true;
@@ -1343,28 +1425,64 @@ impl SoftSphere {
         if self.state.dirty {
             self.rebuild();
         }
-        self.force_kick(false);
+        self.force_kick(false, false);
     }
 
     /// One velocity-Verlet step. Returns the grains removed in it (already removed).
     pub fn step(&mut self) -> Removed {
+        self.step_with(false)
+    }
+
+    /// One velocity-Verlet step, and the first half kick and the drift of the next one, made
+    /// in the same pass as this step's second half kick (the grains are then read and written
+    /// once a step instead of twice). The results are bitwise the same as [`Self::step`]'s.
+    ///
+    /// Between this and the next step the state is half way through that step: positions
+    /// and the packed copies are the next step's, velocities at its half step, and the
+    /// accounts hold its gravity work. The caller must neither read nor change the engine
+    /// before the next [`Self::step`] or [`Self::step_ahead`] (the driver calls it only for
+    /// steps after which it takes no sample, reports no progress, moves no wall and
+    /// re-inserts no grain). Returns the grains removed in this step (already removed).
+    pub fn step_ahead(&mut self) -> Removed {
+        self.step_with(true)
+    }
+
+    /// Whether the last step was [`Self::step_ahead`]: the state is half way through the
+    /// next step.
+    pub fn is_ahead(&self) -> bool {
+        self.ahead.is_some()
+    }
+
+    fn step_with(&mut self, fuse: bool) -> Removed {
         // the whole step runs on the pool: its parallel passes then start from a worker, and
         // the caller waits once per step instead of once per pass
         match self.pool.clone() {
-            Some(p) => p.install(|| self.step_here()),
-            None => self.step_here(),
+            Some(p) => p.install(|| self.step_here(fuse)),
+            None => self.step_here(fuse),
         }
     }
 
-    fn step_here(&mut self) -> Removed {
-        if self.state.dirty {
-            self.rebuild();
-        }
-        let max_disp2 = self.kick_drift();
+    fn step_here(&mut self, fuse: bool) -> Removed {
+        let max_disp2 = match self.ahead.take() {
+            Some(d2) => {
+                // nothing may have changed since the step that made this drift
+                debug_assert!(!self.state.dirty, "the engine was changed while ahead");
+                if self.state.dirty {
+                    self.rebuild();
+                }
+                d2
+            }
+            None => {
+                if self.state.dirty {
+                    self.rebuild();
+                }
+                self.kick_drift()
+            }
+        };
         if self.state.list.needs_rebuild(max_disp2) {
             self.rebuild();
         }
-        let removed = self.force_kick(true);
+        let removed = self.force_kick(true, fuse);
         for &i in &removed {
             self.remove(i);
         }
@@ -1386,35 +1504,28 @@ impl SoftSphere {
         let inverse = &self.inverse;
         let work = |(c, (((pos, vel), omega), (xr, vw))): DriftChunk| {
             crate::isa::fast(|| {
-                let mut sums = (0.0f64, 0.0f64, 0.0f64, 0.0f64); // gravity work, KE down, mass down, max d2
+                let mut sums = DriftSums::default();
                 for l in 0..pos.len() {
                     let i = c * CHUNK + l;
                     if !alive[i] {
                         continue;
                     }
-                    let m = mass[i];
-                    let (inv_m, inv_i) = inverse[i];
-                    vel[l] += (force[i] * inv_m + g) * (0.5 * dt);
-                    omega[l] += torque[i] * (0.5 * dt * inv_i);
-                    let step = vel[l] * dt;
-                    let z_old = pos[l].z;
-                    pos[l] += step;
-                    sums.0 += m * g.dot(&step);
-                    let z_new = pos[l].z;
-                    if (z_old >= bottom) != (z_new >= bottom) {
-                        let ke =
-                            0.5 * m * vel[l].norm_squared() + 0.5 * omega[l].norm_squared() / inv_i;
-                        let sign = if z_new < bottom { 1.0 } else { -1.0 };
-                        sums.1 += sign * ke;
-                        sums.2 += sign * m;
-                    }
-                    sums.3 = sums.3.max((pos[l] - ref_pos[i]).norm_squared());
-                    // the radius and the mass in the packed copies stay as the last rebuild wrote
-                    // them
-                    let (p, v, w) = (pos[l], vel[l], omega[l]);
-                    xr[l][..3].copy_from_slice(&[p.x, p.y, p.z]);
-                    vw[l][..3].copy_from_slice(&[v.x, v.y, v.z]);
-                    vw[l][4..7].copy_from_slice(&[w.x, w.y, w.z]);
+                    let grain = Drift {
+                        ref_pos: &ref_pos[i],
+                        xr: &mut xr[l],
+                        vw: &mut vw[l],
+                        mass: mass[i],
+                    };
+                    let (v, w) = (vel[l], omega[l]);
+                    (vel[l], omega[l]) = kick_drift_grain(
+                        (dt, &g, bottom),
+                        inverse[i],
+                        (&force[i], &torque[i]),
+                        (v, w),
+                        &mut pos[l],
+                        grain,
+                        &mut sums,
+                    );
                 }
                 sums
             })
@@ -1426,16 +1537,13 @@ impl SoftSphere {
             .zip(st.omega.chunks_mut(CHUNK))
             .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK)))
             .enumerate();
-        let sums: Vec<(f64, f64, f64, f64)> = match &self.pool {
+        let sums: Vec<DriftSums> = match &self.pool {
             Some(p) => p.map(chunks.collect(), work),
             None => chunks.map(work).collect(),
         };
         let mut max_d2: f64 = 0.0;
-        for s in sums {
-            st.accounts.gravity_work += s.0;
-            st.accounts.orifice_kinetic += s.1;
-            st.accounts.orifice_mass += s.2;
-            max_d2 = max_d2.max(s.3);
+        for s in &sums {
+            max_d2 = max_d2.max(s.book(&mut st.accounts));
         }
         max_d2
     }
@@ -1446,20 +1554,24 @@ impl SoftSphere {
     /// parallel chunks and each pair leaves its reaction for a gather pass. Both add the same
     /// terms in the same order (own row first, then the reactions in ascending pair order), so
     /// the results are bitwise identical.
-    fn force_kick(&mut self, kick: bool) -> Removed {
+    ///
+    /// With `fuse` the grains that stay also make the next step's first half kick and drift,
+    /// and the engine is left [`Self::is_ahead`].
+    fn force_kick(&mut self, kick: bool, fuse: bool) -> Removed {
         let law = self.setup.law;
         match law {
-            Law::Hertz(l) => self.force_kick_with(&l, kick),
-            Law::Linear(l) => self.force_kick_with(&l, kick),
+            Law::Hertz(l) => self.force_kick_with(&l, kick, fuse),
+            Law::Linear(l) => self.force_kick_with(&l, kick, fuse),
         }
     }
 
-    fn force_kick_with<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+    fn force_kick_with<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
+        let fuse = fuse && kick;
         let removed = if self.pool.is_none() {
-            self.serial_pass(law, kick)
+            self.serial_pass(law, kick, fuse)
         } else {
             self.parallel_forces(law);
-            self.gather_kick(kick)
+            self.gather_kick(kick, fuse)
         };
         if !self.setup.meshes.is_empty() {
             self.collect_mesh_loads(kick);
@@ -1478,24 +1590,27 @@ impl SoftSphere {
         removed
     }
 
-    fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+    fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
         #[cfg(target_arch = "x86_64")]
         if crate::isa::has_avx2() {
             // SAFETY: the processor supports AVX2, checked just above
-            return unsafe { self.serial_pass_avx2(law, kick) };
+            return unsafe { self.serial_pass_avx2(law, kick, fuse) };
         }
-        self.serial_pass_here(law, kick)
+        self.serial_pass_here(law, kick, fuse)
     }
 
     /// [`Self::serial_pass`] compiled for AVX2 (see [`crate::isa`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn serial_pass_avx2<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
-        self.serial_pass_here(law, kick)
+    fn serial_pass_avx2<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
+        self.serial_pass_here(law, kick, fuse)
     }
 
+    /// Passes 2 and 3 on one thread (and with `fuse` pass 1 of the next step): a chunk's
+    /// grains are complete once the chunk is done (every contribution to a grain comes from
+    /// rows <= its own), and no later chunk reads them.
     #[inline(always)]
-    fn serial_pass_here<L: ContactLaw>(&mut self, law: &L, kick: bool) -> Removed {
+    fn serial_pass_here<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
         let motion = self.motion();
         let env = env(&self.setup, &motion);
         let st = &mut self.state;
@@ -1517,24 +1632,28 @@ impl SoftSphere {
         );
         let touched = &mut self.touched;
         let list = &mut st.list;
-        let ctx = Ctx {
-            grains: Grains {
-                xr: &self.xr,
-                vw: &self.vw,
-            },
-            start: &list.start,
-            partner: &list.partner,
-            alive: &st.alive,
-            wall_on: &st.wall_on,
-            wall_near: &st.wall_near,
-            mesh_cand: &self.mesh_cand,
-        };
-        let ctx_in_start = &list.in_start;
+        let (xr, vw) = (&mut self.xr, &mut self.vw);
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
+        let mut max_d2: f64 = 0.0;
         for (c, prev) in touched.iter_mut().enumerate() {
             let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
-            let (k0, k1) = (ctx.start[rows.start] as usize, ctx.start[rows.end] as usize);
+            let (k0, k1) = (
+                list.start[rows.start] as usize,
+                list.start[rows.end] as usize,
+            );
+            let ctx = Ctx {
+                grains: Grains {
+                    xr: &xr[..],
+                    vw: &vw[..],
+                },
+                start: &list.start,
+                partner: &list.partner,
+                alive: &st.alive,
+                wall_on: &st.wall_on,
+                wall_near: &st.wall_near,
+                mesh_cand: &self.mesh_cand,
+            };
             let mut sink = SerialSink { remote };
             let sums = chunk_forces(
                 law,
@@ -1552,14 +1671,24 @@ impl SoftSphere {
                 &mut sink,
             );
             let mut powers = (0.0f64, 0.0f64);
+            let mut drift = DriftSums::default();
             for i in rows.clone() {
                 // only grains with partners in earlier chunks hold anything in `remote`
-                let rem = if ctx_in_start[i + 1] > ctx_in_start[i] {
+                let rem = if list.in_start[i + 1] > list.in_start[i] {
                     std::mem::take(&mut remote[i])
                 } else {
                     Reaction::default()
                 };
                 let loc = std::mem::take(&mut local[i]);
+                let ahead = fuse.then(|| {
+                    let grain = Drift {
+                        ref_pos: &list.ref_pos[i],
+                        xr: &mut xr[i],
+                        vw: &mut vw[i],
+                        mass: st.mass[i],
+                    };
+                    (grain, &mut drift)
+                });
                 if finish(
                     &env,
                     kick,
@@ -1567,12 +1696,13 @@ impl SoftSphere {
                     &loc,
                     st.alive[i],
                     inverse[i],
-                    &st.pos[i],
+                    &mut st.pos[i],
                     &mut st.vel[i],
                     &mut st.omega[i],
                     &mut st.force[i],
                     &mut st.torque[i],
                     &mut powers,
+                    ahead,
                 ) {
                     removed.push(i);
                 }
@@ -1580,8 +1710,10 @@ impl SoftSphere {
             cs.add(&sums);
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
+            max_d2 = max_d2.max(drift.book(&mut st.accounts));
         }
         st.contact = cs;
+        self.ahead = fuse.then_some(max_d2);
         removed
     }
 
@@ -1673,45 +1805,59 @@ impl SoftSphere {
     }
 
     /// Pass 3 on several threads: reactions across chunks gathered in ascending pair order, the
-    /// second half kick, the powers, grains below the outlet collected.
-    fn gather_kick(&mut self, kick: bool) -> Removed {
+    /// second half kick, the powers, grains below the outlet collected; with `fuse`, also pass
+    /// 1 of the next step (a chunk's grains are all this pass changes or reads of them).
+    fn gather_kick(&mut self, kick: bool, fuse: bool) -> Removed {
         let motion = self.motion();
         let env = env(&self.setup, &motion);
         let st = &mut self.state;
-        let (in_start, in_pair) = (&st.list.in_start, &st.list.in_pair);
-        let (alive, pos) = (&st.alive, &st.pos);
+        let list = &st.list;
+        let (in_start, in_pair, ref_pos) = (&list.in_start, &list.in_pair, &list.ref_pos);
+        let (alive, mass) = (&st.alive, &st.mass);
         let (pair_out, inverse) = (&self.pair_out, &self.inverse);
-        let work = |(c, ((((force, torque), vel), omega), local)): GatherChunk| {
-            crate::isa::fast(|| {
-                let mut gone = Vec::new();
-                let mut powers = (0.0f64, 0.0f64);
-                for l in 0..force.len() {
-                    let j = c * CHUNK + l;
-                    let mut remote = Reaction::default();
-                    for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
-                        remote.add(&pair_out[k as usize]);
+        let work =
+            |(c, (((((force, torque), vel), omega), local), (pos, (xr, vw)))): GatherChunk| {
+                crate::isa::fast(|| {
+                    let mut gone = Vec::new();
+                    let mut powers = (0.0f64, 0.0f64);
+                    let mut drift = DriftSums::default();
+                    for l in 0..force.len() {
+                        let j = c * CHUNK + l;
+                        let mut remote = Reaction::default();
+                        for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
+                            remote.add(&pair_out[k as usize]);
+                        }
+                        let loc = std::mem::take(&mut local[l]);
+                        let ahead = fuse.then(|| {
+                            let grain = Drift {
+                                ref_pos: &ref_pos[j],
+                                xr: &mut xr[l],
+                                vw: &mut vw[l],
+                                mass: mass[j],
+                            };
+                            (grain, &mut drift)
+                        });
+                        if finish(
+                            &env,
+                            kick,
+                            &remote,
+                            &loc,
+                            alive[j],
+                            inverse[j],
+                            &mut pos[l],
+                            &mut vel[l],
+                            &mut omega[l],
+                            &mut force[l],
+                            &mut torque[l],
+                            &mut powers,
+                            ahead,
+                        ) {
+                            gone.push(j);
+                        }
                     }
-                    let loc = std::mem::take(&mut local[l]);
-                    if finish(
-                        &env,
-                        kick,
-                        &remote,
-                        &loc,
-                        alive[j],
-                        inverse[j],
-                        &pos[j],
-                        &mut vel[l],
-                        &mut omega[l],
-                        &mut force[l],
-                        &mut torque[l],
-                        &mut powers,
-                    ) {
-                        gone.push(j);
-                    }
-                }
-                (gone, powers)
-            })
-        };
+                    (gone, powers, drift)
+                })
+            };
         let chunks = st
             .force
             .chunks_mut(CHUNK)
@@ -1719,17 +1865,25 @@ impl SoftSphere {
             .zip(st.vel.chunks_mut(CHUNK))
             .zip(st.omega.chunks_mut(CHUNK))
             .zip(self.local.chunks_mut(CHUNK))
+            .zip(
+                st.pos
+                    .chunks_mut(CHUNK)
+                    .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK))),
+            )
             .enumerate();
-        let parts: Vec<(Vec<usize>, (f64, f64))> = match &self.pool {
+        let parts: Vec<(Vec<usize>, (f64, f64), DriftSums)> = match &self.pool {
             Some(p) => p.map(chunks.collect(), work),
             None => chunks.map(work).collect(),
         };
         let mut removed = Vec::new();
-        for (gone, powers) in parts {
+        let mut max_d2: f64 = 0.0;
+        for (gone, powers, drift) in parts {
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
+            max_d2 = max_d2.max(drift.book(&mut st.accounts));
             removed.extend(gone);
         }
+        self.ahead = fuse.then_some(max_d2);
         removed
     }
 

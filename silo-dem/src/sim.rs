@@ -492,7 +492,9 @@ impl Simulation {
                 if stop_after.is_some_and(|s| taken >= s) {
                     return Ok(());
                 }
-                sim.step_once(observer)?;
+                // the last step before a stop leaves the engine where the caller can see it
+                let more = stop_after.is_none_or(|s| taken + 1 < s);
+                sim.step_with(observer, more)?;
                 taken += 1;
             }
             Ok(())
@@ -501,6 +503,13 @@ impl Simulation {
 
     /// One step with the phase logic and the measurements.
     pub fn step_once(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        self.step_with(observer, false)
+    }
+
+    /// [`Self::step_once`]; with `more` (another step follows at once, in a loop the caller
+    /// does not look into) a step after which the driver neither looks at the engine nor
+    /// changes it is fused with the next one ([`Engine::step_ahead`]).
+    fn step_with(&mut self, observer: &mut dyn Observer, more: bool) -> Result<(), DemError> {
         if self.driver.phase == Phase::Settled {
             if self.scenario.drive.piston.is_some() {
                 self.place_piston();
@@ -509,7 +518,11 @@ impl Simulation {
             }
         }
         self.drive_before_step()?;
-        let removed = self.engine.step();
+        let removed = if more && self.quiet_after_step() {
+            self.engine.step_ahead()
+        } else {
+            self.engine.step()
+        };
         self.drive_after_step();
         if self.scenario.dem.reinsert && !removed.is_empty() {
             self.reinsert(&removed);
@@ -559,6 +572,34 @@ impl Simulation {
             }
         }
         Ok(())
+    }
+
+    /// Whether, after the step about to be taken, the driver will go straight on to the next
+    /// one without looking at the engine or changing it: no drive and no re-insertion (they
+    /// move walls and grains between steps), and no progress report, sample or end of phase
+    /// after this step (the same tests as [`Self::step_with`]'s, made ahead).
+    fn quiet_after_step(&self) -> bool {
+        let drive = &self.scenario.drive;
+        if drive.piston.is_some()
+            || drive.vibration.is_some()
+            || drive.gate.is_some()
+            || self.scenario.dem.reinsert
+        {
+            return false;
+        }
+        let step = self.engine.state().step + 1;
+        let since = step - self.driver.phase_start;
+        if step % 256 == 0 || since % self.steps.sample == 0 {
+            return false;
+        }
+        match self.driver.phase {
+            Phase::Settling => {
+                since < self.steps.settle_max
+                    && (since < self.steps.settle || self.scenario.dem.settle_kinetic_energy != 0.0)
+            }
+            Phase::Discharging => since < self.steps.discharge,
+            Phase::Settled | Phase::Loading | Phase::Done => false,
+        }
     }
 
     /// Whether the mean kinetic energy per grain is below `threshold` [J].
@@ -642,7 +683,8 @@ impl Simulation {
     pub fn settle(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
         self.on_workers(|sim| {
             while sim.driver.phase == Phase::Settling {
-                sim.step_once(observer)?;
+                // the phase ends only after a step that is not fused
+                sim.step_with(observer, true)?;
             }
             Ok(())
         })
@@ -671,8 +713,13 @@ impl Simulation {
         }
         let steps = steps_of(time, self.engine.dt());
         self.on_workers(|sim| {
-            for _ in 0..steps {
-                sim.engine.step();
+            for s in 0..steps {
+                // nothing looks at the engine until the rest is over
+                if s + 1 < steps {
+                    sim.engine.step_ahead();
+                } else {
+                    sim.engine.step();
+                }
             }
         });
         if !self.engine.is_finite() {

@@ -139,6 +139,53 @@ fn results_do_not_depend_on_the_number_of_threads() {
 }
 
 #[test]
+fn steps_fused_with_the_next_one_give_the_bits_of_single_steps() {
+    // a loop of steps (`run`) fuses each step's second half kick with the next one's first
+    // half kick and drift wherever the driver looks at nothing in between; `step_once` never
+    // does. Long enough for grains to leave through the orifice (removed grains are not
+    // drifted), on one thread (the serial pass) and two (the gather pass).
+    let s = common::small(1300, 0.02, 0.05);
+    for threads in [1, 2] {
+        let mut fused = Simulation::new(s.clone(), threads).unwrap();
+        fused.run(&mut (), None).unwrap();
+        let mut single = Simulation::new(s.clone(), threads).unwrap();
+        while single.driver.phase != Phase::Done {
+            single.step_once(&mut ()).unwrap();
+        }
+        let removed = fused.engine.state().accounts.removed;
+        assert!(removed > 10, "{removed} grains out");
+        assert_eq!(
+            fingerprint(&fused),
+            fingerprint(&single),
+            "{threads} threads"
+        );
+        assert_eq!(
+            fused.engine.state().accounts,
+            single.engine.state().accounts
+        );
+        assert_eq!(
+            fused.engine.state().rebuilds,
+            single.engine.state().rebuilds
+        );
+    }
+    // an engine half way through a step has no checkpoint
+    let mut sim = Simulation::new(s, 1).unwrap();
+    let soft = sim.engine.as_soft_sphere_mut().unwrap();
+    soft.step_ahead();
+    assert!(soft.is_ahead());
+    let dir = tempdir();
+    let path = dir.path().join("ahead.bin");
+    let refused = sim.save_checkpoint(&path);
+    assert!(
+        matches!(&refused, Err(DemError::Checkpoint { message, .. }) if message.contains("half way")),
+        "{refused:?}"
+    );
+    assert!(!path.exists(), "nothing is written");
+    sim.engine.step();
+    sim.save_checkpoint(&path).unwrap();
+}
+
+#[test]
 fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     let s = common::small(300, 0.03, 0.03);
     let mut straight = Simulation::new(s.clone(), 1).unwrap();
