@@ -29,7 +29,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
-use crate::kernel::{Batch, SUB_BATCH};
+use crate::kernel::{Batch, Results, SUB_BATCH};
 use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
 use crate::neighbours::{CHUNK, NeighbourList};
 use crate::team::Workers;
@@ -409,10 +409,12 @@ impl Reaction {
         }
     }
 
-    /// Adds a pair's force on its first grain (`torque` is that grain's lever x (n x f_t)).
+    /// Adds what a pair gives its first grain (force, damping and tangential parts, torque).
     #[inline(always)]
-    fn add_own(&mut self, t: &PairOut, torque: &Vector3<f64>) {
-        self.add_parts(&t.0[..9], torque);
+    fn add_own(&mut self, own: &[f64; 12]) {
+        for (s, o) in self.0.iter_mut().zip(own) {
+            *s += o;
+        }
     }
 
     /// Adds `plus` to the force, damping and tangential sums and subtracts `minus` from the
@@ -604,23 +606,8 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         sums.virial_silo += b.virial;
         sums.contacts += part.len() as u64;
         let results = batch.results(part);
-        for (c, &(i, j, k)) in results.who.iter().enumerate() {
-            let (i, j, k) = (i as usize, j as usize, k as usize);
-            if i != row {
-                if row != usize::MAX {
-                    local[row - row0] = own;
-                }
-                (row, own) = (i, local[i - row0]);
-            }
-            let r = results.get(c);
-            shear[k - k0] = r.shear;
-            own.add_own(&r.out, &r.torque_i);
-            if j < rows_end {
-                local[j - row0].add(&r.out);
-            } else {
-                sink.touch(k, j, &r.out);
-            }
-        }
+        let at = (k0, rows_end, row0);
+        read_back(&results, at, shear, local, sink, (&mut row, &mut own));
     }
     if row != usize::MAX {
         local[row - row0] = own;
@@ -678,6 +665,137 @@ fn chunk_forces<L: ContactLaw, S: Sink>(
         }
     }
     sums
+}
+
+/// Reads a sub-batch's `results` back in pair order: each pair's new displacement into `shear`
+/// (from pair `k0`), what it gives its grain i into the sums held (`row` and its sums `own`,
+/// stored into `local` when the row changes), and what it gives its partner into `local`
+/// (rows `row0..rows_end`) or the `sink` (later chunks).
+#[inline(always)]
+fn read_back<S: Sink>(
+    results: &Results,
+    (k0, rows_end, row0): (usize, usize, usize),
+    shear: &mut [Vector3<f64>],
+    local: &mut [Reaction],
+    sink: &mut S,
+    (row, own): (&mut usize, &mut Reaction),
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::isa::has_avx2() {
+        // SAFETY: the processor supports AVX2, checked just above
+        unsafe {
+            read_back_avx2(
+                results,
+                (k0, rows_end, row0),
+                shear,
+                local,
+                sink,
+                (row, own),
+            )
+        };
+        return;
+    }
+    for (c, &(i, j, k)) in results.who.iter().enumerate() {
+        let (i, j, k) = (i as usize, j as usize, k as usize);
+        if i != *row {
+            if *row != usize::MAX {
+                local[*row - row0] = *own;
+            }
+            (*row, *own) = (i, local[i - row0]);
+        }
+        let r = results.get(c);
+        shear[k - k0] = r.shear;
+        own.add_own(&r.own);
+        if j < rows_end {
+            local[j - row0].add(&r.out);
+        } else {
+            sink.touch(k, j, &r.out);
+        }
+    }
+}
+
+/// [`read_back`] with AVX2: four contacts' results turned into rows at a time, and every sum
+/// of 12 values made as three additions of four (the same additions as one by one, so the
+/// same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn read_back_avx2<S: Sink>(
+    results: &Results,
+    (k0, rows_end, row0): (usize, usize, usize),
+    shear: &mut [Vector3<f64>],
+    local: &mut [Reaction],
+    sink: &mut S,
+    (row, own): (&mut usize, &mut Reaction),
+) {
+    use std::arch::x86_64::*;
+    macro_rules! load3 {
+        ($r:expr) => {{
+            let p = $r.0.as_ptr();
+            // SAFETY: a reaction holds 12 values
+            unsafe {
+                [
+                    _mm256_loadu_pd(p),
+                    _mm256_loadu_pd(p.add(4)),
+                    _mm256_loadu_pd(p.add(8)),
+                ]
+            }
+        }};
+    }
+    macro_rules! store3 {
+        ($r:expr, $v:expr) => {{
+            let (p, v) = ($r.0.as_mut_ptr(), $v);
+            // SAFETY: a reaction holds 12 values
+            unsafe {
+                _mm256_storeu_pd(p, v[0]);
+                _mm256_storeu_pd(p.add(4), v[1]);
+                _mm256_storeu_pd(p.add(8), v[2]);
+            }
+        }};
+    }
+    let mut o = load3!(own);
+    for (c4, who) in results.who.chunks(4).enumerate() {
+        let r = results.rows4_avx2(4 * c4);
+        for (t, &(i, j, k)) in who.iter().enumerate() {
+            let (i, j, k) = (i as usize, j as usize, k as usize);
+            if i != *row {
+                if *row != usize::MAX {
+                    store3!(&mut local[*row - row0], o);
+                }
+                *row = i;
+                o = load3!(&local[i - row0]);
+            }
+            let s = &mut shear[k - k0];
+            let sh = r.shear[t];
+            let p = s.as_mut_ptr();
+            // SAFETY: a displacement holds 3 values: two, then one
+            unsafe {
+                _mm_storeu_pd(p, _mm256_castpd256_pd128(sh));
+                _mm_store_sd(p.add(2), _mm256_extractf128_pd::<1>(sh));
+            }
+            o = [
+                _mm256_add_pd(o[0], r.g1[t]),
+                _mm256_add_pd(o[1], r.g2[t]),
+                _mm256_add_pd(o[2], r.own[t]),
+            ];
+            let give = [r.g1[t], r.g2[t], r.partner[t]];
+            if j < rows_end {
+                let l = &mut local[j - row0];
+                let v = load3!(l);
+                let v = [
+                    _mm256_sub_pd(v[0], give[0]),
+                    _mm256_sub_pd(v[1], give[1]),
+                    _mm256_sub_pd(v[2], give[2]),
+                ];
+                store3!(l, v);
+            } else {
+                let mut out = PairOut::default();
+                store3!(&mut out, give);
+                sink.touch(k, j, &out);
+            }
+        }
+    }
+    store3!(own, o);
 }
 
 /// The contact forces of one chunk in the parallel pass: [`chunk_forces`] with the reactions

@@ -30,8 +30,8 @@ pub(crate) struct Batch {
     inp: Box<Inputs>,
     /// outputs, one array per quantity (so that the kernel stores whole vectors): force on i
     /// f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's lever x (n x f_t)
-    /// (3), grain i's lever x (n x f_t) (3), new displacement (3), normal and tangential
-    /// elastic energy, f_n times the centre distance
+    /// (3), grain i's torque, minus its lever x (n x f_t) (3), new displacement (3), normal and
+    /// tangential elastic energy, f_n times the centre distance
     out: Box<Outputs>,
     /// (grain i, grain j, pair index) of each contact
     pub(crate) who: Vec<(u32, u32, u32)>,
@@ -49,10 +49,10 @@ pub(crate) type Outputs = [[f64; SUB_BATCH]; OUT];
 /// One contact's results, read back from a batch.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PairResult {
-    /// what the pair gives its partner (and, with the other sign, grain i)
+    /// what the pair gives its partner (its reaction is minus this)
     pub out: PairOut,
-    /// grain i's lever arm times n x f_t: its torque is minus this
-    pub torque_i: Vector3<f64>,
+    /// what grain i receives: f, f_d, f_t and its torque, minus its lever arm times n x f_t
+    pub own: [f64; 12],
     pub shear: Vector3<f64>,
 }
 
@@ -230,14 +230,86 @@ impl Results<'_> {
     #[inline(always)]
     pub(crate) fn get(&self, c: usize) -> PairResult {
         let o = |q: usize| self.rows[q][c];
-        let v = |a: usize| Vector3::new(o(a), o(a + 1), o(a + 2));
         PairResult {
             out: PairOut(std::array::from_fn(o)),
-            torque_i: v(12),
-            shear: v(15),
+            own: std::array::from_fn(|k| if k < 9 { o(k) } else { o(k + 3) }),
+            shear: Vector3::new(o(15), o(16), o(17)),
+        }
+    }
+
+    /// Contacts `c..c + 4` (`c` a multiple of 4; those past the sub-batch's contacts hold
+    /// nothing of use) as rows, with AVX2: what each gives its partner (f, f_d, f_t, the
+    /// partner's lever x (n x f_t): three vectors of four), what it gives grain i (the same
+    /// with grain i's torque in the third vector) and its new displacement (three of four
+    /// lanes). Five 4 x 4 transposes of (quantity, contact) blocks instead of a load per value.
+    ///
+    /// # Safety
+    /// The processor must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(crate) fn rows4_avx2(&self, c: usize) -> Rows4 {
+        use std::arch::x86_64::*;
+        assert!(
+            c % 4 == 0 && c + 4 <= SUB_BATCH,
+            "contacts {c}..{} of a sub-batch",
+            c + 4
+        );
+        let rows = self.rows;
+        // quantity q of contacts c..c + 4
+        macro_rules! ld {
+            ($q:expr) => {
+                // SAFETY: c + 4 <= SUB_BATCH, checked above
+                unsafe { _mm256_loadu_pd(rows[$q].as_ptr().add(c)) }
+            };
+        }
+        // quantities (a, b, c, d) of four contacts -> for each contact (a, b, c, d)
+        macro_rules! transpose {
+            ($a:expr, $b:expr, $c:expr, $d:expr) => {{
+                let (a, b, c, d) = ($a, $b, $c, $d);
+                let t0 = _mm256_unpacklo_pd(a, b);
+                let t1 = _mm256_unpackhi_pd(a, b);
+                let t2 = _mm256_unpacklo_pd(c, d);
+                let t3 = _mm256_unpackhi_pd(c, d);
+                [
+                    _mm256_permute2f128_pd::<0x20>(t0, t2),
+                    _mm256_permute2f128_pd::<0x20>(t1, t3),
+                    _mm256_permute2f128_pd::<0x31>(t0, t2),
+                    _mm256_permute2f128_pd::<0x31>(t1, t3),
+                ]
+            }};
+        }
+        let ft_z = ld!(8);
+        let sh_z = ld!(17);
+        Rows4 {
+            g1: transpose!(ld!(0), ld!(1), ld!(2), ld!(3)),
+            g2: transpose!(ld!(4), ld!(5), ld!(6), ld!(7)),
+            partner: transpose!(ft_z, ld!(9), ld!(10), ld!(11)),
+            own: transpose!(ft_z, ld!(12), ld!(13), ld!(14)),
+            shear: transpose!(ld!(15), ld!(16), sh_z, sh_z),
         }
     }
 }
+
+/// Four contacts' results as rows of four (see [`Results::rows4_avx2`]): `[t]` is contact t's.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct Rows4 {
+    /// f and f_d's first component
+    pub g1: [std::arch::x86_64::__m256d; 4],
+    /// f_d's last two components and f_t's first two
+    pub g2: [std::arch::x86_64::__m256d; 4],
+    /// f_t's last component and the partner's lever x (n x f_t)
+    pub partner: [std::arch::x86_64::__m256d; 4],
+    /// f_t's last component and grain i's torque
+    pub own: [std::arch::x86_64::__m256d; 4],
+    /// the new displacement (and a fourth value of no use)
+    pub shear: [std::arch::x86_64::__m256d; 4],
+}
+
+const _: () = assert!(
+    SUB_BATCH % 4 == 0,
+    "Results::rows4_avx2 reads four contacts at a time"
+);
 
 /// The contact law over the batch's slices, each a separate argument of
 /// [`contact_loop`], so that the compiler knows they do not overlap and vectorises.
@@ -422,7 +494,8 @@ fn contact_loop<L: ContactLaw>(
         let f = n * k.normal + k.tangential;
         let fd = n * k.damping;
         let cr = n.cross(&k.tangential);
-        let (tj, ti) = (cr * cj, cr * ci);
+        // grain i's torque is minus its lever arm times n x f_t
+        let (tj, ti) = (cr * cj, -(cr * ci));
         fx[c] = f.x;
         fy[c] = f.y;
         fz[c] = f.z;
