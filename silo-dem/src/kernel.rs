@@ -9,6 +9,25 @@ use nalgebra::Vector3;
 use crate::contact::ContactLaw;
 use crate::engine::PairOut;
 
+/// A 4 x 4 transpose of AVX2 vectors: `(a, b, c, d)` -> `[(a0, b0, c0, d0), .., (a3, b3, c3,
+/// d3)]` (for use inside `#[target_feature(enable = "avx2")]` functions).
+#[cfg(target_arch = "x86_64")]
+macro_rules! transpose {
+    ($a:expr, $b:expr, $c:expr, $d:expr) => {{
+        let (a, b, c, d) = ($a, $b, $c, $d);
+        let t0 = _mm256_unpacklo_pd(a, b);
+        let t1 = _mm256_unpackhi_pd(a, b);
+        let t2 = _mm256_unpacklo_pd(c, d);
+        let t3 = _mm256_unpackhi_pd(c, d);
+        [
+            _mm256_permute2f128_pd::<0x20>(t0, t2),
+            _mm256_permute2f128_pd::<0x20>(t1, t3),
+            _mm256_permute2f128_pd::<0x31>(t0, t2),
+            _mm256_permute2f128_pd::<0x31>(t1, t3),
+        ]
+    }};
+}
+
 /// Inputs per contact.
 const IN: usize = 20;
 /// Outputs per contact.
@@ -108,18 +127,83 @@ impl Batch {
     }
 
     /// [`Self::gather`] compiled for AVX2 (see [`crate::isa`]).
+    /// Four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
+    /// into the quantities' arrays with 4 x 4 transposes instead of a store per value. The
+    /// same differences as [`Self::gather_here`]'s, so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline(never)]
     fn gather_avx2(
         &mut self,
         part: std::ops::Range<usize>,
-        grains: (&[[f64; 4]], &[[f64; 8]]),
+        (xr, vw): (&[[f64; 4]], &[[f64; 8]]),
         shear: &[Vector3<f64>],
         k0: usize,
         bottom: f64,
     ) {
-        self.gather_here(part, grains, shear, k0, bottom);
+        use std::arch::x86_64::*;
+        let who = &self.who[part];
+        let n = who.len();
+        assert!(n <= SUB_BATCH, "{n} contacts in a sub-batch");
+        let inp = &mut *self.inp;
+        let (above, one) = (_mm256_set1_pd(bottom), _mm256_set1_pd(1.0));
+        for c in (0..n).step_by(4) {
+            // the last group is filled up with its last contact (the lanes past n are not
+            // used)
+            let w: [(u32, u32, u32); 4] = std::array::from_fn(|t| who[(c + t).min(n - 1)]);
+            let (a, b) = (w.map(|e| &xr[e.0 as usize]), w.map(|e| &xr[e.1 as usize]));
+            let (u, v) = (w.map(|e| &vw[e.0 as usize]), w.map(|e| &vw[e.1 as usize]));
+            let s = w.map(|e| &shear[e.2 as usize - k0]);
+            // SAFETY: every pointer is into a row of the length read (4 of xr's, 4 + 4 of
+            // vw's, 2 + 1 of a displacement's), and c + 4 <= SUB_BATCH (a multiple of 4)
+            unsafe {
+                macro_rules! rows {
+                    ($g:expr, $off:expr) => {
+                        transpose!(
+                            _mm256_loadu_pd($g[0].as_ptr().add($off)),
+                            _mm256_loadu_pd($g[1].as_ptr().add($off)),
+                            _mm256_loadu_pd($g[2].as_ptr().add($off)),
+                            _mm256_loadu_pd($g[3].as_ptr().add($off))
+                        )
+                    };
+                }
+                macro_rules! put {
+                    ($q:expr, $v:expr) => {
+                        _mm256_storeu_pd(inp[$q].as_mut_ptr().add(c), $v)
+                    };
+                }
+                let (xi, xj) = (rows!(a, 0), rows!(b, 0));
+                for q in 0..3 {
+                    put!(q, _mm256_sub_pd(xi[q], xj[q]));
+                }
+                put!(12, xi[3]);
+                put!(13, xj[3]);
+                put!(
+                    19,
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(xi[2], above), one)
+                );
+                let (vi, vj) = (rows!(u, 0), rows!(v, 0));
+                for q in 0..3 {
+                    put!(3 + q, _mm256_sub_pd(vi[q], vj[q]));
+                }
+                put!(14, vi[3]);
+                put!(15, vj[3]);
+                let (wi, wj) = (rows!(u, 4), rows!(v, 4));
+                for q in 0..3 {
+                    put!(6 + q, wi[q]);
+                    put!(9 + q, wj[q]);
+                }
+                let sh = s.map(|d| {
+                    let p = d.as_ptr();
+                    let xy = _mm256_castpd128_pd256(_mm_loadu_pd(p));
+                    _mm256_insertf128_pd::<1>(xy, _mm_load_sd(p.add(2)))
+                });
+                let sh = transpose!(sh[0], sh[1], sh[2], sh[3]);
+                for q in 0..3 {
+                    put!(16 + q, sh[q]);
+                }
+            }
+        }
     }
 
     #[inline(always)]
@@ -262,22 +346,6 @@ impl Results<'_> {
                 // SAFETY: c + 4 <= SUB_BATCH, checked above
                 unsafe { _mm256_loadu_pd(rows[$q].as_ptr().add(c)) }
             };
-        }
-        // quantities (a, b, c, d) of four contacts -> for each contact (a, b, c, d)
-        macro_rules! transpose {
-            ($a:expr, $b:expr, $c:expr, $d:expr) => {{
-                let (a, b, c, d) = ($a, $b, $c, $d);
-                let t0 = _mm256_unpacklo_pd(a, b);
-                let t1 = _mm256_unpackhi_pd(a, b);
-                let t2 = _mm256_unpacklo_pd(c, d);
-                let t3 = _mm256_unpackhi_pd(c, d);
-                [
-                    _mm256_permute2f128_pd::<0x20>(t0, t2),
-                    _mm256_permute2f128_pd::<0x20>(t1, t3),
-                    _mm256_permute2f128_pd::<0x31>(t0, t2),
-                    _mm256_permute2f128_pd::<0x31>(t1, t3),
-                ]
-            }};
         }
         let ft_z = ld!(8);
         let sh_z = ld!(17);

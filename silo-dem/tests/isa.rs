@@ -10,7 +10,7 @@ mod common;
 use silo_dem::Simulation;
 use silo_model::Scenario;
 
-/// A discharge of 1300 grains (pairs across chunks, walls, the orifice's rim): positions,
+/// A discharge of 1300 grains of spread sizes (pairs across chunks, walls, the orifice's rim): positions,
 /// velocities and the energy accounts, as bits.
 fn run(s: &Scenario, threads: usize) -> (Vec<u64>, [u64; 4]) {
     let mut sim = Simulation::new(s.clone(), threads).unwrap();
@@ -37,8 +37,10 @@ fn run(s: &Scenario, threads: usize) -> (Vec<u64>, [u64; 4]) {
 
 #[test]
 fn avx2_and_the_baseline_give_the_same_bits() {
-    // as the engine's thread-count test: more grains than one chunk
-    let s = common::small(1300, 0.02, 0.02);
+    // as the engine's thread-count test: more grains than one chunk; sizes spread, so that
+    // the two grains of a contact differ in every input
+    let mut s = common::small(1300, 0.02, 0.02);
+    s.dem.size_spread = 0.1;
     let vector = silo_dem::isa::instruction_set();
     // one thread (the fused serial pass) and two (the parallel passes)
     let fast = [run(&s, 1), run(&s, 2)];
