@@ -1005,14 +1005,15 @@ fn finish(
 }
 
 /// What the first half kick and the drift of a chunk's grains add up: the gravity work [J],
-/// the kinetic energy [J] and the mass [kg] that crossed the bottom downwards (net), and the
-/// largest squared displacement since the last rebuild [m^2].
+/// the kinetic energy [J] and the mass [kg] that crossed the bottom downwards (net), the
+/// largest squared displacement since the last rebuild [m^2], and the grains drifted [-].
 #[derive(Debug, Clone, Copy, Default)]
 struct DriftSums {
     gravity_work: f64,
     orifice_kinetic: f64,
     orifice_mass: f64,
     max_d2: f64,
+    grains: usize,
 }
 
 impl DriftSums {
@@ -1063,12 +1064,20 @@ fn kick_drift_grain(
         sums.orifice_mass += sign * m;
     }
     sums.max_d2 = sums.max_d2.max((p - grain.ref_pos).norm_squared());
+    sums.grains += 1;
     *pos = p;
     // the radius and the mass in the packed copies stay as the last rebuild wrote them
     grain.xr[..3].copy_from_slice(&[p.x, p.y, p.z]);
     grain.vw[..3].copy_from_slice(&[v.x, v.y, v.z]);
     grain.vw[4..7].copy_from_slice(&[w.x, w.y, w.z]);
     (v, w)
+}
+
+/// What a fused force pass leaves in [`SoftSphere::ahead`]: the largest squared displacement,
+/// if it drifted any grain. A pass that drifted none (the last grains left the silo in it)
+/// leaves the state as a plain step does, and the engine is not ahead.
+fn ahead(fuse: bool, drifted: usize, max_d2: f64) -> Option<f64> {
+    (fuse && drifted > 0).then_some(max_d2)
 }
 
 /// A chunk of one per-grain vector array.
@@ -1753,7 +1762,7 @@ impl SoftSphere {
         let (xr, vw) = (&mut self.xr, &mut self.vw);
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
-        let mut max_d2: f64 = 0.0;
+        let (mut max_d2, mut drifted) = (0.0f64, 0usize);
         for (c, prev) in touched.iter_mut().enumerate() {
             let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
             let (k0, k1) = (
@@ -1829,9 +1838,10 @@ impl SoftSphere {
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
             max_d2 = max_d2.max(drift.book(&mut st.accounts));
+            drifted += drift.grains;
         }
         st.contact = cs;
-        self.ahead = fuse.then_some(max_d2);
+        self.ahead = ahead(fuse, drifted, max_d2);
         removed
     }
 
@@ -1994,14 +2004,15 @@ impl SoftSphere {
             None => chunks.map(work).collect(),
         };
         let mut removed = Vec::new();
-        let mut max_d2: f64 = 0.0;
+        let (mut max_d2, mut drifted) = (0.0f64, 0usize);
         for (gone, powers, drift) in parts {
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
             max_d2 = max_d2.max(drift.book(&mut st.accounts));
+            drifted += drift.grains;
             removed.extend(gone);
         }
-        self.ahead = fuse.then_some(max_d2);
+        self.ahead = ahead(fuse, drifted, max_d2);
         removed
     }
 

@@ -183,6 +183,17 @@ fn steps_fused_with_the_next_one_give_the_bits_of_single_steps() {
     assert!(!path.exists(), "nothing is written");
     sim.engine.step();
     sim.save_checkpoint(&path).unwrap();
+    // a silo that empties in a fused step ends as after a plain one: nothing is left to be
+    // half way through, and its checkpoint is taken
+    let mut empty = common::small(40, 0.01, 1.0);
+    empty.dem.sample_interval = 0.05;
+    empty.silo.orifice_diameter = 0.0115;
+    let mut sim = Simulation::new(empty, 1).unwrap();
+    sim.run(&mut (), None).unwrap();
+    assert_eq!(sim.grains_in_simulation(), 0);
+    assert!(sim.time() < 0.9, "emptied at {} s", sim.time());
+    assert!(!sim.engine.as_soft_sphere().unwrap().is_ahead());
+    sim.save_checkpoint(&path).unwrap();
 }
 
 #[test]
