@@ -145,7 +145,8 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
             let discharging = sim.driver.phase == Phase::Discharging;
             let t0 = Instant::now();
             let n = sim.grains_in_simulation() as f64;
-            sim.step_once(&mut obs)?;
+            // the loop reads only the phase and the grain count between steps
+            sim.step_in_loop(&mut obs)?;
             if discharging {
                 discharge_wall += t0.elapsed().as_secs_f64();
                 discharge_particle_steps += n;

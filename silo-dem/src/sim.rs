@@ -506,6 +506,16 @@ impl Simulation {
         self.step_with(observer, false)
     }
 
+    /// One step of a loop that goes on to the end of the run (`while phase != Done`): as
+    /// [`Self::step_once`], but a step after which the driver looks at nothing is fused with
+    /// the next one ([`Engine::step_ahead`]; same results). Between two such steps the caller
+    /// may read the phase, the time and the grain counts ([`Self::grains_in_simulation`]),
+    /// and nothing else; the step that ends the phase, takes a sample or reports progress is
+    /// never fused, so the observer sees the state whole.
+    pub fn step_in_loop(&mut self, observer: &mut dyn Observer) -> Result<(), DemError> {
+        self.step_with(observer, true)
+    }
+
     /// [`Self::step_once`]; with `more` (another step follows at once, in a loop the caller
     /// does not look into) a step after which the driver neither looks at the engine nor
     /// changes it is fused with the next one ([`Engine::step_ahead`]).
