@@ -146,7 +146,7 @@ impl Batch {
         let n = who.len();
         assert!(n <= SUB_BATCH, "{n} contacts in a sub-batch");
         let inp = &mut *self.inp;
-        let (above, one) = (_mm256_set1_pd(bottom), _mm256_set1_pd(1.0));
+        let (bottom4, one) = (_mm256_set1_pd(bottom), _mm256_set1_pd(1.0));
         for c in (0..n).step_by(4) {
             // the last group is filled up with its last contact (the lanes past n are not
             // used)
@@ -180,7 +180,7 @@ impl Batch {
                 put!(13, xj[3]);
                 put!(
                     19,
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(xi[2], above), one)
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(xi[2], bottom4), one)
                 );
                 let (vi, vj) = (rows!(u, 0), rows!(v, 0));
                 for q in 0..3 {
