@@ -1017,12 +1017,14 @@ struct DriftSums {
 }
 
 impl DriftSums {
-    /// Adds a chunk's sums to the accounts; returns its largest squared displacement.
-    fn book(&self, accounts: &mut Accounts) -> f64 {
+    /// Adds a chunk's sums to the accounts, and its largest squared displacement and its
+    /// grains to the pass's `(largest, grains)`.
+    fn book(&self, accounts: &mut Accounts, (max_d2, grains): &mut (f64, usize)) {
         accounts.gravity_work += self.gravity_work;
         accounts.orifice_kinetic += self.orifice_kinetic;
         accounts.orifice_mass += self.orifice_mass;
-        self.max_d2
+        *max_d2 = max_d2.max(self.max_d2);
+        *grains += self.grains;
     }
 }
 
@@ -1074,10 +1076,11 @@ fn kick_drift_grain(
 }
 
 /// What a fused force pass leaves in [`SoftSphere::ahead`]: the largest squared displacement,
-/// if it drifted any grain. A pass that drifted none (the last grains left the silo in it)
-/// leaves the state as a plain step does, and the engine is not ahead.
-fn ahead(fuse: bool, drifted: usize, max_d2: f64) -> Option<f64> {
-    (fuse && drifted > 0).then_some(max_d2)
+/// if it drifted any grain (`(largest, grains)` as [`DriftSums::book`] sums them). A pass that
+/// drifted none (the last grains left the silo in it) leaves the state as a plain step does,
+/// and the engine is not ahead.
+fn ahead(fuse: bool, (max_d2, grains): (f64, usize)) -> Option<f64> {
+    (fuse && grains > 0).then_some(max_d2)
 }
 
 /// A chunk of one per-grain vector array.
@@ -1590,21 +1593,18 @@ impl SoftSphere {
     }
 
     fn step_here(&mut self, fuse: bool) -> Removed {
-        let max_disp2 = match self.ahead.take() {
-            Some(d2) => {
-                // nothing may have changed since the step that made this drift
-                debug_assert!(!self.state.dirty, "the engine was changed while ahead");
-                if self.state.dirty {
-                    self.rebuild();
-                }
-                d2
-            }
-            None => {
-                if self.state.dirty {
-                    self.rebuild();
-                }
-                self.kick_drift()
-            }
+        let ahead = self.ahead.take();
+        // nothing may have changed since a step that made this one's drift
+        debug_assert!(
+            ahead.is_none() || !self.state.dirty,
+            "the engine was changed while ahead"
+        );
+        if self.state.dirty {
+            self.rebuild();
+        }
+        let max_disp2 = match ahead {
+            Some(d2) => d2,
+            None => self.kick_drift(),
         };
         if self.state.list.needs_rebuild(max_disp2) {
             self.rebuild();
@@ -1668,11 +1668,11 @@ impl SoftSphere {
             Some(p) => p.map(chunks.collect(), work),
             None => chunks.map(work).collect(),
         };
-        let mut max_d2: f64 = 0.0;
+        let mut total = (0.0f64, 0usize);
         for s in &sums {
-            max_d2 = max_d2.max(s.book(&mut st.accounts));
+            s.book(&mut st.accounts, &mut total);
         }
-        max_d2
+        total.0
     }
 
     /// Passes 2 and 3. On one thread they are one pass: a grain's row of the half list only
@@ -1762,7 +1762,7 @@ impl SoftSphere {
         let (xr, vw) = (&mut self.xr, &mut self.vw);
         let mut removed = Vec::new();
         let mut cs = ContactState::default();
-        let (mut max_d2, mut drifted) = (0.0f64, 0usize);
+        let mut drifted = (0.0f64, 0usize);
         for (c, prev) in touched.iter_mut().enumerate() {
             let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
             let (k0, k1) = (
@@ -1837,11 +1837,10 @@ impl SoftSphere {
             cs.add(&sums);
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
-            max_d2 = max_d2.max(drift.book(&mut st.accounts));
-            drifted += drift.grains;
+            drift.book(&mut st.accounts, &mut drifted);
         }
         st.contact = cs;
-        self.ahead = ahead(fuse, drifted, max_d2);
+        self.ahead = ahead(fuse, drifted);
         removed
     }
 
@@ -2004,15 +2003,14 @@ impl SoftSphere {
             None => chunks.map(work).collect(),
         };
         let mut removed = Vec::new();
-        let (mut max_d2, mut drifted) = (0.0f64, 0usize);
+        let mut drifted = (0.0f64, 0usize);
         for (gone, powers, drift) in parts {
             st.accounts.normal_damping -= powers.0 * env.dt;
             st.accounts.tangential_work -= powers.1 * env.dt;
-            max_d2 = max_d2.max(drift.book(&mut st.accounts));
-            drifted += drift.grains;
+            drift.book(&mut st.accounts, &mut drifted);
             removed.extend(gone);
         }
-        self.ahead = ahead(fuse, drifted, max_d2);
+        self.ahead = ahead(fuse, drifted);
         removed
     }
 

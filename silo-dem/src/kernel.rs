@@ -126,8 +126,7 @@ impl Batch {
         self.gather_here(part, grains, shear, k0, bottom);
     }
 
-    /// [`Self::gather`] compiled for AVX2 (see [`crate::isa`]).
-    /// Four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
+    /// [`Self::gather`] with AVX2 (see [`crate::isa`]), four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
     /// into the quantities' arrays with 4 x 4 transposes instead of a store per value. The
     /// same differences as [`Self::gather_here`]'s, so the same bits.
     #[cfg(target_arch = "x86_64")]

@@ -543,19 +543,7 @@ impl Simulation {
             observer.progress(self);
         }
         let at_sample = since % self.steps.sample == 0;
-        // does the phase end with this step?
-        let ends = match self.driver.phase {
-            Phase::Settling => {
-                let threshold = self.scenario.dem.settle_kinetic_energy;
-                since >= self.steps.settle_max
-                    || (since >= self.steps.settle
-                        && (threshold == 0.0 || (at_sample && self.calm(threshold))))
-            }
-            Phase::Settled => false,
-            Phase::Loading => since >= self.steps.preload,
-            Phase::Discharging => since >= self.steps.discharge || self.grains_in_simulation() == 0,
-            Phase::Done => false,
-        };
+        let ends = self.phase_ends(since, at_sample);
         if at_sample || ends {
             if !self.engine.is_finite() {
                 return Err(DemError::Unstable {
@@ -587,7 +575,7 @@ impl Simulation {
     /// Whether, after the step about to be taken, the driver will go straight on to the next
     /// one without looking at the engine or changing it: no drive and no re-insertion (they
     /// move walls and grains between steps), and no progress report, sample or end of phase
-    /// after this step (the same tests as [`Self::step_with`]'s, made ahead).
+    /// after this step (the tests [`Self::step_with`] makes after it, made ahead).
     fn quiet_after_step(&self) -> bool {
         let drive = &self.scenario.drive;
         if drive.piston.is_some()
@@ -602,13 +590,25 @@ impl Simulation {
         if step % 256 == 0 || since % self.steps.sample == 0 {
             return false;
         }
+        // not at a sample, so an end that waits for the grains to be calm cannot come
+        matches!(self.driver.phase, Phase::Settling | Phase::Discharging)
+            && !self.phase_ends(since, false)
+    }
+
+    /// Whether the phase ends with the step that brings it to `since` steps (`at_sample`: a
+    /// sample is taken after it, where settling may end on calm grains).
+    fn phase_ends(&self, since: u64, at_sample: bool) -> bool {
         match self.driver.phase {
             Phase::Settling => {
-                since < self.steps.settle_max
-                    && (since < self.steps.settle || self.scenario.dem.settle_kinetic_energy != 0.0)
+                let threshold = self.scenario.dem.settle_kinetic_energy;
+                since >= self.steps.settle_max
+                    || (since >= self.steps.settle
+                        && (threshold == 0.0 || (at_sample && self.calm(threshold))))
             }
-            Phase::Discharging => since < self.steps.discharge,
-            Phase::Settled | Phase::Loading | Phase::Done => false,
+            Phase::Settled => false,
+            Phase::Loading => since >= self.steps.preload,
+            Phase::Discharging => since >= self.steps.discharge || self.grains_in_simulation() == 0,
+            Phase::Done => false,
         }
     }
 
