@@ -1116,6 +1116,22 @@ pub const SORT_MIN: usize = 1024;
 /// milliseconds and a rebuild comes every few: renumbering at every rebuild would only cost.
 pub const SORT_EVERY: u64 = 16;
 
+/// `f(i, &mut v[i])` for every element, chunk by chunk of [`CHUNK`], on the workers if any.
+fn per_chunk<T: Send>(pool: Option<&Workers>, v: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+    let chunk = |(c, part): (usize, &mut [T])| {
+        for (l, x) in part.iter_mut().enumerate() {
+            f(c * CHUNK + l, x);
+        }
+    };
+    let parts = v.chunks_mut(CHUNK).enumerate();
+    match pool {
+        Some(p) => {
+            p.map(parts.collect(), chunk);
+        }
+        None => parts.for_each(chunk),
+    }
+}
+
 /// The grains still in the simulation in the order a rebuild gives them. With `sort` and
 /// [`SORT_MIN`] grains or more: by cells of two largest radii, layer by layer from the bottom
 /// (z, then y, then x; ties by index), so that a grain's partners lie close to it in the arrays
@@ -1412,32 +1428,42 @@ impl SoftSphere {
             map[old] = Some(new as u32);
         }
         if order.len() != n || order.iter().enumerate().any(|(k, &i)| k != i) {
-            fn gather<T: Clone>(v: &mut Vec<T>, order: &[usize]) {
-                *v = order.iter().map(|&i| v[i].clone()).collect();
+            // grains that only drop out keep their order: each moves down into place, and
+            // none is overwritten before it has moved (order[k] >= k)
+            let keeps_order = order.windows(2).all(|w| w[0] < w[1]);
+            // v[k * per..(k + 1) * per] = old v[order[k] * per..], for `per` values a grain
+            fn gather<T: Default>(v: &mut Vec<T>, order: &[usize], per: usize, keeps_order: bool) {
+                if keeps_order {
+                    for (k, &i) in order.iter().enumerate() {
+                        for q in (i != k).then_some(0..per).into_iter().flatten() {
+                            v[k * per + q] = std::mem::take(&mut v[i * per + q]);
+                        }
+                    }
+                    v.truncate(order.len() * per);
+                } else {
+                    let mut old = std::mem::take(v);
+                    v.extend(
+                        order
+                            .iter()
+                            .flat_map(|&i| i * per..(i + 1) * per)
+                            .map(|k| std::mem::take(&mut old[k])),
+                    );
+                }
             }
-            gather(&mut st.pos, &order);
-            gather(&mut st.vel, &order);
-            gather(&mut st.omega, &order);
-            gather(&mut st.force, &order);
-            gather(&mut st.torque, &order);
-            gather(&mut st.radius, &order);
-            gather(&mut st.mass, &order);
-            gather(&mut st.id, &order);
+            gather(&mut st.pos, &order, 1, keeps_order);
+            gather(&mut st.vel, &order, 1, keeps_order);
+            gather(&mut st.omega, &order, 1, keeps_order);
+            gather(&mut st.force, &order, 1, keeps_order);
+            gather(&mut st.torque, &order, 1, keeps_order);
+            gather(&mut st.radius, &order, 1, keeps_order);
+            gather(&mut st.mass, &order, 1, keeps_order);
+            gather(&mut st.id, &order, 1, keeps_order);
             let nw = self.setup.walls.len();
-            st.wall_shear = order
-                .iter()
-                .flat_map(|&i| st.wall_shear[i * nw..(i + 1) * nw].iter().copied())
-                .collect();
+            gather(&mut st.wall_shear, &order, nw, keeps_order);
             let nm = self.setup.meshes.len();
-            if nm > 0 {
-                let mut old = std::mem::take(&mut st.mesh_shear);
-                st.mesh_shear = order
-                    .iter()
-                    .flat_map(|&i| (0..nm).map(move |m| i * nm + m))
-                    .map(|k| std::mem::take(&mut old[k]))
-                    .collect();
-            }
-            st.alive = vec![true; order.len()];
+            gather(&mut st.mesh_shear, &order, nm, keeps_order);
+            st.alive.clear();
+            st.alive.resize(order.len(), true);
         }
         let old = std::mem::take(&mut st.list);
         let (pos, radius, alive, skin) = (&st.pos, &st.radius, &st.alive, self.setup.skin);
@@ -1459,23 +1485,23 @@ impl SoftSphere {
         let st = &mut self.state;
         let motion = &st.wall_motion;
         let cand = &self.mesh_cand;
-        st.wall_near = (0..st.pos.len())
-            .map(|i| {
-                let mut bits = 0u8;
-                if st.alive[i] {
-                    for (w, wall) in self.setup.walls.iter().enumerate() {
-                        let near = match *wall {
-                            Wall::Mesh { index } => !cand[index].of(i).is_empty(),
-                            _ => wall.near(&(st.pos[i] - motion[w].offset), st.radius[i] + reach),
-                        };
-                        if near {
-                            bits |= 1 << w;
-                        }
+        let (pos, radius, alive) = (&st.pos, &st.radius, &st.alive);
+        let walls = &self.setup.walls;
+        st.wall_near.resize(pos.len(), 0);
+        per_chunk(self.pool.as_deref(), &mut st.wall_near, |i, bits| {
+            *bits = 0;
+            if alive[i] {
+                for (w, wall) in walls.iter().enumerate() {
+                    let near = match *wall {
+                        Wall::Mesh { index } => !cand[index].of(i).is_empty(),
+                        _ => wall.near(&(pos[i] - motion[w].offset), radius[i] + reach),
+                    };
+                    if near {
+                        *bits |= 1 << w;
                     }
                 }
-                bits
-            })
-            .collect();
+            }
+        });
         st.dirty = false;
         st.rebuilds += 1;
         self.touched_valid = false;
@@ -1485,24 +1511,23 @@ impl SoftSphere {
     /// Recomputes 1/m and 1/I = 5 / (2 m r^2) of every grain, and the packed copies.
     fn refresh_inverse(&mut self) {
         let st = &self.state;
-        self.xr = (0..st.pos.len())
-            .map(|i| {
-                let p = st.pos[i];
-                [p.x, p.y, p.z, st.radius[i]]
-            })
-            .collect();
-        self.vw = (0..st.pos.len())
-            .map(|i| {
-                let (v, w) = (st.vel[i], st.omega[i]);
-                [v.x, v.y, v.z, st.mass[i], w.x, w.y, w.z, 0.0]
-            })
-            .collect();
-        self.inverse = (0..st.pos.len())
-            .map(|i| {
-                let inv_m = 1.0 / st.mass[i];
-                (inv_m, 2.5 * inv_m / (st.radius[i] * st.radius[i]))
-            })
-            .collect();
+        let n = st.pos.len();
+        let pool = self.pool.as_deref();
+        self.xr.resize(n, [0.0; 4]);
+        per_chunk(pool, &mut self.xr, |i, xr| {
+            let p = st.pos[i];
+            *xr = [p.x, p.y, p.z, st.radius[i]];
+        });
+        self.vw.resize(n, [0.0; 8]);
+        per_chunk(pool, &mut self.vw, |i, vw| {
+            let (v, w) = (st.vel[i], st.omega[i]);
+            *vw = [v.x, v.y, v.z, st.mass[i], w.x, w.y, w.z, 0.0];
+        });
+        self.inverse.resize(n, (0.0, 0.0));
+        per_chunk(pool, &mut self.inverse, |i, inverse| {
+            let inv_m = 1.0 / st.mass[i];
+            *inverse = (inv_m, 2.5 * inv_m / (st.radius[i] * st.radius[i]));
+        });
     }
 
     /// Removes grain `i` from the simulation now (parks it far away until the next rebuild).

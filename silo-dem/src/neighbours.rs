@@ -70,7 +70,7 @@ impl NeighbourList {
             for i in range {
                 row.clear();
                 if active[i] {
-                    grid.candidates(i, pos, radius, active, skin, &mut row);
+                    grid.candidates(i, pos, radius, skin, &mut row);
                     row.sort_unstable();
                 }
                 counts.push(row.len() as u32);
@@ -112,13 +112,102 @@ impl NeighbourList {
             skin,
         };
         if let Some((old, map)) = previous {
-            list.carry_history(old, map);
+            list.carry_history(old, map, workers);
         }
         list
     }
 
     /// Copies the history of the pairs of `old` that are still in `self`.
-    fn carry_history(&mut self, old: &NeighbourList, map: &[Option<u32>]) {
+    fn carry_history(
+        &mut self,
+        old: &NeighbourList,
+        map: &[Option<u32>],
+        workers: Option<&Workers>,
+    ) {
+        // a numbering that keeps the order of the grains left (no renumbering in space: only
+        // the grains that are gone dropped) keeps every old row's partners ascending: each new
+        // row takes its history from one old row, row by row and chunk by chunk
+        let mut from = vec![u32::MAX; self.start.len().saturating_sub(1)];
+        let mut last = None;
+        let mut keeps_order = true;
+        for (i, &a) in map.iter().enumerate() {
+            if let Some(a) = a {
+                keeps_order &= last.is_none_or(|l| a > l) && (a as usize) < from.len();
+                if !keeps_order {
+                    break;
+                }
+                from[a as usize] = i as u32;
+                last = Some(a);
+            }
+        }
+        if keeps_order {
+            self.carry_rows(old, map, &from, workers);
+        } else {
+            self.carry_by_key(old, map);
+        }
+    }
+
+    /// [`Self::carry_history`] for a numbering that keeps the order: new row a's history is
+    /// that of old row `from[a]` (`u32::MAX`: a grain new to the list), whose partners, mapped,
+    /// are ascending as the new row's are.
+    fn carry_rows(
+        &mut self,
+        old: &NeighbourList,
+        map: &[Option<u32>],
+        from: &[u32],
+        workers: Option<&Workers>,
+    ) {
+        let n = from.len();
+        let (start, partner) = (&self.start, &self.partner);
+        let rows = |(c, shear): (usize, &mut [Vector3<f64>])| {
+            let first = c * CHUNK;
+            let k0 = start[first] as usize;
+            for a in first..((c + 1) * CHUNK).min(n) {
+                let i = from[a] as usize;
+                if i == u32::MAX as usize {
+                    continue;
+                }
+                let new = start[a] as usize..start[a + 1] as usize;
+                let (mut k, mut q) = (new.start, old.start[i] as usize);
+                let q_end = old.start[i + 1] as usize;
+                while k < new.end && q < q_end {
+                    let Some(b) = map[old.partner[q] as usize] else {
+                        q += 1;
+                        continue;
+                    };
+                    match b.cmp(&partner[k]) {
+                        std::cmp::Ordering::Less => q += 1,
+                        std::cmp::Ordering::Greater => k += 1,
+                        std::cmp::Ordering::Equal => {
+                            shear[k - k0] = old.shear[q];
+                            (k, q) = (k + 1, q + 1);
+                        }
+                    }
+                }
+            }
+        };
+        // the histories split at the chunks' first pairs
+        let mut parts = Vec::with_capacity(n.div_ceil(CHUNK));
+        let mut rest: &mut [Vector3<f64>] = &mut self.shear;
+        let mut taken = 0usize;
+        for c in 0..n.div_ceil(CHUNK) {
+            let end = start[((c + 1) * CHUNK).min(n)] as usize;
+            let (part, r) = std::mem::take(&mut rest).split_at_mut(end - taken);
+            parts.push((c, part));
+            rest = r;
+            taken = end;
+        }
+        match workers {
+            Some(w) => {
+                w.map(parts, rows);
+            }
+            None => parts.into_iter().for_each(rows),
+        }
+    }
+
+    /// [`Self::carry_history`] for any numbering: the old pairs' histories sorted by the new
+    /// pair's key, merged with the new rows.
+    fn carry_by_key(&mut self, old: &NeighbourList, map: &[Option<u32>]) {
         // (key, shear of the lower index relative to the higher one), from the old list
         let mut kept: Vec<(u64, Vector3<f64>)> = Vec::new();
         let mut sorted = true;
@@ -212,12 +301,17 @@ impl NeighbourList {
 /// Transposes the rows of the pairs that cross a chunk boundary: for each grain, the ascending
 /// list of those pairs where it is the partner.
 fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    // a row's partners are ascending, and all later than its grain: those in later chunks
+    // are the end of the row
+    let crossing = |i: usize| {
+        let end = (i / CHUNK + 1) * CHUNK;
+        let (a, b) = (start[i] as usize, start[i + 1] as usize);
+        a + partner[a..b].partition_point(|&j| (j as usize) < end)..b
+    };
     let mut in_start = vec![0u32; n + 1];
     for i in 0..n {
-        for &j in &partner[start[i] as usize..start[i + 1] as usize] {
-            if j as usize / CHUNK != i / CHUNK {
-                in_start[j as usize + 1] += 1;
-            }
+        for &j in &partner[crossing(i)] {
+            in_start[j as usize + 1] += 1;
         }
     }
     for j in 0..n {
@@ -226,12 +320,10 @@ fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
     let mut fill = in_start.clone();
     let mut in_pair = vec![0u32; in_start[n] as usize];
     for i in 0..n {
-        for k in start[i]..start[i + 1] {
-            let j = partner[k as usize] as usize;
-            if j / CHUNK != i / CHUNK {
-                in_pair[fill[j] as usize] = k;
-                fill[j] += 1;
-            }
+        for k in crossing(i) {
+            let j = partner[k] as usize;
+            in_pair[fill[j] as usize] = k as u32;
+            fill[j] += 1;
         }
     }
     (in_start, in_pair)
@@ -245,6 +337,9 @@ struct Grid {
     /// grains of cell c: `order[cell_start[c]..cell_start[c + 1]]`
     cell_start: Vec<u32>,
     order: Vec<u32>,
+    /// (x, y, z, r) of the grains in `order`, so that a search reads its cells' grains in one
+    /// sweep of memory
+    packed: Vec<[f64; 4]>,
     cell_of: Vec<u32>,
 }
 
@@ -302,12 +397,20 @@ impl Grid {
                 fill[c] += 1;
             }
         }
+        let packed = order
+            .iter()
+            .map(|&i| {
+                let (p, r) = (pos[i as usize], radius[i as usize]);
+                [p.x, p.y, p.z, r]
+            })
+            .collect();
         Grid {
             origin: lo,
             inv_cell,
             dims,
             cell_start,
             order,
+            packed,
             cell_of,
         }
     }
@@ -325,14 +428,14 @@ impl Grid {
         (c[2] * dims[1] + c[1]) * dims[0] + c[0]
     }
 
-    /// Appends the active grains j > i within r_i + r_j + skin of grain i.
+    /// Appends the active grains j > i within r_i + r_j + skin of grain i (the grid holds the
+    /// active grains only).
     #[inline(always)]
     fn candidates(
         &self,
         i: usize,
         pos: &[Vector3<f64>],
         radius: &[f64],
-        active: &[bool],
         skin: f64,
         out: &mut Vec<u32>,
     ) {
@@ -346,18 +449,19 @@ impl Grid {
                 // the cells of a row along x are consecutive in `order`: one slice for the three
                 let first = Self::index(&self.dims, &[*xs.start(), cy, cz]);
                 let last = Self::index(&self.dims, &[*xs.end(), cy, cz]);
-                let members = &self.order
-                    [self.cell_start[first] as usize..self.cell_start[last + 1] as usize];
-                for &j in members {
-                    let ju = j as usize;
-                    if ju <= i || !active[ju] {
-                        continue;
-                    }
-                    let reach = ri + radius[ju] + skin;
-                    if (pos[ju] - xi).norm_squared() < reach * reach {
-                        out.push(j);
-                    }
+                let cells = self.cell_start[first] as usize..self.cell_start[last + 1] as usize;
+                let (order, packed) = (&self.order[cells.clone()], &self.packed[cells]);
+                // every member written, kept only if it is a partner: no branch (which grains
+                // are partners is as good as random)
+                let mut m = out.len();
+                out.resize(m + order.len(), 0);
+                for (&j, q) in order.iter().zip(packed) {
+                    let reach = ri + q[3] + skin;
+                    let near = (Vector3::new(q[0], q[1], q[2]) - xi).norm_squared() < reach * reach;
+                    out[m] = j;
+                    m += (near & (j as usize > i)) as usize;
                 }
+                out.truncate(m);
             }
         }
     }
@@ -484,5 +588,65 @@ mod tests {
                 assert_eq!(new.shear[kk], -list.shear[k]);
             }
         }
+    }
+
+    #[test]
+    fn history_follows_the_pairs_when_grains_leave_and_the_rest_keep_their_order() {
+        // 1500 grains: three chunks, so the rows are carried chunk by chunk
+        let (pos, radius) = cloud(1500, 4);
+        let active = vec![true; pos.len()];
+        let skin = 3e-4;
+        let mut list = NeighbourList::build(&pos, &radius, &active, skin, None, None);
+        for k in 0..list.len() {
+            // some pairs hold no history
+            if k % 3 != 0 {
+                list.shear[k] = Vector3::new(k as f64, -(k as f64), 0.5);
+            }
+        }
+        // every 7th grain leaves; the others keep their order
+        let n = pos.len();
+        let mut map = vec![None; n];
+        let (mut new_pos, mut new_r) = (Vec::new(), Vec::new());
+        for i in (0..n).filter(|i| i % 7 != 3) {
+            map[i] = Some(new_pos.len() as u32);
+            new_pos.push(pos[i]);
+            new_r.push(radius[i]);
+        }
+        let m = new_pos.len();
+        let built = |workers: Option<&Workers>| {
+            NeighbourList::build(
+                &new_pos,
+                &new_r,
+                &vec![true; m],
+                skin,
+                Some((&list, &map)),
+                workers,
+            )
+        };
+        let new = built(None);
+        // every pair still in the list has its history, and no other pair has one
+        let mut carried = 0;
+        for i in 0..n {
+            for k in list.start[i] as usize..list.start[i + 1] as usize {
+                let (Some(a), Some(b)) = (map[i], map[list.partner[k] as usize]) else {
+                    continue;
+                };
+                let row = &new.partner
+                    [new.start[a as usize] as usize..new.start[a as usize + 1] as usize];
+                let kk = new.start[a as usize] as usize + row.binary_search(&b).unwrap();
+                assert_eq!(new.shear[kk], list.shear[k]);
+                carried += (list.shear[k] != Vector3::zeros()) as usize;
+            }
+        }
+        let nonzero = new.shear.iter().filter(|s| **s != Vector3::zeros()).count();
+        assert_eq!(nonzero, carried);
+        assert!(carried > 1000, "{carried}");
+        // the same as the history found by key, and on two threads
+        let mut by_key = new.clone();
+        by_key.shear.iter_mut().for_each(|s| *s = Vector3::zeros());
+        by_key.carry_by_key(&list, &map);
+        assert_eq!(by_key.shear, new.shear);
+        let workers = Workers::new(2).unwrap();
+        assert_eq!(built(Some(&workers)).shear, new.shear);
     }
 }
