@@ -2,8 +2,8 @@
 //! (as LIGGGHTS' `fix nve/sphere`), pair and wall contacts with tangential history, a Verlet
 //! list rebuilt on displacement, and the running energy accounts of the budget.
 //!
-//! One step works on fixed chunks of [`CHUNK`] grains that the worker threads ([`crate::team`])
-//! may run in parallel:
+//! One step works on chunks of grains of a fixed length for the system's size (about 500:
+//! [`chunk_len`]) that the worker threads ([`crate::team`]) may run in parallel:
 //! 1. half kick and drift (gravity work, crossings of the orifice plane, largest displacement);
 //! 2. contact forces of each chunk: its touching pairs are batched and computed together
 //!    (the `kernel` module); each grain's sums within its chunk are kept in pair order, the
@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
 use crate::kernel::{Batch, Results, SUB_BATCH};
 use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
-use crate::neighbours::{CHUNK, NeighbourList};
+use crate::neighbours::{NeighbourList, chunk_len};
 use crate::team::Workers;
 use crate::walls::Wall;
 
@@ -1116,14 +1116,16 @@ pub const SORT_MIN: usize = 1024;
 /// milliseconds and a rebuild comes every few: renumbering at every rebuild would only cost.
 pub const SORT_EVERY: u64 = 16;
 
-/// `f(i, &mut v[i])` for every element, chunk by chunk of [`CHUNK`], on the workers if any.
+/// `f(i, &mut v[i])` for every element of a per-grain array, chunk by chunk ([`chunk_len`]), on
+/// the workers if any.
 fn per_chunk<T: Send>(pool: Option<&Workers>, v: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+    let ch = chunk_len(v.len());
     let chunk = |(c, part): (usize, &mut [T])| {
         for (l, x) in part.iter_mut().enumerate() {
-            f(c * CHUNK + l, x);
+            f(c * ch + l, x);
         }
     };
-    let parts = v.chunks_mut(CHUNK).enumerate();
+    let parts = v.chunks_mut(ch).enumerate();
     match pool {
         Some(p) => {
             p.map(parts.collect(), chunk);
@@ -1365,6 +1367,7 @@ impl SoftSphere {
     fn build_mesh_candidates(&mut self, extra: f64) {
         let st = &self.state;
         let n = st.pos.len();
+        let ch = chunk_len(n);
         let mut out = Vec::with_capacity(self.setup.meshes.len());
         for (m, mw) in self.setup.meshes.iter().enumerate() {
             let offset = self
@@ -1375,10 +1378,10 @@ impl SoftSphere {
                 .map_or(Vector3::zeros(), |w| st.wall_motion[w].offset);
             let (pos, radius, alive) = (&st.pos, &st.radius, &st.alive);
             let chunk = |c: usize| {
-                let mut counts = Vec::with_capacity(CHUNK);
+                let mut counts = Vec::with_capacity(ch);
                 let mut tri = Vec::new();
                 let mut buf = Vec::new();
-                for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                for i in c * ch..((c + 1) * ch).min(n) {
                     if alive[i] {
                         mw.mesh
                             .near(&(pos[i] - offset), radius[i] + extra, &mut buf);
@@ -1391,8 +1394,8 @@ impl SoftSphere {
                 (counts, tri)
             };
             let parts: Vec<(Vec<u32>, Vec<u32>)> = match &self.pool {
-                Some(p) => p.map((0..n.div_ceil(CHUNK)).collect(), chunk),
-                None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
+                Some(p) => p.map((0..n.div_ceil(ch)).collect(), chunk),
+                None => (0..n.div_ceil(ch)).map(chunk).collect(),
             };
             let mut cand = Candidates {
                 start: Vec::with_capacity(n + 1),
@@ -1650,6 +1653,7 @@ impl SoftSphere {
         let g = self.setup.gravity;
         let bottom = self.setup.bottom_z;
         let st = &mut self.state;
+        let ch = chunk_len(st.pos.len());
         let ref_pos = &st.list.ref_pos;
         let (mass, alive) = (&st.mass, &st.alive);
         let (force, torque) = (&st.force, &st.torque);
@@ -1658,7 +1662,7 @@ impl SoftSphere {
             crate::isa::fast(|| {
                 let mut sums = DriftSums::default();
                 for l in 0..pos.len() {
-                    let i = c * CHUNK + l;
+                    let i = c * ch + l;
                     if !alive[i] {
                         continue;
                     }
@@ -1684,10 +1688,10 @@ impl SoftSphere {
         };
         let chunks = st
             .pos
-            .chunks_mut(CHUNK)
-            .zip(st.vel.chunks_mut(CHUNK))
-            .zip(st.omega.chunks_mut(CHUNK))
-            .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK)))
+            .chunks_mut(ch)
+            .zip(st.vel.chunks_mut(ch))
+            .zip(st.omega.chunks_mut(ch))
+            .zip(self.xr.chunks_mut(ch).zip(self.vw.chunks_mut(ch)))
             .enumerate();
         let sums: Vec<DriftSums> = match &self.pool {
             Some(p) => p.map(chunks.collect(), work),
@@ -1767,6 +1771,7 @@ impl SoftSphere {
         let env = env(&self.setup, &motion);
         let st = &mut self.state;
         let n = st.pos.len();
+        let ch = chunk_len(n);
         let nw = env.walls.len();
         let nm = env.meshes.len();
         self.mesh_hits.resize_with(1, Vec::new);
@@ -1777,11 +1782,7 @@ impl SoftSphere {
         let (remote, local) = (&mut self.remote, &mut self.local);
         let inverse = &self.inverse;
         let batch = &mut self.batch;
-        let valid = start_touched(
-            &mut self.touched,
-            &mut self.touched_valid,
-            n.div_ceil(CHUNK),
-        );
+        let valid = start_touched(&mut self.touched, &mut self.touched_valid, n.div_ceil(ch));
         let touched = &mut self.touched;
         let list = &mut st.list;
         let (xr, vw) = (&mut self.xr, &mut self.vw);
@@ -1789,7 +1790,7 @@ impl SoftSphere {
         let mut cs = ContactState::default();
         let mut drifted = (0.0f64, 0usize);
         for (c, prev) in touched.iter_mut().enumerate() {
-            let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
+            let rows = c * ch..((c + 1) * ch).min(n);
             let (k0, k1) = (
                 list.start[rows.start] as usize,
                 list.start[rows.end] as usize,
@@ -1878,10 +1879,11 @@ impl SoftSphere {
         let nm = env.meshes.len();
         let st = &mut self.state;
         let n = st.pos.len();
+        let ch = chunk_len(n);
         let list = &mut st.list;
         self.pair_out.resize(list.partner.len(), PairOut::default());
         self.local.resize(n, Reaction::default());
-        let chunks = n.div_ceil(CHUNK);
+        let chunks = n.div_ceil(ch);
         self.batches.resize_with(chunks, Batch::default);
         let valid = start_touched(&mut self.touched, &mut self.touched_valid, chunks);
         self.mesh_hits.resize_with(chunks, Vec::new);
@@ -1898,7 +1900,7 @@ impl SoftSphere {
             let mut touched = self.touched.iter_mut();
             let mut taken = 0usize;
             for c in 0..chunks {
-                let rows = c * CHUNK..((c + 1) * CHUNK).min(n);
+                let rows = c * ch..((c + 1) * ch).min(n);
                 let end = list.start[rows.end] as usize;
                 let (s, sr) = std::mem::take(&mut shear_rest).split_at_mut(end - taken);
                 let (o, or) = std::mem::take(&mut out_rest).split_at_mut(end - taken);
@@ -1963,6 +1965,7 @@ impl SoftSphere {
         let motion = self.motion();
         let env = env(&self.setup, &motion);
         let st = &mut self.state;
+        let ch = chunk_len(st.pos.len());
         let list = &st.list;
         let (in_start, in_pair, ref_pos) = (&list.in_start, &list.in_pair, &list.ref_pos);
         let (alive, mass) = (&st.alive, &st.mass);
@@ -1974,7 +1977,7 @@ impl SoftSphere {
                     let mut powers = (0.0f64, 0.0f64);
                     let mut drift = DriftSums::default();
                     for l in 0..force.len() {
-                        let j = c * CHUNK + l;
+                        let j = c * ch + l;
                         let mut remote = Reaction::default();
                         for &k in &in_pair[in_start[j] as usize..in_start[j + 1] as usize] {
                             remote.add(&pair_out[k as usize]);
@@ -2012,15 +2015,15 @@ impl SoftSphere {
             };
         let chunks = st
             .force
-            .chunks_mut(CHUNK)
-            .zip(st.torque.chunks_mut(CHUNK))
-            .zip(st.vel.chunks_mut(CHUNK))
-            .zip(st.omega.chunks_mut(CHUNK))
-            .zip(self.local.chunks_mut(CHUNK))
+            .chunks_mut(ch)
+            .zip(st.torque.chunks_mut(ch))
+            .zip(st.vel.chunks_mut(ch))
+            .zip(st.omega.chunks_mut(ch))
+            .zip(self.local.chunks_mut(ch))
             .zip(
                 st.pos
-                    .chunks_mut(CHUNK)
-                    .zip(self.xr.chunks_mut(CHUNK).zip(self.vw.chunks_mut(CHUNK))),
+                    .chunks_mut(ch)
+                    .zip(self.xr.chunks_mut(ch).zip(self.vw.chunks_mut(ch))),
             )
             .enumerate();
         let parts: Vec<(Vec<usize>, (f64, f64), DriftSums)> = match &self.pool {

@@ -10,10 +10,20 @@ use crate::team::Workers;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Rows per work unit in every parallel loop. Fixed, so that sums reduced chunk by chunk do not
-/// depend on the number of threads. Large enough that most partners of a grain lie in its own
-/// chunk (the engine numbers the grains in layers: `engine::spatial_order`).
+/// About how many rows make a work unit of every parallel loop (a chunk): large enough that most
+/// partners of a grain lie in its own chunk (the engine numbers the grains in layers:
+/// `engine::spatial_order`). See [`chunk_len`].
 pub const CHUNK: usize = 512;
+
+/// Rows per chunk in a system of `n` grains: the chunks are a multiple of 4 of about [`CHUNK`]
+/// rows each, all as long but the last. A function of `n` alone, so that sums reduced chunk by
+/// chunk do not depend on the number of threads; equal chunks, so that 2 or 4 threads share
+/// them evenly (with 11.7 chunks of 512 for 6000 grains, one thread of two had half a chunk
+/// less work than the other in every pass, and waited for it).
+pub fn chunk_len(n: usize) -> usize {
+    let chunks = 4 * n.div_ceil(4 * CHUNK).max(1);
+    n.div_ceil(chunks).max(1)
+}
 
 /// The half Verlet list with its pair history.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -24,8 +34,7 @@ pub struct NeighbourList {
     pub partner: Vec<u32>,
     /// tangential displacement of i relative to j stored for each pair [m]
     pub shear: Vec<Vector3<f64>>,
-    /// transposed rows of the pairs whose two grains lie in different chunks of [`CHUNK`]
-    /// grains: the pairs in which grain j is such a partner are
+    /// transposed rows of the pairs whose two grains lie in different chunks ([`chunk_len`]): the pairs in which grain j is such a partner are
     /// `in_pair[in_start[j]..in_start[j + 1]]`, ascending
     pub in_start: Vec<u32>,
     /// pair indices of the transposed rows
@@ -62,6 +71,7 @@ impl NeighbourList {
         workers: Option<&Workers>,
     ) -> NeighbourList {
         let n = pos.len();
+        let ch = chunk_len(n);
         let grid = Grid::new(pos, radius, active, skin);
         let rows = |range: std::ops::Range<usize>| {
             let mut counts = Vec::with_capacity(range.len());
@@ -78,10 +88,10 @@ impl NeighbourList {
             }
             (counts, partners)
         };
-        let chunk = |c: usize| crate::isa::fast(|| rows(c * CHUNK..((c + 1) * CHUNK).min(n)));
+        let chunk = |c: usize| crate::isa::fast(|| rows(c * ch..((c + 1) * ch).min(n)));
         let chunks: Vec<(Vec<u32>, Vec<u32>)> = match workers {
-            Some(w) => w.map((0..n.div_ceil(CHUNK)).collect(), chunk),
-            None => (0..n.div_ceil(CHUNK)).map(chunk).collect(),
+            Some(w) => w.map((0..n.div_ceil(ch)).collect(), chunk),
+            None => (0..n.div_ceil(ch)).map(chunk).collect(),
         };
         let total: usize = chunks.iter().map(|c| c.1.len()).sum();
         let mut start = Vec::with_capacity(n + 1);
@@ -158,11 +168,12 @@ impl NeighbourList {
         workers: Option<&Workers>,
     ) {
         let n = from.len();
+        let ch = chunk_len(n);
         let (start, partner) = (&self.start, &self.partner);
         let rows = |(c, shear): (usize, &mut [Vector3<f64>])| {
-            let first = c * CHUNK;
+            let first = c * ch;
             let k0 = start[first] as usize;
-            for a in first..((c + 1) * CHUNK).min(n) {
+            for a in first..((c + 1) * ch).min(n) {
                 let i = from[a] as usize;
                 if i == u32::MAX as usize {
                     continue;
@@ -187,11 +198,11 @@ impl NeighbourList {
             }
         };
         // the histories split at the chunks' first pairs
-        let mut parts = Vec::with_capacity(n.div_ceil(CHUNK));
+        let mut parts = Vec::with_capacity(n.div_ceil(ch));
         let mut rest: &mut [Vector3<f64>] = &mut self.shear;
         let mut taken = 0usize;
-        for c in 0..n.div_ceil(CHUNK) {
-            let end = start[((c + 1) * CHUNK).min(n)] as usize;
+        for c in 0..n.div_ceil(ch) {
+            let end = start[((c + 1) * ch).min(n)] as usize;
             let (part, r) = std::mem::take(&mut rest).split_at_mut(end - taken);
             parts.push((c, part));
             rest = r;
@@ -285,7 +296,7 @@ impl NeighbourList {
     }
 
     /// Finds the transposed rows of the pairs across chunks (`in_start`, `in_pair`) from the
-    /// rows, for the [`CHUNK`] of this build.
+    /// rows, for the chunks ([`chunk_len`]) of this build.
     pub fn transpose_rows(&mut self) {
         let n = self.start.len().saturating_sub(1);
         (self.in_start, self.in_pair) = transpose(n, &self.start, &self.partner);
@@ -301,10 +312,11 @@ impl NeighbourList {
 /// Transposes the rows of the pairs that cross a chunk boundary: for each grain, the ascending
 /// list of those pairs where it is the partner.
 fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    let ch = chunk_len(n);
     // a row's partners are ascending, and all later than its grain: those in later chunks
     // are the end of the row
     let crossing = |i: usize| {
-        let end = (i / CHUNK + 1) * CHUNK;
+        let end = (i / ch + 1) * ch;
         let (a, b) = (start[i] as usize, start[i + 1] as usize);
         a + partner[a..b].partition_point(|&j| (j as usize) < end)..b
     };
@@ -531,6 +543,7 @@ mod tests {
         }
         assert_eq!(brute, list.len());
         // the transpose lists each pair across chunks once, under its partner
+        let ch = chunk_len(pos.len());
         let mut crossing = 0;
         for j in 0..pos.len() {
             for &k in &list.in_pair[list.in_start[j] as usize..list.in_start[j + 1] as usize] {
@@ -542,7 +555,7 @@ mod tests {
             .map(|i| {
                 list.partner[list.start[i] as usize..list.start[i + 1] as usize]
                     .iter()
-                    .filter(|&&j| j as usize / CHUNK != i / CHUNK)
+                    .filter(|&&j| j as usize / ch != i / ch)
                     .count()
             })
             .sum::<usize>();
