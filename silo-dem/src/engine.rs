@@ -981,9 +981,8 @@ fn finish(
     }
     let sum = Reaction(sum);
     let (f, fd, ft, tq) = (sum.part(0), sum.part(1), sum.part(2), sum.part(3));
-    *force = f;
-    *torque = tq;
     if !kick || !alive {
+        (*force, *torque) = (f, tq);
         return false;
     }
     let dt = env.dt;
@@ -995,11 +994,16 @@ fn finish(
     powers.1 += ft.dot(&v) + tq.dot(&w);
     let gone = pos.z < env.removal_z;
     (*vel, *omega) = match ahead {
+        // the next step's first half kick uses the force and torque here, and its force pass
+        // replaces them before anything reads them: they are not stored
         Some((grain, sums)) if !gone => {
             let consts = (dt, &env.gravity, env.bottom);
             kick_drift_grain(consts, (inv_m, inv_i), (&f, &tq), (v, w), pos, grain, sums)
         }
-        _ => (v, w),
+        _ => {
+            (*force, *torque) = (f, tq);
+            (v, w)
+        }
     };
     gone
 }
