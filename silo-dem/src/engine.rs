@@ -1120,6 +1120,10 @@ pub const SORT_MIN: usize = 1024;
 /// milliseconds and a rebuild comes every few: renumbering at every rebuild would only cost.
 pub const SORT_EVERY: u64 = 16;
 
+/// The runs of grains a rebuild moves down in place, as (first old index, first new index,
+/// grains), or `None` where it renumbers them (see [`SoftSphere::rebuild`]).
+type Runs = Option<Vec<(usize, usize, usize)>>;
+
 /// `f(i, &mut v[i])` for every element of a per-grain array, chunk by chunk ([`chunk_len`]), on
 /// the workers if any.
 fn per_chunk<T: Send>(pool: Option<&Workers>, v: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
@@ -1435,40 +1439,55 @@ impl SoftSphere {
             map[old] = Some(new as u32);
         }
         if order.len() != n || order.iter().enumerate().any(|(k, &i)| k != i) {
-            // grains that only drop out keep their order: each moves down into place, and
-            // none is overwritten before it has moved (order[k] >= k)
-            let keeps_order = order.windows(2).all(|w| w[0] < w[1]);
-            // v[k * per..(k + 1) * per] = old v[order[k] * per..], for `per` values a grain
-            fn gather<T: Default>(v: &mut Vec<T>, order: &[usize], per: usize, keeps_order: bool) {
-                if keeps_order {
-                    for (k, &i) in order.iter().enumerate() {
-                        for q in (i != k).then_some(0..per).into_iter().flatten() {
-                            v[k * per + q] = std::mem::take(&mut v[i * per + q]);
-                        }
+            // grains that only drop out keep their order: the runs of grains between those
+            // gone move down into place, each after the runs before it (order[k] >= k)
+            let runs = order.windows(2).all(|w| w[0] < w[1]).then(|| {
+                let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+                for (k, &i) in order.iter().enumerate() {
+                    match runs.last_mut() {
+                        Some((from, to, len)) if *from + *len == i && *to + *len == k => *len += 1,
+                        _ => runs.push((i, k, 1)),
                     }
-                    v.truncate(order.len() * per);
-                } else {
-                    let mut old = std::mem::take(v);
-                    v.extend(
-                        order
+                }
+                runs
+            });
+            // v[k * per..(k + 1) * per] = old v[order[k] * per..], for `per` values a grain
+            fn gather<T: Copy>(v: &mut Vec<T>, order: &[usize], per: usize, runs: &Runs) {
+                match runs {
+                    Some(runs) => {
+                        for &(from, to, len) in runs {
+                            v.copy_within(from * per..(from + len) * per, to * per);
+                        }
+                        v.truncate(order.len() * per);
+                    }
+                    None => {
+                        *v = order
                             .iter()
-                            .flat_map(|&i| i * per..(i + 1) * per)
-                            .map(|k| std::mem::take(&mut old[k])),
-                    );
+                            .flat_map(|&i| &v[i * per..(i + 1) * per])
+                            .copied()
+                            .collect()
+                    }
                 }
             }
-            gather(&mut st.pos, &order, 1, keeps_order);
-            gather(&mut st.vel, &order, 1, keeps_order);
-            gather(&mut st.omega, &order, 1, keeps_order);
-            gather(&mut st.force, &order, 1, keeps_order);
-            gather(&mut st.torque, &order, 1, keeps_order);
-            gather(&mut st.radius, &order, 1, keeps_order);
-            gather(&mut st.mass, &order, 1, keeps_order);
-            gather(&mut st.id, &order, 1, keeps_order);
+            gather(&mut st.pos, &order, 1, &runs);
+            gather(&mut st.vel, &order, 1, &runs);
+            gather(&mut st.omega, &order, 1, &runs);
+            gather(&mut st.force, &order, 1, &runs);
+            gather(&mut st.torque, &order, 1, &runs);
+            gather(&mut st.radius, &order, 1, &runs);
+            gather(&mut st.mass, &order, 1, &runs);
+            gather(&mut st.id, &order, 1, &runs);
             let nw = self.setup.walls.len();
-            gather(&mut st.wall_shear, &order, nw, keeps_order);
+            gather(&mut st.wall_shear, &order, nw, &runs);
             let nm = self.setup.meshes.len();
-            gather(&mut st.mesh_shear, &order, nm, keeps_order);
+            if nm > 0 {
+                let mut old = std::mem::take(&mut st.mesh_shear);
+                st.mesh_shear = order
+                    .iter()
+                    .flat_map(|&i| (0..nm).map(move |m| i * nm + m))
+                    .map(|k| std::mem::take(&mut old[k]))
+                    .collect();
+            }
             st.alive.clear();
             st.alive.resize(order.len(), true);
         }

@@ -25,6 +25,10 @@ pub fn chunk_len(n: usize) -> usize {
     n.div_ceil(chunks).max(1)
 }
 
+/// One chunk's rows as the search finds them: the row lengths, the partners, and the pairs
+/// with partners in later chunks as (partner, pair from the chunk's first).
+type ChunkRows = (Vec<u32>, Vec<u32>, Vec<(u32, u32)>);
+
 /// The half Verlet list with its pair history.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct NeighbourList {
@@ -73,10 +77,14 @@ impl NeighbourList {
         let n = pos.len();
         let ch = chunk_len(n);
         let grid = Grid::new(pos, radius, active, skin);
+        // a chunk's rows, and its pairs with partners in later chunks as (partner, pair from
+        // the chunk's first)
         let rows = |range: std::ops::Range<usize>| {
             let mut counts = Vec::with_capacity(range.len());
-            let mut partners = Vec::with_capacity(range.len() * 8);
+            let mut partners: Vec<u32> = Vec::with_capacity(range.len() * 8);
+            let mut crossing = Vec::new();
             let mut row = Vec::with_capacity(32);
+            let end = range.end;
             for i in range {
                 row.clear();
                 if active[i] {
@@ -84,28 +92,34 @@ impl NeighbourList {
                     row.sort_unstable();
                 }
                 counts.push(row.len() as u32);
+                let k0 = partners.len();
                 partners.extend_from_slice(&row);
+                let first = row.partition_point(|&j| (j as usize) < end);
+                crossing.extend((first..row.len()).map(|q| (row[q], (k0 + q) as u32)));
             }
-            (counts, partners)
+            (counts, partners, crossing)
         };
         let chunk = |c: usize| crate::isa::fast(|| rows(c * ch..((c + 1) * ch).min(n)));
-        let chunks: Vec<(Vec<u32>, Vec<u32>)> = match workers {
+        let chunks: Vec<ChunkRows> = match workers {
             Some(w) => w.map((0..n.div_ceil(ch)).collect(), chunk),
             None => (0..n.div_ceil(ch)).map(chunk).collect(),
         };
         let total: usize = chunks.iter().map(|c| c.1.len()).sum();
         let mut start = Vec::with_capacity(n + 1);
         let mut partner = Vec::with_capacity(total);
+        let mut crossing = Vec::new();
         start.push(0u32);
-        for (counts, partners) in &chunks {
+        for (counts, partners, cross) in &chunks {
+            let k0 = partner.len() as u32;
             let mut s = *start.last().unwrap();
             for &c in counts {
                 s += c;
                 start.push(s);
             }
             partner.extend_from_slice(partners);
+            crossing.extend(cross.iter().map(|&(j, k)| (j, k0 + k)));
         }
-        let (in_start, in_pair) = transpose(n, &start, &partner);
+        let (in_start, in_pair) = transpose_pairs(n, &crossing);
         let max_row = start
             .windows(2)
             .map(|w| (w[1] - w[0]) as usize)
@@ -315,28 +329,31 @@ fn transpose(n: usize, start: &[u32], partner: &[u32]) -> (Vec<u32>, Vec<u32>) {
     let ch = chunk_len(n);
     // a row's partners are ascending, and all later than its grain: those in later chunks
     // are the end of the row
-    let crossing = |i: usize| {
+    let mut crossing = Vec::new();
+    for i in 0..n {
         let end = (i / ch + 1) * ch;
         let (a, b) = (start[i] as usize, start[i + 1] as usize);
-        a + partner[a..b].partition_point(|&j| (j as usize) < end)..b
-    };
+        let first = a + partner[a..b].partition_point(|&j| (j as usize) < end);
+        crossing.extend((first..b).map(|k| (partner[k], k as u32)));
+    }
+    transpose_pairs(n, &crossing)
+}
+
+/// [`transpose`] from the pairs that cross a chunk boundary, as (partner, pair), ascending by
+/// pair.
+fn transpose_pairs(n: usize, crossing: &[(u32, u32)]) -> (Vec<u32>, Vec<u32>) {
     let mut in_start = vec![0u32; n + 1];
-    for i in 0..n {
-        for &j in &partner[crossing(i)] {
-            in_start[j as usize + 1] += 1;
-        }
+    for &(j, _) in crossing {
+        in_start[j as usize + 1] += 1;
     }
     for j in 0..n {
         in_start[j + 1] += in_start[j];
     }
     let mut fill = in_start.clone();
-    let mut in_pair = vec![0u32; in_start[n] as usize];
-    for i in 0..n {
-        for k in crossing(i) {
-            let j = partner[k] as usize;
-            in_pair[fill[j] as usize] = k as u32;
-            fill[j] += 1;
-        }
+    let mut in_pair = vec![0u32; crossing.len()];
+    for &(j, k) in crossing {
+        in_pair[fill[j as usize] as usize] = k;
+        fill[j as usize] += 1;
     }
     (in_start, in_pair)
 }
