@@ -956,8 +956,9 @@ fn start_touched(touched: &mut Vec<Vec<u32>>, valid: &mut bool, chunks: usize) -
 /// Completes a grain: the reactions from other chunks (`remote`) plus the sums from its own
 /// chunk (`local`), always added in that order; then (if `kick`) the second half kick, the
 /// powers of its damping and tangential forces at the full-step velocity, and whether it has
-/// fallen below the outlet. A grain that stays, with `ahead`, also makes the next step's first
-/// half kick and drift (see [`SoftSphere::step_ahead`]), its sums added to the second item.
+/// fallen below the outlet. The force and torque are stored, except for a grain that stays
+/// and, with `ahead`, makes the next step's first half kick and drift with them (see
+/// [`SoftSphere::step_ahead`]; its sums are added to the second item).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn finish(
@@ -1619,9 +1620,10 @@ impl SoftSphere {
     /// once a step instead of twice). The results are bitwise the same as [`Self::step`]'s.
     ///
     /// Between this and the next step the state is half way through that step: positions
-    /// and the packed copies are the next step's, velocities at its half step, and the
-    /// accounts hold its gravity work. The caller must neither read nor change the engine
-    /// before the next [`Self::step`] or [`Self::step_ahead`] (the driver calls it only for
+    /// and the packed copies are the next step's, velocities at its half step, the accounts
+    /// hold its gravity work, and the stored forces and torques are not this step's (the
+    /// next step's force pass replaces them). The caller must neither read nor change the
+    /// engine before the next [`Self::step`] or [`Self::step_ahead`] (the driver calls it only for
     /// steps after which it takes no sample, reports no progress, moves no wall and
     /// re-inserts no grain). Returns the grains removed in this step (already removed).
     pub fn step_ahead(&mut self) -> Removed {

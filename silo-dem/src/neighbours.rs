@@ -15,9 +15,10 @@ use serde::{Deserialize, Serialize};
 /// `engine::spatial_order`). See [`chunk_len`].
 pub const CHUNK: usize = 512;
 
-/// Rows per chunk in a system of `n` grains: the chunks are a multiple of 4 of about [`CHUNK`]
-/// rows each, all as long but the last. A function of `n` alone, so that sums reduced chunk by
-/// chunk do not depend on the number of threads; equal chunks, so that 2 or 4 threads share
+/// Rows per chunk in a system of `n` grains: `n` cut into 4k chunks of about [`CHUNK`] rows,
+/// k = ceil(n / (4 CHUNK)), all as long but the last (below 10 grains and above 260 000 some
+/// sizes give a chunk or a few fewer than 4k). A function of `n` alone, so that sums reduced chunk by chunk do
+/// not depend on the number of threads; chunks of one length, so that 2 or 4 threads share
 /// them evenly (with 11.7 chunks of 512 for 6000 grains, one thread of two had half a chunk
 /// less work than the other in every pass, and waited for it).
 pub fn chunk_len(n: usize) -> usize {
@@ -38,8 +39,9 @@ pub struct NeighbourList {
     pub partner: Vec<u32>,
     /// tangential displacement of i relative to j stored for each pair [m]
     pub shear: Vec<Vector3<f64>>,
-    /// transposed rows of the pairs whose two grains lie in different chunks ([`chunk_len`]): the pairs in which grain j is such a partner are
-    /// `in_pair[in_start[j]..in_start[j + 1]]`, ascending
+    /// transposed rows of the pairs whose two grains lie in different chunks ([`chunk_len`]):
+    /// the pairs in which grain j is such a partner are `in_pair[in_start[j]..in_start[j + 1]]`,
+    /// ascending
     pub in_start: Vec<u32>,
     /// pair indices of the transposed rows
     pub in_pair: Vec<u32>,
