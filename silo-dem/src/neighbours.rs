@@ -516,6 +516,29 @@ mod tests {
     }
 
     #[test]
+    fn chunks_are_of_one_length_and_as_many_as_four_threads_share_evenly() {
+        for n in [
+            1usize, 10, 100, 1300, 2048, 2049, 4319, 5001, 6000, 20000, 100_000,
+        ] {
+            let len = chunk_len(n);
+            let chunks = n.div_ceil(len);
+            // the chunks cover the grains, all as long as the first but the last
+            assert!(
+                len >= 1 && chunks * len >= n && (chunks - 1) * len < n,
+                "{n}"
+            );
+            // 4k of them, k = ceil(n / (4 CHUNK)), each of about CHUNK grains at most
+            let k = n.div_ceil(4 * CHUNK);
+            if n >= 10 {
+                assert_eq!(chunks, 4 * k, "{n}");
+            }
+            assert!(len <= CHUNK, "{n}: {len}");
+        }
+        // 6000 grains: 12 chunks of 500, not 11 of 512 and one of 368
+        assert_eq!(chunk_len(6000), 500);
+    }
+
+    #[test]
     fn a_damaged_list_is_refused_and_the_crossing_rows_are_found_again() {
         let (pos, radius) = cloud(1200, 3);
         let active = vec![true; pos.len()];
