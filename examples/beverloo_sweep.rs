@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
     scenario.name = "beverloo-sweep".into();
     scenario.dem.particle_file = Some(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/bench/silo-mini/init_particles.csv"),
+            .join("bench/silo-mini/init_particles.csv"),
     );
     scenario.dem.settle_time = args.settle_time;
     scenario.dem.discharge_time = DISCHARGE;

@@ -53,7 +53,7 @@ struct Args {
     /// each run's reference is repeated with it)
     #[arg(long, value_delimiter = ',')]
     more_runs: Vec<String>,
-    /// the silo-mini particle file (default: the shared reference case; without it a seeded
+    /// the silo-mini particle file (default: bench/silo-mini/init_particles.csv; without it a seeded
     /// lattice)
     #[arg(long)]
     particles: Option<PathBuf>,
@@ -351,12 +351,9 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let started = Instant::now();
     let mut base = Scenario::silo_mini();
-    let shared =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/bench/silo-mini/init_particles.csv");
-    base.dem.particle_file = args
-        .particles
-        .clone()
-        .or_else(|| shared.is_file().then_some(shared));
+    let reference =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv");
+    base.dem.particle_file = Some(args.particles.clone().unwrap_or(reference));
     base.dem.time_step = args.time_step;
     let g = base.gravity;
     let roles = specs(&args, 0.0, g)?;

@@ -1,9 +1,9 @@
-//! The two engines side by side: silo-mini (`../shared/bench/silo-mini/SPEC.md`) and a conical
+//! The two engines side by side: silo-mini (`bench/silo-mini/SPEC.md`) and a conical
 //! hopper on the soft-sphere engine and on rapier, with Q, Q over Beverloo, particle-steps per
 //! second, the largest time step that stays stable, and the difference in Q against the
 //! run-to-run spread. Ends with `name = value` lines.
 //!
-//! * silo-mini: the shared particle file, settle 0.5 s, discharge 0.6 s, Q the slope over
+//! * silo-mini: the reference particle file, settle 0.5 s, discharge 0.6 s, Q the slope over
 //!   [0.1, 0.5] s, as SPEC says; soft-sphere at SPEC's dt = 1e-5 s, rapier at `--rapier-dt`.
 //! * run-to-run spread: rapier is run `--rapier-realisations` times, the later ones from the
 //!   particle file with every grain moved by up to 1 um at random (a different realisation of
@@ -204,14 +204,14 @@ fn discharge_settled(
     })
 }
 
-/// silo-mini on `engine` at `dt` from the shared particle file, moved by up to `jitter` [m]
+/// silo-mini on `engine` at `dt` from the reference particle file, moved by up to `jitter` [m]
 /// (seeded) when `jitter` > 0.
 fn silo_mini(engine: EngineKind, dt: f64, jitter: f64, seed: u64) -> anyhow::Result<Scenario> {
     let mut s = Scenario::silo_mini();
     s.dem.engine = engine;
     s.dem.time_step = dt;
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/bench/silo-mini/init_particles.csv");
+    let file =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv");
     if jitter > 0.0 {
         let grains = silo_dem::particles::read_particle_file(&file)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -244,22 +244,14 @@ fn silo_mini(engine: EngineKind, dt: f64, jitter: f64, seed: u64) -> anyhow::Res
 
 /// silo-mini's cylinder and bottom as STL meshes in `dir`, as `silo-dem`'s `mesh_walls` example
 /// builds them: the cylinder generated (96 strips x 32 rows up to 0.16 m, faces at R_s, as
-/// `make_geometry.py`'s `cylinder.stl`) and the reference `bottom_annulus.stl` (generated alike
-/// where the shared folder lacks it).
+/// the reference case's cylinder) and the reference `bench/silo-mini/bottom_annulus.stl`.
 fn with_mesh_walls(mut s: Scenario, dir: &std::path::Path) -> anyhow::Result<Scenario> {
     use silo::silo_dem::mesh;
     std::fs::create_dir_all(dir)?;
     let cylinder = dir.join("cylinder.stl");
     mesh::cylinder(s.silo.radius, 0.16, 96, 32).write_stl(&cylinder)?;
-    let reference = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/bench/silo-mini/bottom_annulus.stl");
-    let bottom = if reference.exists() {
-        reference
-    } else {
-        let p = dir.join("bottom_annulus.stl");
-        mesh::annulus(0.0, &[0.0075, 0.0095, 0.0115, 0.0135, 0.0155], 96).write_stl(&p)?;
-        p
-    };
+    let bottom =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/bottom_annulus.stl");
     s.dem.mesh = Some(MeshWalls {
         cylinder: Some(cylinder),
         bottom: Some(bottom),

@@ -33,7 +33,7 @@ struct Args {
     /// surcharge in units of rho_b g D_s [-]
     #[arg(long, default_value_t = 2.0)]
     surcharge: f64,
-    /// packings: the shared silo-mini particle file, then seeded insertions (seed + 1, ...)
+    /// packings: the silo-mini particle file, then seeded insertions (seed + 1, ...)
     #[arg(long, default_value_t = 2)]
     packings: usize,
     /// packings run at once (each on one thread)
@@ -135,7 +135,7 @@ fn main() -> Result<()> {
     let mut base = Scenario::silo_mini();
     base.dem.time_step = args.time_step;
     base.dem.particle_file = Some(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/bench/silo-mini/init_particles.csv"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv"),
     );
     let mut probe = base.clone();
     probe.silo.orifice_diameter = args.orifice;

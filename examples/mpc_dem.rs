@@ -124,7 +124,7 @@ fn main() -> Result<()> {
     let mut base = Scenario::silo_mini();
     base.dem.particle_file = Some(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/bench/silo-mini/init_particles.csv"),
+            .join("bench/silo-mini/init_particles.csv"),
     );
     if !base.dem.particle_file.as_ref().is_some_and(|p| p.is_file()) {
         base.dem.particle_file = None; // seeded lattice

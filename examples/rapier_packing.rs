@@ -11,7 +11,7 @@
 //!
 //! `cargo run --release --example rapier_packing -- [--skip-soft] [--solver-iterations 8]
 //!  [--contact-frequency 1000] [--max-corrective-speed 0.006] [--pgs-iterations 1]`
-//! `--full` runs silo-mini itself (the shared particle file, 6000 grains, R = 15 mm).
+//! `--full` runs silo-mini itself (the reference particle file, 6000 grains, R = 15 mm).
 
 use std::time::Instant;
 
@@ -64,7 +64,7 @@ fn probe(args: &Args, engine: EngineKind) -> anyhow::Result<()> {
     if args.full {
         s.dem.particle_file = Some(
             std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../shared/bench/silo-mini/init_particles.csv"),
+                .join("bench/silo-mini/init_particles.csv"),
         );
     } else {
         s.silo.radius = args.radius;

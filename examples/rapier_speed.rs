@@ -4,7 +4,7 @@
 //! * `drop`: 250 grains of 2 mm inserted on the seeded lattice into a closed silo of radius
 //!   6 mm and let fall and settle for `--drop-time` seconds (the `engines` example's
 //!   stable-step case);
-//! * `silo-mini`: silo-mini from the shared particle file (6000 grains), the first
+//! * `silo-mini`: silo-mini from the reference particle file (6000 grains), the first
 //!   `--mini-steps` steps of the fill (the lattice falling and packing).
 //!
 //! rapier runs at `--rapier-dt` (default 1e-4 s), the soft-sphere engine at SPEC's 1e-5 s, so
@@ -61,7 +61,7 @@ fn scenario(kind: EngineKind, dt: f64, drop: bool) -> Scenario {
     } else {
         s.dem.particle_file = Some(
             std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../shared/bench/silo-mini/init_particles.csv"),
+                .join("bench/silo-mini/init_particles.csv"),
         );
     }
     s

@@ -1,7 +1,7 @@
-//! The silo-mini benchmark (`../shared/bench/silo-mini/SPEC.md`): starts from the shared particle
+//! The silo-mini benchmark (`bench/silo-mini/SPEC.md`): starts from the reference particle
 //! file, settles 0.5 s with the orifice closed, discharges 0.6 s, and prints one `name = value`
 //! per line: Q, Q over Beverloo, rho_b, particle-steps per second of the discharge phase and its
-//! wall time, in the form `run_liggghts.sh` prints LIGGGHTS's figures.
+//! wall time, in the form `bench/silo-mini/run_liggghts.sh` prints LIGGGHTS's figures.
 //!
 //! `cargo run --release --example silo_mini -- --threads N [--trace FILE.csv] [--no-avx2]`
 
@@ -17,7 +17,7 @@ struct Args {
     /// worker threads (results do not depend on it)
     #[arg(long, default_value_t = 1)]
     threads: usize,
-    /// the particle file (default: the shared silo-mini start)
+    /// the particle file (default: bench/silo-mini/init_particles.csv)
     #[arg(long)]
     particles: Option<std::path::PathBuf>,
     /// settling time [s]
@@ -75,7 +75,7 @@ fn main() -> anyhow::Result<()> {
     let mut scenario = Scenario::silo_mini();
     let particles = args.particles.unwrap_or_else(|| {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/bench/silo-mini/init_particles.csv")
+            .join("bench/silo-mini/init_particles.csv")
     });
     scenario.dem.particle_file = Some(particles);
     scenario.dem.settle_time = args.settle_time;

@@ -1,6 +1,6 @@
-//! silo-mini (`../shared/bench/silo-mini/SPEC.md`, from its particle file) with the analytic walls
+//! silo-mini (`bench/silo-mini/SPEC.md`, from its particle file) with the analytic walls
 //! or with STL meshes in their place: the cylinder generated here (96 strips x 32 rows, faces at
-//! R_s, as `make_geometry.py`'s `cylinder.stl`) and the reference `bottom_annulus.stl`. Prints
+//! R_s, 0.16 m tall) and the reference `bottom_annulus.stl`. Prints
 //! `name = value` lines: Q over [0.1, 0.5] s, rho_b, the wall time, and the mean pressure on the
 //! bottom mesh; writes the meshes with their loads (`wall_*.vtp`) to `--out`.
 //!
@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
-    let bench = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/bench/silo-mini");
+    let bench = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../bench/silo-mini");
     std::fs::create_dir_all(&out)?;
     let mut s = Scenario::silo_mini();
     s.dem.particle_file = Some(particles.unwrap_or(bench.join("init_particles.csv")));

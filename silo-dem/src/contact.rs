@@ -1,5 +1,5 @@
 //! Contact laws, exactly as LIGGGHTS 3.8 runs them (`pair_style gran model hertz tangential
-//! history`, see `../shared/bench/silo-mini/SPEC.md`), and a linear spring-dashpot option.
+//! history`, see `bench/silo-mini/SPEC.md`), and a linear spring-dashpot option.
 //!
 //! Conventions: `n` is the unit normal pointing from the partner (or wall) to the grain the force
 //! acts on; `overlap` delta > 0 in contact; `v_n` is the normal relative velocity, positive when

@@ -1,6 +1,6 @@
 //! Seeded insertion: grains placed on a jittered hexagonal lattice inside the cylinder, above
-//! the closed bottom, at rest, to settle under gravity (the way silo-mini's
-//! `make_geometry.py` builds its start). Sizes come from the same seeded generator.
+//! the closed bottom, at rest, to settle under gravity (the way [`crate::pack`] builds
+//! silo-mini's start). Sizes come from the same seeded generator.
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};

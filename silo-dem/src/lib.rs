@@ -13,6 +13,7 @@
 //! * [`backend`] — the [`Engine`] trait the driver runs; [`rapier_engine`] — the same silo on
 //!   rapier3d (rigid balls, mesh walls).
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
+//! * [`pack`] — the silo-mini lattice start; [`particles`] — particle files.
 //! * [`checkpoint`], [`vtk`] — output; [`isa`] — the hot loops' instruction set.
 #![warn(missing_docs)]
 
@@ -26,6 +27,7 @@ pub mod isa;
 mod kernel;
 pub mod mesh;
 pub mod neighbours;
+pub mod pack;
 pub mod particles;
 pub mod rapier_engine;
 pub mod sim;

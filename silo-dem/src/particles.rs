@@ -1,5 +1,5 @@
 //! Particle files: CSV `id,x,y,z,d` (metres), one grain per line after the header, as
-//! `../shared/bench/silo-mini/init_particles.csv`. Every malformed line is refused with its line
+//! `bench/silo-mini/init_particles.csv`. Every malformed line is refused with its line
 //! number and what is wrong with it.
 
 use std::path::Path;

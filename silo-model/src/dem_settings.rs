@@ -1,6 +1,6 @@
 //! The `[dem]` section of a scenario: how silo-dem fills, settles and discharges the silo the
 //! rest of the scenario describes. The defaults are the silo-mini reference case
-//! (`../shared/bench/silo-mini/SPEC.md`).
+//! (`bench/silo-mini/SPEC.md`).
 
 use std::path::PathBuf;
 

@@ -510,7 +510,7 @@ impl Scenario {
         }
     }
 
-    /// The silo-mini reference case (`../shared/bench/silo-mini/SPEC.md`): R_s = 15 mm,
+    /// The silo-mini reference case (`bench/silo-mini/SPEC.md`): R_s = 15 mm,
     /// D_o = 15 mm, 6000 grains of 2 mm, E = 5e6 Pa, nu = 0.3, e = 0.5, mu = 0.55, dt = 1e-5 s,
     /// 0.5 s of settling and 0.6 s of discharge. The fill is LIGGGHTS' settled packing
     /// (rho_b = 1124 kg/m^3, 6000 grains); without a particle file the DEM inserts the grains

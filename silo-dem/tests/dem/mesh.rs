@@ -304,12 +304,8 @@ fn stl_files_round_trip_in_ascii_and_binary() {
 
 #[test]
 fn the_reference_bottom_mesh_is_the_generated_annulus() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/bench/silo-mini/bottom_annulus.stl");
-    if !path.exists() {
-        eprintln!("{} not found: skipped", path.display());
-        return;
-    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/silo-mini/bottom_annulus.stl");
+    assert!(path.is_file(), "{} is missing", path.display());
     let file = TriMesh::read_stl(&path).unwrap();
     let ours = mesh::annulus(0.0, &[0.0075, 0.0095, 0.0115, 0.0135, 0.0155], 96);
     assert_eq!(file.len(), 768);
