@@ -16,16 +16,16 @@ struct Args {
     /// worker threads (results do not depend on it)
     #[arg(long, default_value_t = 1)]
     threads: usize,
-    /// settling time [s]
+    /// settling time \[s\]
     #[arg(long, default_value_t = 0.5)]
     settle_time: f64,
 }
 
 /// D_o / d of the sweep.
 const RATIOS: [f64; 4] = [5.0, 6.0, 7.5, 10.0];
-/// length of each discharge [s]
+/// length of each discharge \[s\]
 const DISCHARGE: f64 = 0.4;
-/// the window of the Q fit [s]
+/// the window of the Q fit \[s\]
 const WINDOW: (f64, f64) = (0.1, 0.35);
 
 fn main() -> anyhow::Result<()> {

@@ -60,12 +60,12 @@ struct Args {
     /// where the traces go
     #[arg(long, default_value = "target/drive_sweep")]
     out: PathBuf,
-    /// longest discharge through the 15 mm orifice [s]; through another orifice it scales as
+    /// longest discharge through the 15 mm orifice \[s\]; through another orifice it scales as
     /// Beverloo's time to empty, D_o^(-5/2) (4.4 s at 12 mm), so that every run reaches the end
     /// of its comparison (20% of the mass left); a run stops when 19% of its mass is left
     #[arg(long, default_value_t = 2.5)]
     t_max: f64,
-    /// time step [s]: 1.5e-5 s is 0.137 of silo-mini's Rayleigh time (the engine refuses
+    /// time step \[s\]: 1.5e-5 s is 0.137 of silo-mini's Rayleigh time (the engine refuses
     /// above 0.2); SPEC's 1e-5 s gives the same flow and packing (README, "Driven
     /// discharges") at 1.5 times the cost. Traces and packings of another step are not reused
     #[arg(long, default_value_t = 1.5e-5)]
@@ -87,7 +87,7 @@ struct Spec {
     realisation: usize,
     drive: Drives,
     orifice: f64,
-    /// rest with the shutter shut before the opening [s] (an undriven run on a piston run's
+    /// rest with the shutter shut before the opening \[s\] (an undriven run on a piston run's
     /// time line: its preload)
     rest: f64,
 }
@@ -306,8 +306,8 @@ fn expected_cost(spec: &Spec) -> f64 {
 }
 
 /// Keeps the samples; asks for a stop once 19% of the initial mass is left: the comparison ends
-/// at 20% ([`calibrate::COMPARE_DOWN_TO`]), and a windowed flow only looks back. (Until
-/// session 10 the runs went on to 15%, 4.9% of their discharge time for nothing.)
+/// at 20% ([`calibrate::COMPARE_DOWN_TO`]), and a windowed flow only looks back. (Before
+/// commit 70e99c3 the runs went on to 15%, 4.9% of their discharge time for nothing.)
 #[derive(Default)]
 struct Keep {
     samples: Vec<DemSample>,

@@ -50,7 +50,7 @@ use silo::silo_model::{EngineKind, Hopper, MeshWalls, Scenario, beverloo};
 
 #[derive(Parser)]
 struct Args {
-    /// rapier's time step for the discharges [s]
+    /// rapier's time step for the discharges \[s\]
     #[arg(long, default_value_t = 1e-4)]
     rapier_dt: f64,
     /// rapier runs of silo-mini (the first from the particle file as it is) [-]
@@ -71,11 +71,11 @@ struct Args {
     /// soft-sphere runs of silo-mini with the cylinder and the bottom as STL meshes (0: none) [-]
     #[arg(long, default_value_t = 1)]
     mesh_realisations: usize,
-    /// rapier's silo-mini discharge time [s] (SPEC: 0.6 s); shorter runs are labelled in the
+    /// rapier's silo-mini discharge time \[s\] (SPEC: 0.6 s); shorter runs are labelled in the
     /// output
     #[arg(long, default_value_t = 0.6)]
     rapier_discharge: f64,
-    /// end of the window over which rapier's silo-mini Q is fitted [s] (SPEC: 0.5 s; the start
+    /// end of the window over which rapier's silo-mini Q is fitted \[s\] (SPEC: 0.5 s; the start
     /// is 0.1 s)
     #[arg(long, default_value_t = 0.5)]
     rapier_window_end: f64,
@@ -127,18 +127,18 @@ struct Run {
     q_over_beverloo: f64,
     particle_steps_per_s: f64,
     wall_s: f64,
-    /// simulated discharge time [s]
+    /// simulated discharge time \[s\]
     simulated_s: f64,
-    /// settled bulk density (SPEC's: N m_p / (pi R_s^2 2 <z>)) [kg/m^3]
+    /// settled bulk density (SPEC's: N m_p / (pi R_s^2 2 \<z\>)) [kg/m^3]
     rho_b: f64,
 }
 
-/// Settles and discharges `scenario`, Q fitted over `window` [s].
+/// Settles and discharges `scenario`, Q fitted over `window` \[s\].
 fn discharge(scenario: Scenario, window: (f64, f64)) -> anyhow::Result<Run> {
     discharge_windows(scenario, &[window])
 }
 
-/// Settles and discharges `scenario`, Q fitted over each of `windows` [s] (the first is `q`).
+/// Settles and discharges `scenario`, Q fitted over each of `windows` \[s\] (the first is `q`).
 fn discharge_windows(scenario: Scenario, windows: &[(f64, f64)]) -> anyhow::Result<Run> {
     let name = format!("{} on {}", scenario.name, scenario.dem.engine.name());
     let mut sim = Simulation::new(scenario, 1).with_context(|| name.clone())?;
@@ -147,7 +147,7 @@ fn discharge_windows(scenario: Scenario, windows: &[(f64, f64)]) -> anyhow::Resu
     discharge_settled(sim, windows, t0)
 }
 
-/// Discharges the settled `sim`, Q fitted over each of `windows` [s] (the first is `q`);
+/// Discharges the settled `sim`, Q fitted over each of `windows` \[s\] (the first is `q`);
 /// `t0` is when its run began.
 fn discharge_settled(
     mut sim: Simulation,
@@ -204,7 +204,7 @@ fn discharge_settled(
     })
 }
 
-/// silo-mini on `engine` at `dt` from the reference particle file, moved by up to `jitter` [m]
+/// silo-mini on `engine` at `dt` from the reference particle file, moved by up to `jitter` \[m\]
 /// (seeded) when `jitter` > 0.
 fn silo_mini(engine: EngineKind, dt: f64, jitter: f64, seed: u64) -> anyhow::Result<Scenario> {
     let mut s = Scenario::silo_mini();
@@ -276,7 +276,7 @@ fn hopper(engine: EngineKind, dt: f64) -> Scenario {
     s
 }
 
-/// The windows of the drive comparison [s]: the gate at 15, 11 and again 15 mm (each 40 ms
+/// The windows of the drive comparison \[s\]: the gate at 15, 11 and again 15 mm (each 40 ms
 /// after its 25 ms ramp), the same windows for the surcharge and the undriven run.
 const DRIVE_WINDOWS: [(f64, f64); 3] = [(0.03, 0.10), (0.165, 0.225), (0.29, 0.35)];
 
@@ -486,7 +486,7 @@ fn stable(kind: EngineKind, dt: f64) -> anyhow::Result<bool> {
     Ok(calm)
 }
 
-/// The largest stable step between `lo` (stable) and `hi` [s], bisected geometrically.
+/// The largest stable step between `lo` (stable) and `hi` \[s\], bisected geometrically.
 fn largest_stable(kind: EngineKind, mut lo: f64, mut hi: f64) -> anyhow::Result<f64> {
     if !stable(kind, lo)? {
         anyhow::bail!("{} is not stable at {lo:e} s", kind.name());

@@ -5,8 +5,8 @@
 //! receives a share e^(-h / lambda) of it; the DEM measures the share directly, as a load cell
 //! under the bottom plate would in an experiment.
 //!
-//! Each run writes `OUT/{null,load}-s{K}.csv` (5 ms means: t [s], mass in the silo [kg], vertical
-//! force of the grains on the bottom plate, the side wall and the piston [N]); the program
+//! Each run writes `OUT/{null,load}-s{K}.csv` (5 ms means: t \[s\], mass in the silo \[kg\], vertical
+//! force of the grains on the bottom plate, the side wall and the piston \[N\]); the program
 //! prints, per window of the mass left, the flow's change under the load and the load's
 //! shares on the bottom and on the side wall (mean and standard error over the packings).
 //!
@@ -27,7 +27,7 @@ mod common;
 
 #[derive(Parser)]
 struct Args {
-    /// orifice diameter [m]
+    /// orifice diameter \[m\]
     #[arg(long, default_value_t = 0.018)]
     orifice: f64,
     /// surcharge in units of rho_b g D_s [-]
@@ -39,7 +39,7 @@ struct Args {
     /// packings run at once (each on one thread)
     #[arg(long, default_value_t = 2)]
     jobs: usize,
-    /// time step [s] (drive_sweep's)
+    /// time step \[s\] (drive_sweep's)
     #[arg(long, default_value_t = 1.5e-5)]
     time_step: f64,
     /// where the settled packings and the time series go
@@ -47,7 +47,7 @@ struct Args {
     out: PathBuf,
 }
 
-/// Means over this long [s].
+/// Means over this long \[s\].
 const EVERY: f64 = 0.005;
 /// Windows of the mass left [-], top to bottom.
 const WINDOWS: [(f64, f64); 8] = [
@@ -61,8 +61,8 @@ const WINDOWS: [(f64, f64); 8] = [
     (0.2, 0.3),
 ];
 
-/// One 5 ms mean: t [s], mass in the silo [kg], vertical forces of the grains on the bottom
-/// (plate and shutter), the side wall and the piston [N] (upward positive on the grains).
+/// One 5 ms mean: t \[s\], mass in the silo \[kg\], vertical forces of the grains on the bottom
+/// (plate and shutter), the side wall and the piston \[N\] (upward positive on the grains).
 type Row = [f64; 5];
 
 fn run(ck: &Path, orifice: f64, drive: Drives, rest: f64, csv: &Path) -> Result<Vec<Row>> {
@@ -105,7 +105,7 @@ fn run(ck: &Path, orifice: f64, drive: Drives, rest: f64, csv: &Path) -> Result<
 }
 
 /// Over the rows with a mass share in `(lo, hi]` of the first row's: the flow rate (mass lost
-/// over time) [kg/s] and the mean bottom, side-wall and piston forces [N].
+/// over time) [kg/s] and the mean bottom, side-wall and piston forces \[N\].
 fn window(rows: &[Row], (lo, hi): (f64, f64)) -> Option<[f64; 4]> {
     let m0 = rows.first()?[1];
     let w: Vec<&Row> = rows

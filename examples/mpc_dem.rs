@@ -77,10 +77,10 @@ struct Args {
     /// tracking alone
     #[arg(long, default_value_t = 0.0)]
     mass_weight: f64,
-    /// the mass tracking's time scale T_m [s]
+    /// the mass tracking's time scale T_m \[s\]
     #[arg(long, default_value_t = 0.1)]
     mass_time: f64,
-    /// the mass tracking's memory T_f [s] (default: none, the error is kept until the next
+    /// the mass tracking's memory T_f \[s\] (default: none, the error is kept until the next
     /// setpoint step)
     #[arg(long)]
     mass_memory: Option<f64>,
@@ -88,7 +88,7 @@ struct Args {
     /// from sample to sample; 0: the mass follows the model between readings)
     #[arg(long, default_value_t = 0.0)]
     mass_walk: f64,
-    /// the time constant of the DEM's flow response to the gate [s], which the estimator's and
+    /// the time constant of the DEM's flow response to the gate \[s\], which the estimator's and
     /// the MPC's models then have (silo-control's `EstimatorConfig::input_lag` and
     /// `MpcConfig::input_lag`); 0: at once
     #[arg(long, default_value_t = 0.0)]
@@ -101,15 +101,15 @@ struct Args {
     gate_move_weight: f64,
 }
 
-/// Sample period [s].
+/// Sample period \[s\].
 const DT: f64 = 0.02;
-/// Horizon [samples].
+/// Horizon \[samples\].
 const HORIZON: usize = 40;
-/// Setpoint changes [s].
+/// Setpoint changes \[s\].
 const STEPS: [f64; 2] = [0.4, 0.8];
-/// Longest run [s].
+/// Longest run \[s\].
 const RUN: f64 = 1.6;
-/// Flow windows of the score [s]: 0.1 s, and 0.2 s, over which the DEM's own flow at a fixed
+/// Flow windows of the score \[s\]: 0.1 s, and 0.2 s, over which the DEM's own flow at a fixed
 /// gate fluctuates less than the +-5% band (README).
 const WINDOWS: [f64; 2] = [0.1, 0.2];
 
@@ -340,23 +340,23 @@ fn main() -> Result<()> {
 
 /// How the DEM's flow over one window length held the setpoints.
 struct Score {
-    /// window [s]
+    /// window \[s\]
     window: f64,
     /// per sample, the mean flow over the window ending at its end (NaN before one) [kg/s]
     smoothed: Vec<f64>,
     /// the largest relative error after settling, over the setpoints (the largest at all
     /// where one never settles) [-]
     worst: f64,
-    /// the longest settling time (infinite where one never settles) [s]
+    /// the longest settling time (infinite where one never settles) \[s\]
     settle_max: f64,
-    /// per settled setpoint: mean flow [kg/s], gate [m] and amplitude [m] after settling
+    /// per settled setpoint: mean flow [kg/s], gate \[m\] and amplitude \[m\] after settling
     plateaus: Vec<(f64, f64, f64)>,
     /// a line per setpoint
     lines: Vec<String>,
 }
 
-/// Scores the first `n` samples of `trace` (the silo started with `m0` [kg]) on the flow over
-/// `window` [s]: after each setpoint change, the settling time is when the flow enters +-5% of
+/// Scores the first `n` samples of `trace` (the silo started with `m0` \[kg\]) on the flow over
+/// `window` \[s\]: after each setpoint change, the settling time is when the flow enters +-5% of
 /// the setpoint and stays, counting only windows wholly after the change.
 fn score(trace: &LoopTrace, m0: f64, n: usize, window: f64) -> Score {
     let lag = (window / DT).round() as usize;

@@ -12,7 +12,7 @@
 //! actuator is the gate (8-20 mm, 20 mm/s). The PID (on the gate, anti-windup by clamping) is
 //! tuned first by a grid and Nelder-Mead search minimising its IAE on this very plant. Then
 //! both run, and the example prints a table and `name = value` lines:
-//! * `iae_mpc`, `iae_pid` [kg]: the integral of |Q_ref - Q| of the plant's true flow;
+//! * `iae_mpc`, `iae_pid` \[kg\]: the integral of |Q_ref - Q| of the plant's true flow;
 //! * `steady_error_rel` [-]: the largest relative error of the mean flow over the last 0.1 s
 //!   of every hold of the reference (ending two samples before the next change, where the
 //!   MPC's preview starts to move); with this load cell its floor is the noise's, so
@@ -40,11 +40,11 @@ use silo::silo_control::{
 };
 use silo::silo_model::{FlowModel, Scenario, Schedule};
 
-/// Sample period [s]: 1/80 of a silo-mini discharge.
+/// Sample period \[s\]: 1/80 of a silo-mini discharge.
 const DT: f64 = 0.02;
-/// MPC horizon [samples]: 0.8 s.
+/// MPC horizon \[samples\]: 0.8 s.
 const HORIZON: usize = 40;
-/// Length of the run [s]: the plant keeps a column taller than its gamma to the end.
+/// Length of the run \[s\]: the plant keeps a column taller than its gamma to the end.
 const RUN: f64 = 1.5;
 
 struct Setup {

@@ -4,7 +4,7 @@
 //! 6000 scaled by the section) is inserted on the seeded lattice and settled for `--settle`
 //! seconds (SPEC's fill: the orifice closed at z = 0), on the soft-sphere engine at SPEC's
 //! dt = 1e-5 s and on rapier at `--rapier-dt` with the `[dem.rapier]` settings given on the
-//! command line. Prints, per engine, rho_b = N m_p / (pi R^2 H_fill) with H_fill = 2 <z> (SPEC's
+//! command line. Prints, per engine, rho_b = N m_p / (pi R^2 H_fill) with H_fill = 2 \<z\> (SPEC's
 //! definition), the solid fraction, the largest and the mean grain-grain overlap in diameters,
 //! and the wall time. The narrow silo packs looser than silo-mini (more wall), so only the two
 //! engines on the same probe compare; silo-mini itself is the `engines` example's.
@@ -21,16 +21,16 @@ use silo::silo_model::{EngineKind, Scenario};
 
 #[derive(Parser)]
 struct Args {
-    /// silo radius [m]
+    /// silo radius \[m\]
     #[arg(long, default_value_t = 0.0075)]
     radius: f64,
     /// grains [-]
     #[arg(long, default_value_t = 1500)]
     grains: usize,
-    /// settling time [s]
+    /// settling time \[s\]
     #[arg(long, default_value_t = 0.5)]
     settle: f64,
-    /// rapier's time step [s]
+    /// rapier's time step \[s\]
     #[arg(long, default_value_t = 1e-4)]
     rapier_dt: f64,
     /// dem.rapier.solver_iterations (substeps) [-]
@@ -39,7 +39,7 @@ struct Args {
     /// dem.rapier.pgs_iterations [-]
     #[arg(long)]
     pgs_iterations: Option<usize>,
-    /// dem.rapier.contact_frequency [Hz]
+    /// dem.rapier.contact_frequency \[Hz\]
     #[arg(long)]
     contact_frequency: Option<f64>,
     /// dem.rapier.contact_damping_ratio [-]

@@ -21,14 +21,14 @@ use silo::silo_model::{EngineKind, Scenario};
 
 #[derive(Parser)]
 struct Args {
-    /// simulated time of the 250-grain drop [s]
+    /// simulated time of the 250-grain drop \[s\]
     #[arg(long, default_value_t = 0.25)]
     drop_time: f64,
     /// rapier steps of silo-mini's fill (the soft-sphere engine runs ten times as many at its
     /// ten times smaller step) [-]
     #[arg(long, default_value_t = 200)]
     mini_steps: u64,
-    /// rapier's time step [s]
+    /// rapier's time step \[s\]
     #[arg(long, default_value_t = 1e-4)]
     rapier_dt: f64,
     /// leave out the soft-sphere engine

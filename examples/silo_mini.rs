@@ -20,10 +20,10 @@ struct Args {
     /// the particle file (default: bench/silo-mini/init_particles.csv)
     #[arg(long)]
     particles: Option<std::path::PathBuf>,
-    /// settling time [s]
+    /// settling time \[s\]
     #[arg(long, default_value_t = 0.5)]
     settle_time: f64,
-    /// discharge time [s]
+    /// discharge time \[s\]
     #[arg(long, default_value_t = 0.6)]
     discharge_time: f64,
     /// write the measured time series here (CSV)
@@ -32,13 +32,13 @@ struct Args {
     /// write a checkpoint of the settled packing here (to repeat discharges without settling)
     #[arg(long)]
     save_settled: Option<std::path::PathBuf>,
-    /// Verlet-list skin [m] (default: the scenario's, 0.5 mm as in LIGGGHTS)
+    /// Verlet-list skin \[m\] (default: the scenario's, 0.5 mm as in LIGGGHTS)
     #[arg(long)]
     skin: Option<f64>,
     /// start from a settled checkpoint written by --save-settled
     #[arg(long, conflicts_with = "save_settled")]
     from_settled: Option<std::path::PathBuf>,
-    /// time step [s] (default: SPEC's 1e-5 s, 0.091 of the Rayleigh time); for a convergence
+    /// time step \[s\] (default: SPEC's 1e-5 s, 0.091 of the Rayleigh time); for a convergence
     /// check. A settled checkpoint keeps the step it was settled with
     #[arg(long, conflicts_with = "from_settled")]
     time_step: Option<f64>,

@@ -10,7 +10,7 @@ use silo::silo_dem::Simulation;
 use silo::silo_model::Scenario;
 use silo::silo_model::drive::{Drives, Piston, Schedule};
 
-/// The piston's preload (the column loaded with the shutter shut before the opening) [s], and
+/// The piston's preload (the column loaded with the shutter shut before the opening) \[s\], and
 /// the null runs' rest.
 pub const PRELOAD: f64 = 0.05;
 
@@ -18,7 +18,7 @@ pub const PRELOAD: f64 = 0.05;
 /// ([`silo::calibrate::COMPARE_DOWN_TO`]), and a windowed flow only looks back.
 pub const STOP_AT: f64 = 0.95 * silo::calibrate::COMPARE_DOWN_TO;
 
-/// A surcharge `pressure` [Pa] on the free surface through a force-controlled piston of 5 g,
+/// A surcharge `pressure` \[Pa\] on the free surface through a force-controlled piston of 5 g,
 /// loading the column for [`PRELOAD`] before the opening.
 pub fn surcharge(pressure: f64) -> Drives {
     Drives {
@@ -31,15 +31,15 @@ pub fn surcharge(pressure: f64) -> Drives {
     }
 }
 
-/// Beverloo's time to empty through `orifice` [m] relative to the 15 mm orifice's,
+/// Beverloo's time to empty through `orifice` \[m\] relative to the 15 mm orifice's,
 /// (0.015 / D_o)^(5/2) [-]: how a run's longest discharge scales.
 pub fn time_to_empty_scale(orifice: f64) -> f64 {
     (0.015 / orifice).powf(2.5)
 }
 
-/// A run from the settled packing at `settled`, called `name`: `drive` through `orifice` [m],
-/// discharging for at most `t_max` [s] (the 15 mm orifice's, scaled to this one by
-/// [`time_to_empty_scale`]) with samples every 0.01 s, after resting `rest` [s] with the
+/// A run from the settled packing at `settled`, called `name`: `drive` through `orifice` \[m\],
+/// discharging for at most `t_max` \[s\] (the 15 mm orifice's, scaled to this one by
+/// [`time_to_empty_scale`]) with samples every 0.01 s, after resting `rest` \[s\] with the
 /// shutter shut.
 pub fn start_run(
     settled: &Path,
@@ -78,7 +78,7 @@ pub fn settle(base: &Scenario, r: usize, path: &Path) -> Result<f64> {
 }
 
 /// The bulk density of a settled packing saved by [`settle`], as `open_shutter` records it;
-/// `None` if it was settled with another time step than `time_step` [s].
+/// `None` if it was settled with another time step than `time_step` \[s\].
 pub fn settled_density(path: &Path, time_step: f64) -> Result<Option<f64>> {
     let mut sim = Simulation::resume_with(path, 1, |_| {})
         .with_context(|| format!("reading {}", path.display()))?;

@@ -1,5 +1,5 @@
-//! The actuators a controller may move: the surcharge on the free surface [Pa], the vibration
-//! amplitude [m] and the gate (orifice) diameter [m], each with bounds, a rate limit, a
+//! The actuators a controller may move: the surcharge on the free surface \[Pa\], the vibration
+//! amplitude \[m\] and the gate (orifice) diameter \[m\], each with bounds, a rate limit, a
 //! move-penalty weight and a use cost; and the check every plant runs on what it is asked to
 //! apply.
 //!
@@ -29,12 +29,12 @@ use crate::error::{Result, invalid, require_finite, require_non_negative, requir
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Channel {
-    /// surcharge sigma_0 on the free surface [Pa] (a force-controlled piston)
+    /// surcharge sigma_0 on the free surface \[Pa\] (a force-controlled piston)
     Surcharge,
-    /// vibration displacement amplitude A [m] (direction and frequency are the model's
+    /// vibration displacement amplitude A \[m\] (direction and frequency are the model's
     /// vibration axis)
     Amplitude,
-    /// gate (orifice) diameter D_o [m]
+    /// gate (orifice) diameter D_o \[m\]
     Gate,
 }
 
@@ -160,13 +160,13 @@ impl Actuator {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Actuators {
-    /// the surcharge sigma_0 on the free surface [Pa]
+    /// the surcharge sigma_0 on the free surface \[Pa\]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub surcharge: Option<Actuator>,
-    /// the vibration amplitude A [m]
+    /// the vibration amplitude A \[m\]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub amplitude: Option<Actuator>,
-    /// the gate diameter D_o [m]
+    /// the gate diameter D_o \[m\]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gate: Option<Actuator>,
 }
@@ -382,7 +382,7 @@ impl ActuatorSet {
         }))
     }
 
-    /// The input closest to `target` that one sample of `dt` [s] can reach from `last` within
+    /// The input closest to `target` that one sample of `dt` \[s\] can reach from `last` within
     /// every rate limit, clamped into the bounds wherever the rate allows (a channel that
     /// starts out of bounds moves toward them at its full rate). Inactive channels go to rest.
     pub fn reachable(&self, last: &Input, target: &Input, dt: f64) -> Input {
@@ -398,7 +398,7 @@ impl ActuatorSet {
         }))
     }
 
-    /// The violations of applying `next` for a sample of `dt` [s] after `previous`: per channel,
+    /// The violations of applying `next` for a sample of `dt` \[s\] after `previous`: per channel,
     /// a bound violation when `next` lies outside `[min, max]` by more than 1e-9 of the range,
     /// a rate violation when `|next - previous| > rate dt` by more than that.
     pub fn check(&self, previous: &Input, next: &Input, dt: f64) -> Violations {

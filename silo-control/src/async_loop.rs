@@ -65,7 +65,7 @@ pub struct AsyncRun<C, P> {
     /// samples whose decision arrived after the clock's tick that ended them
     /// ([`Pacing::WallClock`] only; 0 otherwise) [-]
     pub overruns: usize,
-    /// wall-clock time of the run [s]
+    /// wall-clock time of the run \[s\]
     pub wall_time: Duration,
 }
 

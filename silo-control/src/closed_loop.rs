@@ -20,13 +20,13 @@ use crate::{Controller, StepResult};
 /// The record of a closed-loop run, one entry per sample.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct LoopTrace {
-    /// start of each sample [s]
+    /// start of each sample \[s\]
     pub time: Vec<f64>,
     /// the reference for the sample [kg/s]
     pub reference: Vec<f64>,
     /// the plant's true mean flow over the sample [kg/s] (NaN where the plant does not know)
     pub flow: Vec<f64>,
-    /// the plant's true mass at the end of the sample [kg] (NaN where unknown)
+    /// the plant's true mass at the end of the sample \[kg\] (NaN where unknown)
     pub mass: Vec<f64>,
     /// the estimator's flow when the decision was made [kg/s]
     pub estimated_flow: Vec<f64>,
@@ -41,13 +41,13 @@ pub struct LoopTrace {
     pub safe: Vec<bool>,
     /// samples on which the safe action was taken [-]
     pub safe_actions: usize,
-    /// time of each controller step [s]
+    /// time of each controller step \[s\]
     pub step_times: Vec<Duration>,
-    /// time of each sample's QP (building, updating and solving it; zero for a PID) [s]
+    /// time of each sample's QP (building, updating and solving it; zero for a PID) \[s\]
     pub solve_times: Vec<Duration>,
     /// the violations the plant counted over the run
     pub violations: Violations,
-    /// sample period [s]
+    /// sample period \[s\]
     pub sample_period: f64,
 }
 
@@ -88,7 +88,7 @@ where
 }
 
 impl LoopTrace {
-    /// Records sample `t` [s]: the reference `reference` [kg/s] it tracked, the controller's
+    /// Records sample `t` \[s\]: the reference `reference` [kg/s] it tracked, the controller's
     /// `result` (whose input the plant held over the sample) and the plant's truth at its end.
     pub(crate) fn record(
         &mut self,

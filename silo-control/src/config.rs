@@ -99,7 +99,7 @@ impl PlantKind {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MpcSettings {
-    /// horizon N [samples] (default 40: 0.8 s at 20 ms, half a silo-mini discharge)
+    /// horizon N \[samples\] (default 40: 0.8 s at 20 ms, half a silo-mini discharge)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<usize>,
     /// weight w_t of the tracking term `((Q - r) / flow_scale)^2` per sample [-] (default 1;
@@ -123,7 +123,7 @@ pub struct MpcSettings {
     /// clarabel's gap and feasibility tolerances [-] (default 1e-7)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<f64>,
-    /// time allowed per QP [s] (default 0: one sample period; `silo control` with a simulated
+    /// time allowed per QP \[s\] (default 0: one sample period; `silo control` with a simulated
     /// plant not paced by the wall clock allows 10 s, so that the host's load cannot change the
     /// run)
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -137,11 +137,11 @@ pub struct MpcSettings {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preview: Option<bool>,
     /// tracking of the discharged mass beside the flow, e.g. `{ weight = 4.0 }` (with
-    /// `time_scale` [s], `reset_step` [-], `memory` [s]: see [`crate::mpc::MassTracking`]);
+    /// `time_scale` \[s\], `reset_step` [-], `memory` \[s\]: see [`crate::mpc::MassTracking`]);
     /// default none
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_tracking: Option<MassTracking>,
-    /// time constant of the plant's flow response to its inputs [s] (default 0: at once);
+    /// time constant of the plant's flow response to its inputs \[s\] (default 0: at once);
     /// give `[control.estimator]` the same `input_lag`
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_lag: Option<f64>,
@@ -159,7 +159,7 @@ fn default_split() -> Split {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidSettings {
-    /// the gains `{ kp [-], ti [s], td [s] }` (the `mpc_ode` example's tuning search finds
+    /// the gains `{ kp [-], ti \[s\], td \[s\] }` (the `mpc_ode` example's tuning search finds
     /// good ones)
     pub gains: PidGains,
     /// each actuator's share of the output `{ surcharge, amplitude, gate }` [-] (default: the
@@ -182,7 +182,7 @@ pub struct ControlConfig {
     /// which controller acts: `"mpc"` (default) or `"pid"`
     #[serde(default)]
     pub controller: ControllerKind,
-    /// sample period dt [s] (default 0.02: 1/80 of a silo-mini discharge, one period of a
+    /// sample period dt \[s\] (default 0.02: 1/80 of a silo-mini discharge, one period of a
     /// 50 Hz vibration)
     #[serde(default = "default_sample_period")]
     pub sample_period: f64,
@@ -190,7 +190,7 @@ pub struct ControlConfig {
     /// quasi-static flow at its initial fill with every actuator at rest)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flow_scale: Option<f64>,
-    /// the flow rate to track, Q_ref [kg/s], over the time since the orifice opened [s]: a
+    /// the flow rate to track, Q_ref [kg/s], over the time since the orifice opened \[s\]: a
     /// number (a setpoint) or `[[t, Q], ...]` points, piecewise linear and held beyond the last
     /// (a step is a short ramp, e.g. 1 ms); values >= 0
     pub reference: Schedule,
@@ -202,8 +202,8 @@ pub struct ControlConfig {
     /// the PID's settings (needed when `controller = "pid"`)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pid: Option<PidSettings>,
-    /// the load cell: where it sits (`load_cell = "silo"` or `"scale"`), its noise [kg],
-    /// resolution [kg], delay [samples] and noise seed (default: an exact, immediate cell under
+    /// the load cell: where it sits (`load_cell = "silo"` or `"scale"`), its noise \[kg\],
+    /// resolution \[kg\], delay \[samples\] and noise seed (default: an exact, immediate cell under
     /// the silo). `silo control`'s simulated plant reads through it; for `silo serve` it
     /// describes the rig's cell, from which the estimator's defaults follow.
     #[serde(default)]
@@ -212,11 +212,11 @@ pub struct ControlConfig {
     /// follow from the sensor, see [`ControlConfig::estimator_config`])
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimator: Option<EstimatorConfig>,
-    /// the estimator's initial mass in the silo [kg] (default: the first reading of a silo
+    /// the estimator's initial mass in the silo \[kg\] (default: the first reading of a silo
     /// load cell; the model's initial fill for a scale)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_mass: Option<f64>,
-    /// how long `silo control` runs [s] (`silo control` only; needed there)
+    /// how long `silo control` runs \[s\] (`silo control` only; needed there)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub duration: Option<f64>,
     /// what `silo control` simulates as the plant: `"ode"` (default) or `"dem"` (`silo
@@ -239,7 +239,7 @@ pub struct ControlConfig {
     /// the rig's address, `host:port` (`silo control` with `plant = "tcp"` only)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rig: Option<String>,
-    /// how long a reading from the rig may take, from the actuation [s] (default 1 s)
+    /// how long a reading from the rig may take, from the actuation \[s\] (default 1 s)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rig_timeout: Option<f64>,
 }
@@ -264,12 +264,12 @@ pub struct Resolved {
 }
 
 impl Resolved {
-    /// The sample period dt [s].
+    /// The sample period dt \[s\].
     pub fn sample_period(&self) -> f64 {
         self.mpc.sample_period
     }
 
-    /// The controller's horizon [samples] (1 for a PID).
+    /// The controller's horizon \[samples\] (1 for a PID).
     pub fn horizon(&self) -> usize {
         match self.kind {
             ControllerKind::Mpc => self.mpc.horizon,
@@ -277,7 +277,7 @@ impl Resolved {
         }
     }
 
-    /// The estimator's initial mass [kg]: `initial_mass` if given, else the first reading of
+    /// The estimator's initial mass \[kg\]: `initial_mass` if given, else the first reading of
     /// a silo load cell, else (a scale) the model's initial fill.
     pub fn initial_mass(
         &self,
@@ -293,7 +293,7 @@ impl Resolved {
             })
     }
 
-    /// The controller on `model`, its estimator starting at `initial_mass` [kg] with `initial`
+    /// The controller on `model`, its estimator starting at `initial_mass` \[kg\] with `initial`
     /// applied last (an inactive actuator must be at rest).
     pub fn build(
         &self,

@@ -2,7 +2,7 @@
 //! integrating disturbance state, so that a controller acting on the estimate has no
 //! steady-state offset when its model is wrong.
 //!
-//! **State** `x = (M, d)`: the mass in the silo M [kg] and a disturbance d that corrects the
+//! **State** `x = (M, d)`: the mass in the silo M \[kg\] and a disturbance d that corrects the
 //! model's flow rate q(M, u) (the cycle-averaged quasi-static flow of the controller's
 //! [`FlowModel`]):
 //! * [`Disturbance::FlowGain`] (default): the plant's flow is `(1 + d) q(M, u)`, d [-]. Errors
@@ -75,12 +75,12 @@ pub struct EstimatorConfig {
     /// where the load cell sits
     #[serde(default)]
     pub load_cell: LoadCell,
-    /// standard deviation of the reading noise [kg]
+    /// standard deviation of the reading noise \[kg\]
     pub measurement_std: f64,
-    /// resolution of the reading [kg] (adds resolution^2 / 12 to the noise variance)
+    /// resolution of the reading \[kg\] (adds resolution^2 / 12 to the noise variance)
     #[serde(default)]
     pub resolution: f64,
-    /// delay between sampling and delivery [samples]
+    /// delay between sampling and delivery \[samples\]
     #[serde(default)]
     pub delay: usize,
     /// how the disturbance corrects the flow
@@ -92,11 +92,11 @@ pub struct EstimatorConfig {
     /// random-walk intensity of the mass, for flow fluctuations no model has [kg/sqrt(s)]
     #[serde(default)]
     pub mass_walk: f64,
-    /// standard deviation of the initial mass guess [kg]
+    /// standard deviation of the initial mass guess \[kg\]
     pub initial_mass_std: f64,
     /// standard deviation of the initial disturbance guess (0) [- or kg/s]
     pub initial_disturbance_std: f64,
-    /// time constant of the plant's flow response to its inputs [s] (default 0: at once). A
+    /// time constant of the plant's flow response to its inputs \[s\] (default 0: at once). A
     /// plant whose flow follows a moved gate with a lag (the DEM's grains accelerate) flows
     /// during a move as under the input of a little before, which a filter without the lag
     /// takes for a change of its disturbance, and carries after the move. With a lag tau the
@@ -157,7 +157,7 @@ impl EstimatorConfig {
 /// The filter's estimate, predicted to the present.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
-    /// mass in the silo M [kg]
+    /// mass in the silo M \[kg\]
     pub mass: f64,
     /// corrected flow rate under the last applied input [kg/s]
     pub flow: f64,
@@ -165,7 +165,7 @@ pub struct Estimate {
     pub disturbance: f64,
     /// what d does to the model's flow
     pub correction: FlowCorrection,
-    /// standard deviation of M [kg]
+    /// standard deviation of M \[kg\]
     pub mass_std: f64,
     /// standard deviation of the flow from that of d [kg/s]
     pub flow_std: f64,
@@ -189,8 +189,8 @@ pub struct Ekf {
 }
 
 impl Ekf {
-    /// The filter for `model`, sampled every `sample_period` [s], starting from mass
-    /// `initial_mass` [kg] (for a scale, also the M_0 its readings are subtracted from) and
+    /// The filter for `model`, sampled every `sample_period` \[s\], starting from mass
+    /// `initial_mass` \[kg\] (for a scale, also the M_0 its readings are subtracted from) and
     /// no disturbance. Vibration cycles are averaged over `cycle_nodes` phases.
     pub fn new(
         model: &FlowModel,

@@ -12,10 +12,44 @@
 //! Every controller is a [`Controller`]: one call per sample, from a load-cell reading and the
 //! reference flow rates over its horizon to a [`StepResult`] holding the input to apply. The
 //! actuators are the three inputs of [`silo_model::ode::jacobian::Input`]: the surcharge
-//! sigma_0 [Pa], the vibration amplitude A [m] and the gate diameter D_o [m], configured by
+//! sigma_0 \[Pa\], the vibration amplitude A \[m\] and the gate diameter D_o \[m\], configured by
 //! [`Actuators`].
 //!
 //! SI units everywhere.
+//!
+//! One MPC step on silo-mini's model with the gate as the actuator (8 to 20 mm, 20 mm/s): asked
+//! for 20% more flow than the 15 mm gate gives, the controller opens the gate, as far as the
+//! rate limit lets it in one sample, and predicts a rising flow.
+//!
+//! ```
+//! use silo_control::{
+//!     Actuator, Actuators, Controller, EstimatorConfig, LoadCell, Measurement, MpcConfig,
+//!     MpcController, Sensor,
+//! };
+//! use silo_model::{FlowModel, Scenario};
+//!
+//! let model = FlowModel::new(&Scenario::silo_mini())?;
+//! let gate = Actuator::active(0.008, 0.020, 0.02, 0.015); // min, max [m], rate [m/s], rest [m]
+//! let actuators = Actuators { gate: Some(gate), ..Actuators::default() }.resolve(&model)?;
+//! let q0 = model.free_flow_under(model.initial_mass, &model.at_rest()); // [kg/s]
+//! let sensor = Sensor { load_cell: LoadCell::Silo, noise_std: 2e-5, resolution: 1e-5, delay: 1, seed: 1 };
+//! let config = MpcConfig { sample_period: 0.02, horizon: 20, time_limit: 10.0, ..MpcConfig::new(q0) };
+//! let mut mpc = MpcController::new(
+//!     &model,
+//!     actuators,
+//!     config,
+//!     EstimatorConfig::for_sensor(&sensor),
+//!     actuators.rest_input(),
+//!     model.initial_mass,
+//! )?;
+//! let reading = Measurement { time: 0.02, mass: model.initial_mass };
+//! let step = mpc.step(&reading, &[1.2 * q0])?;
+//! assert!(!step.safe && step.qp_status.is_solved());
+//! let d = step.input.orifice_diameter;
+//! assert!(d > 0.015 && d <= 0.015 + 0.02 * 0.02 + 1e-12, "the gate opens within its rate: {d}");
+//! assert!(step.predicted_flow.last().unwrap() > &step.predicted_flow[0]);
+//! # Ok::<(), silo_control::ControlError>(())
+//! ```
 #![warn(missing_docs)]
 
 use std::time::Duration;
@@ -67,7 +101,7 @@ pub struct StepResult {
     /// the flow rates predicted over the horizon [kg/s] (empty after a safe action and for a
     /// PID)
     pub predicted_flow: Vec<f64>,
-    /// the masses predicted at the end of each sample of the horizon [kg] (as above)
+    /// the masses predicted at the end of each sample of the horizon \[kg\] (as above)
     pub predicted_mass: Vec<f64>,
     /// the state estimate the decision was made on
     pub estimate: Estimate,
@@ -75,16 +109,16 @@ pub struct StepResult {
     pub authority: Authority,
     /// active actuators frozen for this sample for want of authority
     pub frozen: Vec<Channel>,
-    /// time spent linearising [s]
+    /// time spent linearising \[s\]
     pub linearise_time: Duration,
-    /// time spent building, updating and solving the QP [s]
+    /// time spent building, updating and solving the QP \[s\]
     pub solve_time: Duration,
-    /// time of the whole step, estimation included [s]
+    /// time of the whole step, estimation included \[s\]
     pub step_time: Duration,
 }
 
 /// Serialisation of [`Input`] (which silo-model does not derive) as
-/// `{surcharge [Pa], amplitude [m], orifice_diameter [m]}`.
+/// `{surcharge \[Pa\], amplitude \[m\], orifice_diameter \[m\]}`.
 pub(crate) mod wire {
     use serde::Serialize;
     use serde::ser::{SerializeSeq, Serializer};
@@ -121,7 +155,7 @@ pub(crate) mod wire {
 
 /// A controller driven one sample at a time.
 pub trait Controller {
-    /// The sample period dt it was designed for [s].
+    /// The sample period dt it was designed for \[s\].
     fn sample_period(&self) -> f64;
 
     /// How many reference values it reads ahead (1: none beyond the present sample).

@@ -42,7 +42,7 @@ pub struct StepResponse {
     /// until the reference changes again [-] (0: none)
     pub overshoot: f64,
     /// time from the step after which |y - r| <= band |r| holds until the reference changes
-    /// again [s]; None when it never settles within the segment
+    /// again \[s\]; None when it never settles within the segment
     pub settling_time: Option<f64>,
 }
 
@@ -102,7 +102,7 @@ pub fn overshoot(reference: &[f64], output: &[f64], min_step: f64) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The longest settling time within the relative `band` over the steps of `reference` [s];
+/// The longest settling time within the relative `band` over the steps of `reference` \[s\];
 /// None when some step never settles (see [`step_responses`]).
 pub fn settling_time(
     reference: &[f64],
@@ -116,7 +116,7 @@ pub fn settling_time(
         .try_fold(0.0, |m: f64, s| s.settling_time.map(|t| m.max(t)))
 }
 
-/// The longest settling time within the relative `band` over the steps of `reference` [s], as
+/// The longest settling time within the relative `band` over the steps of `reference` \[s\], as
 /// [`settling_time`] but with the last `lead` samples before each following step left out of
 /// its segment: a controller with preview (the MPC) moves the output ahead of a step it sees
 /// coming, which is not a failure to settle on the level before it. None when some step never
@@ -152,18 +152,18 @@ pub fn settling_time_with_preview(
     Some(worst)
 }
 
-/// Median, 99th percentile (nearest rank), maximum and mean of a set of durations [s].
+/// Median, 99th percentile (nearest rank), maximum and mean of a set of durations \[s\].
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct TimingStats {
     /// how many [-]
     pub count: usize,
-    /// median [s]
+    /// median \[s\]
     pub median: f64,
-    /// 99th percentile, nearest rank [s]
+    /// 99th percentile, nearest rank \[s\]
     pub p99: f64,
-    /// maximum [s]
+    /// maximum \[s\]
     pub max: f64,
-    /// mean [s]
+    /// mean \[s\]
     pub mean: f64,
 }
 

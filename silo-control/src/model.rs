@@ -15,7 +15,7 @@ pub struct CycleModel {
     pub model: FlowModel,
     /// phases per vibration cycle when the amplitude is not zero
     pub nodes: usize,
-    /// below this amplitude the gain on the amplitude is the secant to it [m] (0: the
+    /// below this amplitude the gain on the amplitude is the secant to it \[m\] (0: the
     /// tangent always; see [`CycleModel::with_amplitude_probe`])
     pub amplitude_probe: f64,
 }
@@ -30,7 +30,7 @@ impl CycleModel {
         }
     }
 
-    /// The same model whose gain on the vibration amplitude, below `probe` [m], is the secant
+    /// The same model whose gain on the vibration amplitude, below `probe` \[m\], is the secant
     /// from the amplitude in force to `probe`. A vibration acts on the mean flow through even
     /// powers of its amplitude (the cycle average of g + s'' and of (A w)^2), so the tangent at
     /// rest is zero and a linearisation there could never start the shaking; the secant is what
@@ -44,7 +44,7 @@ impl CycleModel {
         if u.amplitude != 0.0 { self.nodes } else { 1 }
     }
 
-    /// The cycle-averaged flow rate and its derivatives at mass `mass` [kg] under `u`.
+    /// The cycle-averaged flow rate and its derivatives at mass `mass` \[kg\] under `u`.
     pub fn jacobian(&self, mass: f64, u: &Input) -> FlowJacobian {
         let mut j = self
             .model
@@ -61,7 +61,7 @@ impl CycleModel {
         j
     }
 
-    /// The cycle-averaged quasi-static flow rate [kg/s] at mass `mass` [kg] under `u`.
+    /// The cycle-averaged quasi-static flow rate [kg/s] at mass `mass` \[kg\] under `u`.
     pub fn flow(&self, mass: f64, u: &Input) -> f64 {
         let n = self.nodes_for(u);
         let axis = self.model.vibration_axis();

@@ -239,7 +239,7 @@ fn default_preview() -> bool {
     true
 }
 
-/// The time a QP may take in a simulated closed loop run as fast as possible [s]
+/// The time a QP may take in a simulated closed loop run as fast as possible \[s\]
 /// ([`MpcConfig::time_limit`]): long enough that no stall of the host reaches it, so that the
 /// run does not depend on the host's load (a rig's limit is one sample period).
 pub const SIMULATION_QP_TIME_LIMIT: f64 = 10.0;
@@ -248,11 +248,11 @@ pub const SIMULATION_QP_TIME_LIMIT: f64 = 10.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MpcConfig {
-    /// sample period dt [s]. The default, 20 ms, is about 1/80 of a silo-mini discharge
+    /// sample period dt \[s\]. The default, 20 ms, is about 1/80 of a silo-mini discharge
     /// (1.6 s) and spans one vibration period at 50 Hz.
     #[serde(default = "default_sample_period")]
     pub sample_period: f64,
-    /// horizon N [samples] (default 40: 0.8 s at 20 ms, half a silo-mini discharge)
+    /// horizon N \[samples\] (default 40: 0.8 s at 20 ms, half a silo-mini discharge)
     #[serde(default = "default_horizon")]
     pub horizon: usize,
     /// weight w_t of the tracking term `((Q - r) / flow_scale)^2` per sample [-]
@@ -276,7 +276,7 @@ pub struct MpcConfig {
     /// clarabel's gap and feasibility tolerances [-]
     #[serde(default = "default_tolerance")]
     pub tolerance: f64,
-    /// time allowed per QP [s]; 0: one sample period
+    /// time allowed per QP \[s\]; 0: one sample period
     #[serde(default)]
     pub time_limit: f64,
     /// how the inputs over the horizon are parametrised (default: 8 free moves, then blocks
@@ -293,7 +293,7 @@ pub struct MpcConfig {
     /// [`MassTracking`] and the module's notes)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mass_tracking: Option<MassTracking>,
-    /// time constant tau of the plant's flow response to its inputs [s] (default 0: at once):
+    /// time constant tau of the plant's flow response to its inputs \[s\] (default 0: at once):
     /// the model's flow is that of the inputs passed through a first-order lag (see the
     /// module's notes; give the estimator the same, [`EstimatorConfig::input_lag`])
     #[serde(default)]
@@ -322,7 +322,7 @@ pub struct MassTracking {
     /// weight w_m of the term `((M_k - M_ref,k) / (Q_s T_m))^2` per sample [-], against the
     /// flow's `tracking_weight`
     pub weight: f64,
-    /// T_m [s]: a mass error of `Q_s T_m` costs as much as a flow error of `Q_s` (default
+    /// T_m \[s\]: a mass error of `Q_s T_m` costs as much as a flow error of `Q_s` (default
     /// 0.1 s: a window of the flow)
     #[serde(default = "default_mass_time_scale")]
     pub time_scale: f64,
@@ -336,7 +336,7 @@ pub struct MassTracking {
     /// of a step, which the rate limits make, is not paid back
     #[serde(default = "default_mass_arrival")]
     pub arrival: f64,
-    /// T_f [s]: if given, the mass error decays by `exp(-dt / T_f)` per sample (an error
+    /// T_f \[s\]: if given, the mass error decays by `exp(-dt / T_f)` per sample (an error
     /// older than T_f is mostly forgotten); if absent, it is kept until the next reset
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub memory: Option<f64>,
@@ -381,10 +381,10 @@ pub enum MoveBlocking {
     /// `free` single-sample blocks, then blocks of 2, 4, 8, ... samples to the horizon (the
     /// last one cut short)
     Doubling {
-        /// single-sample blocks at the start [samples]
+        /// single-sample blocks at the start \[samples\]
         free: usize,
     },
-    /// explicit block lengths [samples], summing to the horizon
+    /// explicit block lengths \[samples\], summing to the horizon
     Blocks {
         /// the lengths, each at least 1
         lengths: Vec<usize>,
@@ -507,7 +507,7 @@ struct Layout {
     block_of: Vec<usize>,
     /// first sample of each block, and N at the end
     starts: Vec<usize>,
-    /// length of each block [samples]
+    /// length of each block \[samples\]
     lengths: Vec<usize>,
     /// with an input lag: the lagged input at the end of each block is a variable too
     lagged: bool,
@@ -997,7 +997,7 @@ pub struct Mpc {
     tracked: Vec<bool>,
     /// per block: M >= 0 enforced at its end
     block_tracked: Vec<bool>,
-    /// the mass reference now [kg] (None until the first sample, and after a restart)
+    /// the mass reference now \[kg\] (None until the first sample, and after a restart)
     mass_reference: Option<f64>,
     /// the present setpoint of the last sample [kg/s]
     last_setpoint: Option<f64>,
@@ -1130,7 +1130,7 @@ impl Mpc {
         &self.actuators
     }
 
-    /// The mass reference for the start of the next sample, with mass tracking [kg] (None
+    /// The mass reference for the start of the next sample, with mass tracking \[kg\] (None
     /// without it, before the first sample and after a restart).
     pub fn mass_reference(&self) -> Option<f64> {
         self.mass_reference
@@ -1150,12 +1150,12 @@ impl Mpc {
         self.last
     }
 
-    /// The length of each input block over the horizon [samples].
+    /// The length of each input block over the horizon \[samples\].
     pub fn block_lengths(&self) -> &[usize] {
         &self.qp.layout.lengths
     }
 
-    /// The steady-state gains dQ/du at mass `mass` [kg] and input `u`, under `correction`.
+    /// The steady-state gains dQ/du at mass `mass` \[kg\] and input `u`, under `correction`.
     pub fn authority(&self, mass: f64, u: &Input, correction: &FlowCorrection) -> Authority {
         Authority::from_jacobian(&self.model.jacobian(mass, u), correction)
     }
@@ -1492,7 +1492,7 @@ pub struct MpcController {
 }
 
 impl MpcController {
-    /// The MPC of `model` with an [`Ekf`] starting at `initial_mass` [kg].
+    /// The MPC of `model` with an [`Ekf`] starting at `initial_mass` \[kg\].
     pub fn new(
         model: &FlowModel,
         actuators: ActuatorSet,

@@ -40,9 +40,9 @@ use crate::{Controller, StepResult};
 pub struct PidGains {
     /// proportional gain K_p: normalised output per normalised flow error [-]
     pub kp: f64,
-    /// integral time T_i [s]
+    /// integral time T_i \[s\]
     pub ti: f64,
-    /// derivative time T_d [s] (0: PI)
+    /// derivative time T_d \[s\] (0: PI)
     #[serde(default)]
     pub td: f64,
 }
@@ -94,7 +94,7 @@ fn default_split() -> Split {
 pub struct PidConfig {
     /// the gains
     pub gains: PidGains,
-    /// sample period dt [s]
+    /// sample period dt \[s\]
     pub sample_period: f64,
     /// the flow rate errors are normalised by, Q_s [kg/s]
     pub flow_scale: f64,
@@ -231,7 +231,7 @@ pub struct PidController {
 }
 
 impl PidController {
-    /// The PID on the flow estimated by an [`Ekf`] of `model` starting at `initial_mass` [kg].
+    /// The PID on the flow estimated by an [`Ekf`] of `model` starting at `initial_mass` \[kg\].
     pub fn new(
         model: &FlowModel,
         actuators: ActuatorSet,
@@ -298,9 +298,9 @@ impl Controller for PidController {
 pub struct TuningSpace {
     /// bounds of K_p [-]
     pub kp: [f64; 2],
-    /// bounds of T_i [s]
+    /// bounds of T_i \[s\]
     pub ti: [f64; 2],
-    /// bounds of T_d [s] (the lower bound stands for "no derivative"; keep it tiny)
+    /// bounds of T_d \[s\] (the lower bound stands for "no derivative"; keep it tiny)
     pub td: [f64; 2],
     /// grid points per gain, log-spaced [-]
     pub grid: usize,

@@ -26,19 +26,19 @@ use crate::model::CycleModel;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LoadCell {
-    /// under the silo: it reads the mass in the silo M [kg] (a loss-in-weight feeder)
+    /// under the silo: it reads the mass in the silo M \[kg\] (a loss-in-weight feeder)
     #[default]
     Silo,
-    /// under the discharge: it reads the discharged mass M_0 - M [kg]
+    /// under the discharge: it reads the discharged mass M_0 - M \[kg\]
     Scale,
 }
 
 /// One reading of the load cell.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Measurement {
-    /// when the reading was delivered, since the orifice opened [s]
+    /// when the reading was delivered, since the orifice opened \[s\]
     pub time: f64,
-    /// the reading [kg]: the silo's mass, or the discharged mass (see [`LoadCell`])
+    /// the reading \[kg\]: the silo's mass, or the discharged mass (see [`LoadCell`])
     pub mass: f64,
 }
 
@@ -49,13 +49,13 @@ pub struct Sensor {
     /// where the cell sits
     #[serde(default)]
     pub load_cell: LoadCell,
-    /// standard deviation of the Gaussian reading noise [kg]
+    /// standard deviation of the Gaussian reading noise \[kg\]
     #[serde(default)]
     pub noise_std: f64,
-    /// resolution: readings are rounded to a multiple of it [kg] (0: exact)
+    /// resolution: readings are rounded to a multiple of it \[kg\] (0: exact)
     #[serde(default)]
     pub resolution: f64,
-    /// delay between sampling and delivery [samples]
+    /// delay between sampling and delivery \[samples\]
     #[serde(default)]
     pub delay: usize,
     /// seed of the noise generator
@@ -97,7 +97,7 @@ pub struct LoadCellLine {
 }
 
 impl LoadCellLine {
-    /// A line for `sensor`, filled with the reading `initial` [kg].
+    /// A line for `sensor`, filled with the reading `initial` \[kg\].
     pub fn new(sensor: Sensor, initial: f64) -> Result<Self> {
         sensor.validate()?;
         let noise = if sensor.noise_std > 0.0 {
@@ -122,12 +122,12 @@ impl LoadCellLine {
         &self.sensor
     }
 
-    /// Refills the line with the reading `reading` [kg] (a plant that starts elsewhere).
+    /// Refills the line with the reading `reading` \[kg\] (a plant that starts elsewhere).
     pub fn reset(&mut self, reading: f64) {
         self.line.iter_mut().for_each(|r| *r = reading);
     }
 
-    /// A new true reading [kg], sampled at the end of a sample.
+    /// A new true reading \[kg\], sampled at the end of a sample.
     pub fn push(&mut self, reading: f64) {
         self.line.push_back(reading);
         while self.line.len() > self.sensor.delay + 1 {
@@ -135,7 +135,7 @@ impl LoadCellLine {
         }
     }
 
-    /// The reading delivered now, at time `time` [s]: the delayed one, with noise and rounding.
+    /// The reading delivered now, at time `time` \[s\]: the delayed one, with noise and rounding.
     pub fn deliver(&mut self, time: f64) -> Measurement {
         let mut y = self.line.front().copied().unwrap_or(0.0);
         if let Some(n) = &self.noise {
@@ -163,9 +163,9 @@ pub fn check_sample_period(dt: f64) -> Result<()> {
 /// What a simulated plant knows about itself and a rig does not: for scoring a run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PlantTruth {
-    /// time since the orifice opened [s]
+    /// time since the orifice opened \[s\]
     pub time: f64,
-    /// mass in the silo [kg]
+    /// mass in the silo \[kg\]
     pub mass: f64,
     /// mean outlet flow rate over the last sample, (M_before - M_after) / dt [kg/s]
     pub interval_flow: f64,
@@ -177,7 +177,7 @@ pub trait Plant {
     /// that break the actuator limits are applied and counted ([`Plant::violations`]).
     fn apply(&mut self, input: Input);
 
-    /// Advances one sample of `dt` [s] with the applied input held and returns the reading
+    /// Advances one sample of `dt` \[s\] with the applied input held and returns the reading
     /// delivered at its end.
     fn advance(&mut self, dt: f64) -> Result<Measurement>;
 
@@ -252,7 +252,7 @@ impl OdePlant {
     }
 
     /// The same plant with its flow multiplied by `gain(t)` [-] (t since the orifice opened
-    /// [s]): a disturbance no model has, e.g. a surge of the flow over an interval, for tests of
+    /// \[s\]): a disturbance no model has, e.g. a surge of the flow over an interval, for tests of
     /// its rejection. The gain must be finite and >= 0 at every point; an invalid one is
     /// refused, naming `plant.flow_gain`.
     pub fn with_flow_gain(mut self, gain: silo_model::Schedule) -> Result<Self> {
@@ -268,7 +268,7 @@ impl OdePlant {
         self
     }
 
-    /// The same plant starting with mass `mass` [kg] in the silo instead of its fill.
+    /// The same plant starting with mass `mass` \[kg\] in the silo instead of its fill.
     #[must_use]
     pub fn with_mass(mut self, mass: f64) -> Self {
         self.mass = mass.max(0.0);
@@ -282,12 +282,12 @@ impl OdePlant {
         &self.model.model
     }
 
-    /// Mass in the silo [kg].
+    /// Mass in the silo \[kg\].
     pub fn mass(&self) -> f64 {
         self.mass
     }
 
-    /// Time since the orifice opened [s].
+    /// Time since the orifice opened \[s\].
     pub fn time(&self) -> f64 {
         self.time
     }
@@ -302,7 +302,7 @@ impl OdePlant {
         self.model.flow(self.mass, &self.input)
     }
 
-    /// The cycle-averaged quasi-static flow rate at mass `mass` [kg] under `input` [kg/s].
+    /// The cycle-averaged quasi-static flow rate at mass `mass` \[kg\] under `input` [kg/s].
     pub fn flow_at(&self, mass: f64, input: &Input) -> f64 {
         self.model.flow(mass, input)
     }
@@ -318,7 +318,7 @@ impl OdePlant {
         self.cell.deliver(self.time)
     }
 
-    /// ds/dt for s = sqrt(M) under the applied input, at time `t` [s].
+    /// ds/dt for s = sqrt(M) under the applied input, at time `t` \[s\].
     fn rate(&self, s: f64, t: f64) -> f64 {
         let floor = 1e-3 * self.model.model.empty_mass.sqrt();
         let s = s.max(floor);

@@ -18,8 +18,8 @@
 //!   is the `[control]` section of a control scenario ([`ControlConfig`]) without the keys of
 //!   the simulated plant (`duration`, `plant`, `plant_model`, `plant_fill`, refused here: the
 //!   rig is the plant). Configuring again replaces the session's controller.
-//! * `measurement`: a reading of the load cell, `time` [s] since the orifice opened (never
-//!   earlier than the last reading's) and `mass` [kg] (see [`crate::LoadCell`]). The first
+//! * `measurement`: a reading of the load cell, `time` \[s\] since the orifice opened (never
+//!   earlier than the last reading's) and `mass` \[kg\] (see [`crate::LoadCell`]). The first
 //!   reading starts the estimator (from the reading itself for a silo load cell, unless
 //!   `control.initial_mass` says otherwise).
 //! * `setpoint`: from now on track the constant flow `flow` [kg/s] (it replaces the configured
@@ -43,7 +43,7 @@
 //!   `reason`: `"qp-failed"` or `"timeout"`), how the QP ended (`qp_status`: `solved`,
 //!   `almost-solved`, `primal-infeasible`, `max-iterations`, `max-time`, `numerical-error`,
 //!   `setup-failed`, `non-finite`; `not-used` for a PID and a timeout), the reference of the
-//!   sample [kg/s], the estimator's mass [kg] and flow [kg/s], the QP's time [s].
+//!   sample [kg/s], the estimator's mass \[kg\] and flow [kg/s], the QP's time \[s\].
 //! * `error` answers a line that could not be used and names the problem: malformed JSON, an
 //!   unknown `type`, a missing or unknown key (with its path, e.g. `control.actuators.gate`),
 //!   a value out of range (``invalid `control.actuators.gate.max` = 0.04: ...``), a measurement
@@ -81,7 +81,7 @@ use crate::mpc::{QpStatus, SafeAction};
 use crate::plant::Measurement;
 use crate::{Controller, Input};
 
-/// The longest line a client may send [bytes] (1 MiB: a configure message with a full
+/// The longest line a client may send \[bytes\] (1 MiB: a configure message with a full
 /// scenario is a few kB).
 pub const MAX_LINE: usize = 1 << 20;
 
@@ -119,9 +119,9 @@ pub enum Request {
     },
     /// a load-cell reading
     Measurement {
-        /// since the orifice opened [s]
+        /// since the orifice opened \[s\]
         time: f64,
-        /// the reading [kg]
+        /// the reading \[kg\]
         mass: f64,
     },
     /// track this constant flow from now on
@@ -157,13 +157,13 @@ pub enum SafeReason {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Actuation {
     /// from when to hold the input: the reading's time (after a timeout, the last reading's
-    /// time plus the time waited) [s]
+    /// time plus the time waited) \[s\]
     pub time: f64,
-    /// surcharge sigma_0 [Pa]
+    /// surcharge sigma_0 \[Pa\]
     pub surcharge: f64,
-    /// vibration amplitude A [m]
+    /// vibration amplitude A \[m\]
     pub amplitude: f64,
-    /// gate diameter D_o [m]
+    /// gate diameter D_o \[m\]
     pub orifice_diameter: f64,
     /// whether this is the safe action
     pub safe: bool,
@@ -175,13 +175,13 @@ pub struct Actuation {
     /// the reference for the sample [kg/s]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<f64>,
-    /// the estimator's mass in the silo [kg]
+    /// the estimator's mass in the silo \[kg\]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimated_mass: Option<f64>,
     /// the estimator's flow rate [kg/s]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimated_flow: Option<f64>,
-    /// time spent on the QP [s]
+    /// time spent on the QP \[s\]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solve_time: Option<f64>,
 }
@@ -205,15 +205,15 @@ pub enum Reply {
     Configured {
         /// the controller
         controller: ControllerKind,
-        /// its sample period [s]
+        /// its sample period \[s\]
         sample_period: f64,
-        /// its horizon [samples]
+        /// its horizon \[samples\]
         horizon: usize,
         /// its flow scale [kg/s]
         flow_scale: f64,
         /// the actuators it moves
         actuators: Vec<Channel>,
-        /// the server's timeout [s]
+        /// the server's timeout \[s\]
         timeout: f64,
     },
     /// the answer to a measurement, or the safe action after a timeout
@@ -425,7 +425,7 @@ struct Active {
     last_time: Option<f64>,
     /// when the last reading arrived, or the last timeout fired
     last_seen: Option<Instant>,
-    /// the time waited since the last reading [s]
+    /// the time waited since the last reading \[s\]
     waited: f64,
     measurements: usize,
 }

@@ -12,16 +12,16 @@
 //! ```
 //!
 //! `read` asks for the reading now, without advancing (the first of a run). `actuation` asks
-//! the rig to hold the input from `time` [s] over `dt` [s] and to answer at the end of that
+//! the rig to hold the input from `time` \[s\] over `dt` \[s\] and to answer at the end of that
 //! sample. The rig answers each with
 //!
 //! ```text
 //! {"type":"measurement","time":0.02,"mass":0.04987}
 //! ```
 //!
-//! `time` [s] since the orifice opened and `mass` [kg], the load cell's reading (see
+//! `time` \[s\] since the orifice opened and `mass` \[kg\], the load cell's reading (see
 //! [`crate::LoadCell`]). A simulated rig may add what it knows and a rig does not,
-//! `"true_mass"` [kg] and `"interval_flow"` [kg/s] (the mean flow over the sample): they become
+//! `"true_mass"` \[kg\] and `"interval_flow"` [kg/s] (the mean flow over the sample): they become
 //! [`Plant::truth`], for scoring a run. A rig that cannot go on answers
 //! `{"type":"error","message":"..."}`, which becomes a [`ControlError::Plant`]; so does a
 //! reading that does not arrive within the read timeout, a closed connection or a malformed
@@ -50,15 +50,15 @@ pub enum PlantRequest {
     Read,
     /// hold this input over the next sample and answer at its end
     Actuation {
-        /// start of the sample, since the orifice opened [s]
+        /// start of the sample, since the orifice opened \[s\]
         time: f64,
-        /// length of the sample [s]
+        /// length of the sample \[s\]
         dt: f64,
-        /// surcharge sigma_0 [Pa]
+        /// surcharge sigma_0 \[Pa\]
         surcharge: f64,
-        /// vibration amplitude A [m]
+        /// vibration amplitude A \[m\]
         amplitude: f64,
-        /// gate diameter D_o [m]
+        /// gate diameter D_o \[m\]
         orifice_diameter: f64,
     },
 }
@@ -69,11 +69,11 @@ pub enum PlantRequest {
 pub enum PlantReply {
     /// a reading of the load cell
     Measurement {
-        /// when the reading was delivered, since the orifice opened [s]
+        /// when the reading was delivered, since the orifice opened \[s\]
         time: f64,
-        /// the reading [kg]
+        /// the reading \[kg\]
         mass: f64,
-        /// a simulated rig's true mass in the silo [kg]
+        /// a simulated rig's true mass in the silo \[kg\]
         #[serde(default, skip_serializing_if = "Option::is_none")]
         true_mass: Option<f64>,
         /// a simulated rig's mean outflow over the sample [kg/s]
@@ -147,7 +147,7 @@ impl TcpPlant {
         })
     }
 
-    /// The time of the last reading, since the orifice opened [s].
+    /// The time of the last reading, since the orifice opened \[s\].
     pub fn time(&self) -> f64 {
         self.time
     }

@@ -16,7 +16,7 @@ const GATE_MIN: f64 = 0.013;
 struct Outcome {
     /// mean flow over the last 10 samples over the setpoint [-]
     ratio: f64,
-    /// the last sample's gate [m] and amplitude [m]
+    /// the last sample's gate \[m\] and amplitude \[m\]
     gate: f64,
     amplitude: f64,
     a_max: f64,

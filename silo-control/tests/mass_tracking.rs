@@ -17,7 +17,7 @@ const STEP: (f64, f64) = (0.3, 0.15);
 const SAMPLES: usize = 60;
 
 /// The run on the exact model with the surge; returns the trace, the plant's initial mass
-/// [kg] and the setpoint [kg/s].
+/// \[kg\] and the setpoint [kg/s].
 fn run(mass_tracking: Option<MassTracking>) -> (LoopTrace, f64, f64) {
     let model = FlowModel::new(&Scenario::silo_mini()).unwrap();
     let actuators = common::gate_actuators(&model);
@@ -53,7 +53,7 @@ fn run(mass_tracking: Option<MassTracking>) -> (LoopTrace, f64, f64) {
     (trace, model.initial_mass, q0)
 }
 
-/// The mass discharged beyond the reference's integral at the end of sample k [kg].
+/// The mass discharged beyond the reference's integral at the end of sample k \[kg\].
 fn excess(trace: &LoopTrace, m0: f64, q0: f64, k: usize) -> f64 {
     (m0 - trace.mass[k]) - q0 * DT * (k + 1) as f64
 }

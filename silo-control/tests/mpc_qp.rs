@@ -256,7 +256,7 @@ fn unconstrained_first_move_equals_the_lq_solution_when_q_depends_on_m() {
     );
 }
 
-/// silo-mini under Janssen's law at 30% of its fill (scenario, mass [kg]): the case of the LQ
+/// silo-mini under Janssen's law at 30% of its fill (scenario, mass \[kg\]): the case of the LQ
 /// tests where Q depends on M.
 fn janssen_case() -> (Scenario, f64) {
     let mut s = Scenario::silo_mini();

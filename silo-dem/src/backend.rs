@@ -54,15 +54,15 @@ pub struct Caveat {
 pub trait Engine: Send + Sync {
     /// Which engine this is.
     fn kind(&self) -> EngineKind;
-    /// The grains (centres [m], velocities [m/s], angular velocities [rad/s], radii [m],
-    /// masses [kg], ids, alive), the walls' switches and motions, the step count and time, the
+    /// The grains (centres \[m\], velocities [m/s], angular velocities [rad/s], radii \[m\],
+    /// masses \[kg\], ids, alive), the walls' switches and motions, the step count and time, the
     /// running accounts and what the last contact pass measured.
     fn state(&self) -> &State;
-    /// Time step [s].
+    /// Time step \[s\].
     fn dt(&self) -> f64;
     /// The walls' rest shapes, in the order of [`crate::sim::WALLS`].
     fn walls(&self) -> &[Wall];
-    /// Height of the orifice plane [m].
+    /// Height of the orifice plane \[m\].
     fn bottom_z(&self) -> f64;
     /// Computes the contacts of the start without moving anything.
     fn prime(&mut self);
@@ -82,11 +82,11 @@ pub trait Engine: Send + Sync {
     }
     /// Removes grain `i` now (its mass and kinetic energy go to the accounts).
     fn remove(&mut self, i: usize);
-    /// Puts removed grain `i` back at `x` [m], at rest.
+    /// Puts removed grain `i` back at `x` \[m\], at rest.
     fn revive(&mut self, i: usize, x: Vector3<f64>);
     /// Switches wall `w` on or off (the shutter is switched off to open the orifice).
     fn set_wall(&mut self, w: usize, on: bool);
-    /// Moves wall `w` to `offset` [m] from its rest shape with velocity `velocity` [m/s] and
+    /// Moves wall `w` to `offset` \[m\] from its rest shape with velocity `velocity` [m/s] and
     /// radial rate `radial_rate` [m/s], for the step about to be taken.
     fn move_wall(
         &mut self,
@@ -95,14 +95,14 @@ pub trait Engine: Send + Sync {
         velocity: Vector3<f64>,
         radial_rate: f64,
     );
-    /// Gives wall `w` a new rest shape `wall` that lies `travel` [m] from the old one (the
+    /// Gives wall `w` a new rest shape `wall` that lies `travel` \[m\] from the old one (the
     /// gate's plate with another aperture); an engine that cannot reshape that wall says so.
     fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError>;
     /// Grains in the simulation [-].
     fn alive_count(&self) -> usize {
         self.state().alive.iter().filter(|a| **a).count()
     }
-    /// Translational and rotational kinetic energy of the grains in the simulation [J].
+    /// Translational and rotational kinetic energy of the grains in the simulation \[J\].
     fn kinetic_energy(&self) -> (f64, f64);
     /// Whether every grain's state is finite.
     fn is_finite(&self) -> bool;

@@ -24,7 +24,7 @@ pub struct ContactError {
 /// Elastic and dissipative constants of one material pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Material {
-    /// Young's modulus E [Pa]
+    /// Young's modulus E \[Pa\]
     pub youngs_modulus: f64,
     /// Poisson's ratio nu [-]
     pub poisson_ratio: f64,
@@ -105,15 +105,15 @@ fn tangential_force(
 /// budget needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContactForce {
-    /// normal force f_n [N] (positive: repulsive), acting along `n`
+    /// normal force f_n \[N\] (positive: repulsive), acting along `n`
     pub normal: f64,
-    /// tangential force f_t [N], in the tangent plane
+    /// tangential force f_t \[N\], in the tangent plane
     pub tangential: Vector3<f64>,
-    /// the damping part of `normal`, gamma_n v_n [N]; `damping * v_n` is the power it dissipates
+    /// the damping part of `normal`, gamma_n v_n \[N\]; `damping * v_n` is the power it dissipates
     pub damping: f64,
-    /// elastic energy of the normal spring after this update [J]
+    /// elastic energy of the normal spring after this update \[J\]
     pub elastic_normal: f64,
-    /// elastic energy of the tangential spring on the stored displacement after this update [J]
+    /// elastic energy of the tangential spring on the stored displacement after this update \[J\]
     pub elastic_tangential: f64,
 }
 
@@ -146,9 +146,9 @@ pub trait ContactLaw: Sync {
 /// * `Y* = E / (2 (1 - nu^2))`, `G* = G / (2 (2 - nu))` with `G = E / (2 (1 + nu))` (one material).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HertzMindlin {
-    /// effective Young's modulus Y* [Pa]
+    /// effective Young's modulus Y* \[Pa\]
     pub y_star: f64,
-    /// effective shear modulus G* [Pa]
+    /// effective shear modulus G* \[Pa\]
     pub g_star: f64,
     /// 2 sqrt(5/6) |beta| [-]
     pub damping: f64,
@@ -176,11 +176,11 @@ impl HertzMindlin {
     }
 
     /// The contact force on the grain, `(f_n, f_t)` with the total force `f_n n + f_t`; updates
-    /// the tangential displacement `shear` [m] (kept in the tangent plane).
+    /// the tangential displacement `shear` \[m\] (kept in the tangent plane).
     ///
-    /// * `r_eff` — R* [m]; `m_eff` — m* [kg]; `overlap` — delta > 0 [m];
+    /// * `r_eff` — R* \[m\]; `m_eff` — m* \[kg\]; `overlap` — delta > 0 \[m\];
     ///   `n` — unit normal; `v_n` — approach speed [m/s]; `v_t` — tangential velocity [m/s];
-    ///   `dt` — time step [s]
+    ///   `dt` — time step \[s\]
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub fn force(
@@ -198,7 +198,7 @@ impl HertzMindlin {
         (c.normal, c.tangential)
     }
 
-    /// Elastic energy stored in a contact [J]: normal `8/15 Y* sqrt(R*) delta^(5/2)` plus the
+    /// Elastic energy stored in a contact \[J\]: normal `8/15 Y* sqrt(R*) delta^(5/2)` plus the
     /// tangential spring `k_t |xi|^2 / 2` (with k_t at the current overlap).
     pub fn elastic_energy(&self, r_eff: f64, overlap: f64, shear: &Vector3<f64>) -> f64 {
         if overlap <= 0.0 {

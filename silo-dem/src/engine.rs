@@ -46,14 +46,14 @@ pub const MAX_WALLS: usize = 8;
 /// (the grains feel the relative velocity) and the work it does on the grains is accounted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct WallMotion {
-    /// displacement of the wall from its rest shape [m]
+    /// displacement of the wall from its rest shape \[m\]
     pub offset: Vector3<f64>,
     /// velocity of the wall [m/s]
     pub velocity: Vector3<f64>,
     /// radial velocity of the wall's material away from the axis through `offset` [m/s] (an
     /// iris closing has a negative one)
     pub radial_rate: f64,
-    /// how far the wall has moved since the last list rebuild [m]
+    /// how far the wall has moved since the last list rebuild \[m\]
     pub travel: f64,
 }
 
@@ -83,34 +83,34 @@ pub enum Law {
     Linear(LinearSpringDashpot),
 }
 
-/// Running totals since the engine started [J], [kg], [-].
+/// Running totals since the engine started \[J\], \[kg\], [-].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Accounts {
-    /// work done by gravity on the grains in the simulation [J]
+    /// work done by gravity on the grains in the simulation \[J\]
     pub gravity_work: f64,
     /// energy dissipated by normal damping: minus the power of the damping forces, evaluated
     /// with the full-step velocities (the velocity-Verlet work of a force F_n over step n is
-    /// exactly F_n . v_n dt), summed [J]
+    /// exactly F_n . v_n dt), summed \[J\]
     pub normal_damping: f64,
     /// minus the work of the tangential forces and their torques, F_t . v_n + T . omega_n,
-    /// summed [J]; less the change of the tangential springs' energy it is the friction
+    /// summed \[J\]; less the change of the tangential springs' energy it is the friction
     /// dissipation
     pub tangential_work: f64,
-    /// kinetic energy (translation and rotation) the removed grains carried away [J]
+    /// kinetic energy (translation and rotation) the removed grains carried away \[J\]
     pub removed_kinetic: f64,
-    /// mass of the removed grains [kg]
+    /// mass of the removed grains \[kg\]
     pub removed_mass: f64,
     /// grains removed [-]
     pub removed: u64,
     /// kinetic energy carried down through the orifice plane z = 0 (net of any grain that comes
-    /// back up) [J]
+    /// back up) \[J\]
     pub orifice_kinetic: f64,
-    /// mass carried down through the orifice plane (net) [kg]
+    /// mass carried down through the orifice plane (net) \[kg\]
     pub orifice_mass: f64,
     /// grains re-inserted at the top [-]
     pub reinserted: u64,
     /// work done on the grains by each wall, `sum F . u dt` with u the wall's velocity at the
-    /// contact point [J] (zero for a wall at rest)
+    /// contact point \[J\] (zero for a wall at rest)
     pub wall_work: [f64; MAX_WALLS],
 }
 
@@ -119,7 +119,7 @@ pub struct Accounts {
 struct ContactSums {
     elastic_normal: f64,
     elastic_tangential: f64,
-    /// sum over contacts of grains above the bottom of f_n times the branch length [J]
+    /// sum over contacts of grains above the bottom of f_n times the branch length \[J\]
     virial_silo: f64,
     contacts: u64,
     walls: WallSums,
@@ -130,13 +130,13 @@ struct ContactSums {
 /// wall's velocity (the corrections that turn the grains' powers into relative ones).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct WallSums {
-    /// force of each wall on the grains [N]
+    /// force of each wall on the grains \[N\]
     pub force: [Vector3<f64>; MAX_WALLS],
-    /// power of each wall on the grains, F . u [W]
+    /// power of each wall on the grains, F . u \[W\]
     pub power: [f64; MAX_WALLS],
-    /// sum over wall contacts of F_damping . u [W]
+    /// sum over wall contacts of F_damping . u \[W\]
     pub damping_power: f64,
-    /// sum over wall contacts of F_t . u [W]
+    /// sum over wall contacts of F_t . u \[W\]
     pub tangential_power: f64,
 }
 
@@ -154,12 +154,12 @@ impl WallSums {
 /// Snapshot of what the contact pass measured in the last step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct ContactState {
-    /// elastic energy in the normal springs [J]
+    /// elastic energy in the normal springs \[J\]
     pub elastic_normal: f64,
-    /// elastic energy in the tangential springs [J]
+    /// elastic energy in the tangential springs \[J\]
     pub elastic_tangential: f64,
     /// sum of f_n |branch| over the contacts of grains above the bottom (pair: centre to
-    /// centre; wall: centre to contact point) [J]; Tr(sigma) V of the contact stress
+    /// centre; wall: centre to contact point) \[J\]; Tr(sigma) V of the contact stress
     pub virial_silo: f64,
     /// number of contacts [-]
     pub contacts: u64,
@@ -170,25 +170,25 @@ pub struct ContactState {
 /// The whole mutable state of the engine (what a checkpoint holds).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct State {
-    /// centres [m]
+    /// centres \[m\]
     pub pos: Vec<Vector3<f64>>,
     /// velocities [m/s]
     pub vel: Vec<Vector3<f64>>,
     /// angular velocities [rad/s]
     pub omega: Vec<Vector3<f64>>,
-    /// contact force of the last step [N]
+    /// contact force of the last step \[N\]
     pub force: Vec<Vector3<f64>>,
     /// contact torque of the last step [N m]
     pub torque: Vec<Vector3<f64>>,
-    /// radii [m]
+    /// radii \[m\]
     pub radius: Vec<f64>,
-    /// masses [kg]
+    /// masses \[kg\]
     pub mass: Vec<f64>,
     /// identifiers (stable through renumbering)
     pub id: Vec<u32>,
     /// grains still in the simulation
     pub alive: Vec<bool>,
-    /// tangential history of each grain with each wall, `wall_shear[i * walls + w]` [m]
+    /// tangential history of each grain with each wall, `wall_shear[i * walls + w]` \[m\]
     /// (zero for the mesh walls, whose history is `mesh_shear`)
     pub wall_shear: Vec<Vector3<f64>>,
     /// tangential history of each grain with the triangles of each mesh wall it touches,
@@ -209,7 +209,7 @@ pub struct State {
     pub dirty: bool,
     /// steps taken [-]
     pub step: u64,
-    /// simulated time [s]
+    /// simulated time \[s\]
     pub time: f64,
     /// running totals
     pub accounts: Accounts,
@@ -222,7 +222,7 @@ pub struct State {
 /// Fixed parameters of an engine.
 #[derive(Debug, Clone)]
 pub struct Setup {
-    /// time step [s]
+    /// time step \[s\]
     pub dt: f64,
     /// gravity vector [m/s^2]
     pub gravity: Vector3<f64>,
@@ -232,11 +232,11 @@ pub struct Setup {
     pub walls: Vec<Wall>,
     /// the meshes that the [`Wall::Mesh`] walls name
     pub meshes: Vec<Arc<MeshWall>>,
-    /// Verlet skin [m]
+    /// Verlet skin \[m\]
     pub skin: f64,
-    /// height of the bottom (the orifice plane) [m]
+    /// height of the bottom (the orifice plane) \[m\]
     pub bottom_z: f64,
-    /// grains below this height are removed [m]
+    /// grains below this height are removed \[m\]
     pub removal_z: f64,
     /// worker threads (1: everything on the calling thread)
     pub threads: usize,
@@ -304,7 +304,7 @@ impl Candidates {
     }
 }
 
-/// The force of one mesh contact on its grain [N], for the loads on the triangles.
+/// The force of one mesh contact on its grain \[N\], for the loads on the triangles.
 #[derive(Debug, Clone, Copy)]
 struct MeshHit {
     mesh: u32,
@@ -316,17 +316,17 @@ struct MeshHit {
 /// loads the triangle that counted it.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct MeshLoads {
-    /// force of the grains on each triangle in the last force pass [N]
+    /// force of the grains on each triangle in the last force pass \[N\]
     pub force: Vec<Vector3<f64>>,
     /// sum of `force * dt` over the steps since the last [`Engine::reset_mesh_loads`] [N s]
     pub impulse: Vec<Vector3<f64>>,
-    /// time over which `impulse` was summed [s]
+    /// time over which `impulse` was summed \[s\]
     pub time: f64,
 }
 
 impl MeshLoads {
     /// The time-averaged force on each triangle since the last reset (the last pass's, if no
-    /// time has passed) [N].
+    /// time has passed) \[N\].
     pub fn mean_force(&self) -> Vec<Vector3<f64>> {
         if self.time > 0.0 {
             self.impulse.iter().map(|j| j / self.time).collect()
@@ -840,7 +840,7 @@ fn row_unit_avx2<L: ContactLaw>(
 /// One contact of a grain with wall `w` at `(point, normal, overlap)` (in the wall's rest
 /// frame), with the tangential history `shear`: the law's forces on the grain (added to `o`)
 /// and the accounts (the wall's force and power, the damping and tangential powers relative to
-/// the wall, elastic energy, the virial, the count). Returns the force on the grain [N].
+/// the wall, elastic energy, the virial, the count). Returns the force on the grain \[N\].
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn wall_contact<L: ContactLaw>(
@@ -1009,8 +1009,8 @@ fn finish(
     gone
 }
 
-/// What the first half kick and the drift of a chunk's grains add up: the gravity work [J],
-/// the kinetic energy [J] and the mass [kg] that crossed the bottom downwards (net), the
+/// What the first half kick and the drift of a chunk's grains add up: the gravity work \[J\],
+/// the kinetic energy \[J\] and the mass \[kg\] that crossed the bottom downwards (net), the
 /// largest squared displacement since the last rebuild [m^2], and the grains drifted [-].
 #[derive(Debug, Clone, Copy, Default)]
 struct DriftSums {
@@ -1033,8 +1033,8 @@ impl DriftSums {
     }
 }
 
-/// What the drift of one grain needs besides its centre: its centre at the last rebuild [m],
-/// its packed copies (see [`Grains`]) and its mass [kg].
+/// What the drift of one grain needs besides its centre: its centre at the last rebuild \[m\],
+/// its packed copies (see [`Grains`]) and its mass \[kg\].
 struct Drift<'a> {
     ref_pos: &'a Vector3<f64>,
     xr: &'a mut [f64; 4],
@@ -1305,7 +1305,7 @@ impl SoftSphere {
     }
 
     /// Replaces wall `w`'s rest shape by one that differs from it by at most `travel` at any
-    /// point [m] (a gate's rim moving), keeping the contact history.
+    /// point \[m\] (a gate's rim moving), keeping the contact history.
     pub fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) {
         self.setup.walls[w] = wall;
         let m = &mut self.state.wall_motion[w];
@@ -1335,7 +1335,7 @@ impl SoftSphere {
         }
     }
 
-    /// The loads on the triangles of mesh `m` (`Setup::meshes[m]`).
+    /// The loads on the triangles of mesh `m` (`Setup::meshes\[m\]`).
     pub fn mesh_loads(&self, m: usize) -> Option<&MeshLoads> {
         self.mesh_loads.get(m)
     }
@@ -2067,7 +2067,7 @@ impl SoftSphere {
         removed
     }
 
-    /// Translational and rotational kinetic energy of the grains in the simulation [J].
+    /// Translational and rotational kinetic energy of the grains in the simulation \[J\].
     pub fn kinetic_energy(&self) -> (f64, f64) {
         self.state.kinetic_energy()
     }
@@ -2079,7 +2079,7 @@ impl SoftSphere {
 }
 
 impl State {
-    /// Translational and rotational kinetic energy of the grains in the simulation [J] (solid
+    /// Translational and rotational kinetic energy of the grains in the simulation \[J\] (solid
     /// spheres, I = 2 m r^2 / 5), whichever engine moves them.
     pub fn kinetic_energy(&self) -> (f64, f64) {
         let mut trans = 0.0;

@@ -20,9 +20,9 @@ pub enum DemError {
         "invalid `dem.time_step` = {step} s: must not exceed {limit:.4e} s ({reason}); choose a smaller step"
     )]
     TimeStep {
-        /// the step asked for [s]
+        /// the step asked for \[s\]
         step: f64,
-        /// the largest step allowed [s]
+        /// the largest step allowed \[s\]
         limit: f64,
         /// where the limit comes from
         reason: String,
@@ -41,7 +41,7 @@ pub enum DemError {
     /// The integration blew up (a non-finite position or velocity).
     #[error("the simulation became unstable at t = {time} s (step {step}): {message}")]
     Unstable {
-        /// simulated time [s]
+        /// simulated time \[s\]
         time: f64,
         /// step index
         step: u64,

@@ -8,9 +8,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::walls::Wall;
 
-/// `n` grains of mean diameter `diameter` [m], uniform in `diameter (1 +- spread)`, on a
+/// `n` grains of mean diameter `diameter` \[m\], uniform in `diameter (1 +- spread)`, on a
 /// lattice of spacing 1.1 times the largest diameter, jittered by up to 2% of the spacing, in a
-/// cylinder of radius `silo_radius` [m] above z = 0, and inside `hopper` if there is one.
+/// cylinder of radius `silo_radius` \[m\] above z = 0, and inside `hopper` if there is one.
 /// Returns (centres, radii).
 pub fn lattice(
     n: usize,

@@ -3,7 +3,7 @@
 //! its three-operand (VEX) instructions save the register copies SSE2 needs, and it runs the
 //! law four contacts wide. Fused multiply-add is not enabled, so both give the same bits
 //! (`tests/isa.rs` checks it; `silo_mini`'s output is the same to the last digit). silo-mini
-//! ran 4.8% faster with it on one thread (session 17).
+//! ran 4.8% faster with it on one thread (commit ce678c3; see `docs/decisions.md`).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

@@ -36,7 +36,7 @@ const OUT: usize = 21;
 /// Contacts that go through the kernel at once: their inputs and outputs (41 values each,
 /// 10.5 kB in all) stay in the first-level cache between the gather, the law and the
 /// read-back, beside the chunk's sums and the grains the read-back touches. Measured on
-/// silo-mini (session 17, `par.sh`/`ab.sh` side by side): 32 is 7-9% faster than 64 on one
+/// silo-mini (commit 80b5a32, the two builds run side by side): 32 is 7-9% faster than 64 on one
 /// and two threads, 64 is 9% faster than 128, and 16 is 7% slower than 32.
 pub(crate) const SUB_BATCH: usize = 32;
 
@@ -76,8 +76,8 @@ pub(crate) struct PairResult {
 }
 
 /// What the contacts of a sub-batch hold together: the elastic energies of their normal and
-/// tangential springs [J], and the sum of f_n times the centre distance over the contacts of
-/// grains above the bottom (their share of Tr(sigma) V) [J].
+/// tangential springs \[J\], and the sum of f_n times the centre distance over the contacts of
+/// grains above the bottom (their share of Tr(sigma) V) \[J\].
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct BatchSums {
     pub elastic_normal: f64,
@@ -108,7 +108,7 @@ impl Batch {
     /// Copies the data of the touching pairs `part` (at most [`SUB_BATCH`] of them) into the
     /// input arrays: positions and radii `xr`, velocities, masses and angular velocities `vw`,
     /// the stored displacements `shear` (indexed by pair minus `k0`), and whether grain i is
-    /// above `bottom` [m].
+    /// above `bottom` \[m\].
     pub(crate) fn gather(
         &mut self,
         part: std::ops::Range<usize>,

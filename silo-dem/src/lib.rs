@@ -15,6 +15,43 @@
 //! * [`sim`] — a discharge run: fill, settle, discharge, measure.
 //! * [`pack`] — the silo-mini lattice start; [`particles`] — particle files.
 //! * [`checkpoint`], [`vtk`] — output; [`isa`] — the hot loops' instruction set.
+//!
+//! A small discharge: 150 grains of 2 mm on the seeded lattice in a silo of radius 6 mm with a
+//! 10 mm orifice, settled for 0.05 s and discharged for 0.05 s. Every grain is accounted for,
+//! and the measured energy budget closes.
+//!
+//! ```
+//! use silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
+//! use silo_model::Scenario;
+//!
+//! let mut s = Scenario::silo_mini();
+//! s.silo.radius = 0.006; // [m]
+//! s.silo.orifice_diameter = 0.010; // [m]
+//! s.dem.grains = Some(150);
+//! s.dem.settle_time = 0.05; // [s]
+//! s.dem.discharge_time = 0.05; // [s]
+//! s.dem.sample_interval = 0.01; // [s]
+//!
+//! /// keeps every sample
+//! struct Keep(Vec<DemSample>);
+//! impl Observer for Keep {
+//!     fn sample(&mut self, _: &Simulation, x: &DemSample) -> Result<(), DemError> {
+//!         self.0.push(x.clone());
+//!         Ok(())
+//!     }
+//! }
+//! let mut sim = Simulation::new(s, 1)?;
+//! let mut keep = Keep(Vec::new());
+//! sim.run(&mut keep, None)?;
+//! let last = keep.0.last().unwrap();
+//! assert_eq!(last.phase, Phase::Discharging);
+//! assert!(sim.time() >= 0.05 - 1e-9, "ran to the end of the discharge");
+//! assert_eq!(last.in_silo + last.falling + last.removed as usize, 150);
+//! assert!(last.removed > 0, "grains left through the orifice");
+//! let b = last.budget;
+//! assert!(b.residual().abs() < 1e-2 * b.gravity, "{b:?}");
+//! # Ok::<(), DemError>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod backend;

@@ -63,7 +63,7 @@ pub enum MeshError {
     },
 }
 
-/// A triangle as read from a file: three vertices [m].
+/// A triangle as read from a file: three vertices \[m\].
 pub type Facet = [Vector3<f64>; 3];
 
 /// Which part of a triangle is closest to a point.
@@ -84,11 +84,11 @@ pub struct MeshContact {
     pub tri: u32,
     /// which part of it
     pub feature: Feature,
-    /// overlap r - distance [m], > 0
+    /// overlap r - distance \[m\], > 0
     pub overlap: f64,
     /// unit normal from the mesh to the sphere centre
     pub normal: Vector3<f64>,
-    /// the closest point of the mesh [m]
+    /// the closest point of the mesh \[m\]
     pub point: Vector3<f64>,
 }
 
@@ -109,7 +109,7 @@ struct Edge {
     a: u32,
     /// unit direction from a to b
     dir: Vector3<f64>,
-    /// length [m]
+    /// length \[m\]
     len: f64,
 }
 
@@ -234,7 +234,7 @@ impl Grid {
 pub struct TriMesh {
     /// where the mesh came from (a file, or a generator's name)
     pub name: String,
-    /// vertices [m]
+    /// vertices \[m\]
     pub vertices: Vec<Vector3<f64>>,
     /// triangles as vertex indices, counter-clockwise around their normal
     pub triangles: Vec<[u32; 3]>,
@@ -448,7 +448,7 @@ impl TriMesh {
         self.triangles.is_empty()
     }
 
-    /// The three vertices of triangle `t` [m].
+    /// The three vertices of triangle `t` \[m\].
     pub fn facet(&self, t: usize) -> Facet {
         self.triangles[t].map(|i| self.vertices[i as usize])
     }
@@ -599,7 +599,7 @@ impl TriMesh {
         out.retain(|&t| (self.closest(t as usize, c).1 - c).norm_squared() < reach * reach);
     }
 
-    /// The mesh moved by `shift` [m].
+    /// The mesh moved by `shift` \[m\].
     pub fn translated(&self, shift: &Vector3<f64>) -> TriMesh {
         let vertices = self.vertices.iter().map(|v| v + shift).collect();
         Self::assemble(self.name.clone(), vertices, self.triangles.clone())
@@ -1015,7 +1015,7 @@ impl ContactSet {
 }
 
 impl MeshWall {
-    /// A wall of `mesh` whose contacts within `coplanar_angle` [rad] of each other are one.
+    /// A wall of `mesh` whose contacts within `coplanar_angle` \[rad\] of each other are one.
     pub fn new(mesh: TriMesh, coplanar_angle: f64) -> MeshWall {
         MeshWall {
             mesh,
@@ -1057,7 +1057,7 @@ impl MeshWall {
 pub struct MeshShear {
     /// the triangle that counted the contact
     pub tri: u32,
-    /// accumulated tangential displacement [m]
+    /// accumulated tangential displacement \[m\]
     pub shear: Vector3<f64>,
 }
 

@@ -37,7 +37,7 @@ pub struct NeighbourList {
     pub start: Vec<u32>,
     /// partner j > i of each pair, ascending within a row
     pub partner: Vec<u32>,
-    /// tangential displacement of i relative to j stored for each pair [m]
+    /// tangential displacement of i relative to j stored for each pair \[m\]
     pub shear: Vec<Vector3<f64>>,
     /// transposed rows of the pairs whose two grains lie in different chunks ([`chunk_len`]):
     /// the pairs in which grain j is such a partner are `in_pair[in_start[j]..in_start[j + 1]]`,
@@ -45,9 +45,9 @@ pub struct NeighbourList {
     pub in_start: Vec<u32>,
     /// pair indices of the transposed rows
     pub in_pair: Vec<u32>,
-    /// grain positions when the list was built [m]
+    /// grain positions when the list was built \[m\]
     pub ref_pos: Vec<Vector3<f64>>,
-    /// the skin the list was built with [m]
+    /// the skin the list was built with \[m\]
     pub skin: f64,
     /// the longest row [-]
     pub max_row: usize,

@@ -44,16 +44,16 @@ pub enum PackError {
 /// around the z axis, above the bottom at z = 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Lattice {
-    /// cylinder radius R_s [m]
+    /// cylinder radius R_s \[m\]
     pub silo_radius: f64,
-    /// grain diameter d [m]
+    /// grain diameter d \[m\]
     pub grain_diameter: f64,
-    /// lattice spacing a, in a layer and between layers [m]; above d + 2 jitter, so that no two
+    /// lattice spacing a, in a layer and between layers \[m\]; above d + 2 jitter, so that no two
     /// grains overlap
     pub spacing: f64,
-    /// half width of the uniform jitter of each coordinate [m]
+    /// half width of the uniform jitter of each coordinate \[m\]
     pub jitter: f64,
-    /// clearance between a grain and the wall, and between the first layer and the bottom [m]
+    /// clearance between a grain and the wall, and between the first layer and the bottom \[m\]
     pub wall_gap: f64,
     /// number of grains [-]
     pub grains: usize,
@@ -122,13 +122,13 @@ impl Lattice {
         Ok(())
     }
 
-    /// Largest distance of a centre from the axis before jitter [m].
+    /// Largest distance of a centre from the axis before jitter \[m\].
     fn site_reach(&self) -> f64 {
         let rmax = self.silo_radius - self.grain_diameter / 2.0 - self.wall_gap;
         rmax - self.jitter * std::f64::consts::SQRT_2
     }
 
-    /// The grains' centres [m], in the order of the file: layer by layer from the bottom, each
+    /// The grains' centres \[m\], in the order of the file: layer by layer from the bottom, each
     /// layer row by row. Every grain clears the wall and the bottom by at least
     /// [`Lattice::wall_gap`] and its neighbours by `spacing - d - 2 jitter`.
     pub fn centres(&self) -> Result<Vec<[f64; 3]>, PackError> {
@@ -178,7 +178,7 @@ impl Lattice {
             .collect())
     }
 
-    /// The particle file (`id,x,y,z,d` [m], ids from 1, nine decimals of mantissa), as
+    /// The particle file (`id,x,y,z,d` \[m\], ids from 1, nine decimals of mantissa), as
     /// [`crate::particles::read_particle_file`] reads it.
     pub fn particle_file(&self) -> Result<String, PackError> {
         let mut text = String::from("id,x,y,z,d\n");
@@ -197,7 +197,7 @@ impl Lattice {
     }
 
     /// The same grains as a LIGGGHTS `read_data` file (`atom_style granular`: id, type,
-    /// diameter [m], density [kg/m^3], x, y, z [m]) in the box `[lo, hi]` [m].
+    /// diameter \[m\], density [kg/m^3], x, y, z \[m\]) in the box `[lo, hi]` \[m\].
     pub fn liggghts_data(
         &self,
         density: f64,

@@ -12,9 +12,9 @@ use thiserror::Error;
 pub struct InitialGrain {
     /// identifier from the file
     pub id: u64,
-    /// centre [m]
+    /// centre \[m\]
     pub position: Vector3<f64>,
-    /// diameter [m]
+    /// diameter \[m\]
     pub diameter: f64,
 }
 

@@ -141,7 +141,7 @@ pub(crate) struct Handles {
 /// What a checkpoint keeps of a rapier run besides the driver's [`State`]: rapier's whole world
 /// (bodies, colliders, the broad and the narrow phase with every contact's warm-start
 /// impulses, the islands; rapier's pipelines are scratch space and start empty), the engine's
-/// handles into it, and the orifice plate's aperture in the world's mesh [m], so that a
+/// handles into it, and the orifice plate's aperture in the world's mesh \[m\], so that a
 /// resumed run goes on bitwise as the uninterrupted one.
 #[derive(Serialize)]
 pub(crate) struct SnapshotRef<'a>(&'a PhysicsWorld, &'a Handles, f64);
@@ -150,7 +150,7 @@ pub(crate) struct SnapshotRef<'a>(&'a PhysicsWorld, &'a Handles, f64);
 #[derive(Deserialize)]
 pub(crate) struct Snapshot(PhysicsWorld, Handles, f64);
 
-/// Triangles of a generated wall: vertices [m] and index triples.
+/// Triangles of a generated wall: vertices \[m\] and index triples.
 type Mesh = (Vec<V>, Vec<[u32; 3]>);
 
 /// Segments around the axis so that a chord sags by at most 1% of the smallest radius.
@@ -498,7 +498,7 @@ impl RapierEngine {
         })
     }
 
-    /// The aperture of the orifice plate as the world holds it (NaN without a plate) [m].
+    /// The aperture of the orifice plate as the world holds it (NaN without a plate) \[m\].
     fn plate_radius(&self) -> f64 {
         match self.setup.walls.get(crate::sim::WALL_BOTTOM) {
             Some(Wall::OrificePlate { orifice_radius, .. }) => *orifice_radius,

@@ -83,13 +83,13 @@ pub struct Driver {
     pub total: usize,
     /// kinetic + elastic energy and running totals at the start of the phase
     pub reference: Reference,
-    /// (time since discharge began [s], removed mass [kg]) at each sample of the discharge
+    /// (time since discharge began \[s\], removed mass \[kg\]) at each sample of the discharge
     pub history: Vec<(f64, f64)>,
     /// the previous sample's cumulative budget, for the powers
     pub previous: Option<Budget>,
-    /// mass-weighted mean height of the settled packing, 2 <z> (SPEC's H_fill) [m]
+    /// mass-weighted mean height of the settled packing, 2 \<z\> (SPEC's H_fill) \[m\]
     pub settled_height: Option<f64>,
-    /// mass of the grains in the silo when the shutter opened [kg]
+    /// mass of the grains in the silo when the shutter opened \[kg\]
     pub settled_mass: Option<f64>,
     /// the piston, once it has been put on the column
     pub piston: Option<PistonBody>,
@@ -98,59 +98,59 @@ pub struct Driver {
 /// The piston's own dynamics (a body moving along z).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct PistonBody {
-    /// height of its face [m] (lab frame)
+    /// height of its face \[m\] (lab frame)
     pub z: f64,
     /// its velocity [m/s]
     pub v: f64,
     /// its acceleration in the last step [m/s^2]
     pub a: f64,
-    /// height relative to the silo (a velocity-controlled piston moves in the silo's frame) [m]
+    /// height relative to the silo (a velocity-controlled piston moves in the silo's frame) \[m\]
     pub z_rel: f64,
-    /// upward force of the grains on the piston in the last step [N]
+    /// upward force of the grains on the piston in the last step \[N\]
     pub force: f64,
-    /// downward force applied to it (the servo's, or its weight) [N]
+    /// downward force applied to it (the servo's, or its weight) \[N\]
     pub applied: f64,
 }
 
 /// Energies at the start of a phase.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct Reference {
-    /// kinetic energy (translation + rotation) [J]
+    /// kinetic energy (translation + rotation) \[J\]
     pub kinetic: f64,
-    /// elastic energy, normal [J]
+    /// elastic energy, normal \[J\]
     pub elastic_normal: f64,
-    /// elastic energy, tangential [J]
+    /// elastic energy, tangential \[J\]
     pub elastic_tangential: f64,
     /// running totals
     pub accounts: Accounts,
 }
 
-/// The cumulative energy budget of the grains in the simulation since the phase began [J]:
+/// The cumulative energy budget of the grains in the simulation since the phase began \[J\]:
 /// `gravity = kinetic + elastic + out + dissipated_normal + dissipated_tangential + residual`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Budget {
-    /// time since the discharge began [s]
+    /// time since the discharge began \[s\]
     pub t: f64,
-    /// work of gravity W_g [J]
+    /// work of gravity W_g \[J\]
     pub gravity: f64,
-    /// work of the piston on the grains [J]
+    /// work of the piston on the grains \[J\]
     pub piston: f64,
-    /// work of the other moving walls (vibration, gate) on the grains [J]
+    /// work of the other moving walls (vibration, gate) on the grains \[J\]
     pub walls: f64,
-    /// change of kinetic energy (translation + rotation) Delta K [J]
+    /// change of kinetic energy (translation + rotation) Delta K \[J\]
     pub kinetic: f64,
-    /// change of the elastic energy held in contacts Delta E [J]
+    /// change of the elastic energy held in contacts Delta E \[J\]
     pub elastic: f64,
-    /// kinetic energy carried out by the removed grains [J]
+    /// kinetic energy carried out by the removed grains \[J\]
     pub out: f64,
-    /// dissipated by normal damping [J]
+    /// dissipated by normal damping \[J\]
     pub dissipated_normal: f64,
-    /// dissipated by friction (tangential work less the change of the tangential springs) [J]
+    /// dissipated by friction (tangential work less the change of the tangential springs) \[J\]
     pub dissipated_tangential: f64,
 }
 
 impl Budget {
-    /// the work put in (gravity, piston, walls) less everything it went into [J]
+    /// the work put in (gravity, piston, walls) less everything it went into \[J\]
     pub fn residual(&self) -> f64 {
         self.gravity + self.piston + self.walls
             - self.kinetic
@@ -164,7 +164,7 @@ impl Budget {
 /// One measurement of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DemSample {
-    /// time since the discharge began (negative while settling) [s]
+    /// time since the discharge began (negative while settling) \[s\]
     pub t: f64,
     /// phase
     pub phase: Phase,
@@ -176,49 +176,49 @@ pub struct DemSample {
     pub removed: u64,
     /// grains re-inserted at the top [-]
     pub reinserted: u64,
-    /// mass in the silo M [kg]
+    /// mass in the silo M \[kg\]
     pub mass_silo: f64,
-    /// mass removed since the discharge began [kg]
+    /// mass removed since the discharge began \[kg\]
     pub mass_out: f64,
     /// flow rate: removed mass over the last flow window [kg/s]
     pub flow_rate: f64,
-    /// column height 2 <z> of the grains in the silo (exact for a uniform column) [m]
+    /// column height 2 \<z\> of the grains in the silo (exact for a uniform column) \[m\]
     pub height: f64,
     /// vertical velocity of the centre of mass of the grains in the silo [m/s]
     pub v_cm: f64,
-    /// kinetic energy of the centre-of-mass motion of the grains in the silo [J]
+    /// kinetic energy of the centre-of-mass motion of the grains in the silo \[J\]
     pub kinetic_cm: f64,
-    /// translational kinetic energy of the fluctuations about v_cm [J]
+    /// translational kinetic energy of the fluctuations about v_cm \[J\]
     pub kinetic_fluct: f64,
-    /// rotational kinetic energy of the grains in the silo [J]
+    /// rotational kinetic energy of the grains in the silo \[J\]
     pub kinetic_rot: f64,
     /// mean pressure Tr(sigma)/3 over the column volume pi R_s^2 h, contact and kinetic parts
-    /// [Pa]
+    /// \[Pa\]
     pub pressure: f64,
     /// inertial number I = (|v_cm| / R_s) d / sqrt(P / rho), the paper's definition [-]
     pub inertial_number: f64,
     /// cumulative energy budget of the phase
     pub budget: Budget,
-    /// gravity power on the column, g sum m (-v_z) over the grains in the silo [W]
+    /// gravity power on the column, g sum m (-v_z) over the grains in the silo \[W\]
     pub power_gravity_column: f64,
-    /// powers over the last sample interval [W]: gravity, piston, walls, dK/dt, out, dE/dt,
+    /// powers over the last sample interval \[W\]: gravity, piston, walls, dK/dt, out, dE/dt,
     /// dissipation
     pub powers: [f64; 7],
-    /// kinetic energy carried down through the orifice plane since the discharge began [J]
+    /// kinetic energy carried down through the orifice plane since the discharge began \[J\]
     pub orifice_kinetic: f64,
     /// contacts (pairs and walls) [-]
     pub contacts: u64,
-    /// the silo's displacement along its vibration [m]
+    /// the silo's displacement along its vibration \[m\]
     pub silo_offset: f64,
     /// the silo's velocity along its vibration [m/s]
     pub silo_velocity: f64,
-    /// the orifice diameter (the gate's) [m]
+    /// the orifice diameter (the gate's) \[m\]
     pub orifice_diameter: f64,
-    /// height of the piston's face (NaN without a piston) [m]
+    /// height of the piston's face (NaN without a piston) \[m\]
     pub piston_z: f64,
-    /// upward force of the grains on the piston [N]
+    /// upward force of the grains on the piston \[N\]
     pub piston_force: f64,
-    /// surcharge the piston's servo applies, force / (pi R_s^2) [Pa]
+    /// surcharge the piston's servo applies, force / (pi R_s^2) \[Pa\]
     pub surcharge: f64,
 }
 
@@ -462,7 +462,7 @@ impl Simulation {
         }
     }
 
-    /// Simulated time since the discharge began (negative while settling) [s].
+    /// Simulated time since the discharge began (negative while settling) \[s\].
     pub fn time(&self) -> f64 {
         let st = self.engine.state();
         match self.driver.phase {
@@ -612,7 +612,7 @@ impl Simulation {
         }
     }
 
-    /// Whether the mean kinetic energy per grain is below `threshold` [J].
+    /// Whether the mean kinetic energy per grain is below `threshold` \[J\].
     fn calm(&self, threshold: f64) -> bool {
         let n = self.grains_in_simulation().max(1) as f64;
         let (kt, kr) = self.engine.kinetic_energy();
@@ -620,7 +620,7 @@ impl Simulation {
     }
 
     /// Changes the length of the discharge (for instance of a run resumed from a settled
-    /// checkpoint) [s].
+    /// checkpoint) \[s\].
     pub fn set_discharge_time(&mut self, time: f64) -> Result<(), DemError> {
         let mut d = self.scenario.dem.clone();
         d.discharge_time = time;
@@ -631,7 +631,7 @@ impl Simulation {
     }
 
     /// Changes the orifice diameter (the plate's hole; the settled packing above it is kept)
-    /// [m]. Checked like the scenario field; a rapier engine rebuilds the plate's mesh.
+    /// \[m\]. Checked like the scenario field; a rapier engine rebuilds the plate's mesh.
     pub fn set_orifice_diameter(&mut self, diameter: f64) -> Result<(), DemError> {
         if let Wall::Mesh { .. } = self.engine.walls()[WALL_BOTTOM] {
             return Err(DemError::Scenario(silo_model::ModelError::Invalid {
@@ -664,7 +664,7 @@ impl Simulation {
         Ok(())
     }
 
-    /// Changes the Verlet skin (a performance setting; the lists are rebuilt) [m]. Rapier has
+    /// Changes the Verlet skin (a performance setting; the lists are rebuilt) \[m\]. Rapier has
     /// no Verlet list (its broad phase is its own): there only the scenario changes.
     pub fn set_skin(&mut self, skin: f64) -> Result<(), DemError> {
         let mut scenario = self.scenario.clone();
@@ -700,7 +700,7 @@ impl Simulation {
         })
     }
 
-    /// Lets a settled packing rest for `time` [s] with the shutter shut and no drive, before
+    /// Lets a settled packing rest for `time` \[s\] with the shutter shut and no drive, before
     /// the discharge: the time line of a run under a piston, which loads the column for its
     /// preload time before the orifice opens, for an undriven run compared with it. The
     /// discharge's time origin stays the opening. Only in phase [`Phase::Settled`].
@@ -748,7 +748,7 @@ impl Simulation {
         self.driver.settled_mass = Some(self.mass_in_silo());
     }
 
-    /// Mass of the grains in the silo (centre at or above the bottom) [kg].
+    /// Mass of the grains in the silo (centre at or above the bottom) \[kg\].
     pub fn mass_in_silo(&self) -> f64 {
         let st = self.engine.state();
         let bottom = self.engine.bottom_z();
@@ -774,7 +774,7 @@ impl Simulation {
         self.driver.previous = None;
     }
 
-    /// 2 <z> over the grains in the silo [m].
+    /// 2 \<z\> over the grains in the silo \[m\].
     pub fn column_height(&self) -> f64 {
         let st = self.engine.state();
         let bottom = self.engine.bottom_z();
@@ -965,7 +965,7 @@ impl Simulation {
         }
     }
 
-    /// The orifice diameter now (the gate's, or the silo's) [m].
+    /// The orifice diameter now (the gate's, or the silo's) \[m\].
     pub fn orifice_diameter(&self) -> f64 {
         match self.engine.walls()[WALL_BOTTOM] {
             Wall::OrificePlate { orifice_radius, .. } => 2.0 * orifice_radius,
@@ -1149,7 +1149,7 @@ impl Simulation {
         Some(sxy / sxx)
     }
 
-    /// Bulk density of the settled packing M / (pi R_s^2 2 <z>) [kg/m^3] (SPEC's
+    /// Bulk density of the settled packing M / (pi R_s^2 2 \<z\>) [kg/m^3] (SPEC's
     /// N m_p / (pi R_s^2 H_fill), with the grains' own masses), once settling is done (under a
     /// piston: as loaded, when the shutter opened).
     pub fn settled_bulk_density(&self) -> Option<f64> {
@@ -1171,7 +1171,7 @@ impl Simulation {
     }
 
     /// Writes each mesh wall, where it stands now, with the loads of the grains on its
-    /// triangles averaged since the shutter opened (force [N], pressure and shear stress [Pa]),
+    /// triangles averaged since the shutter opened (force \[N\], pressure and shear stress \[Pa\]),
     /// as `<dir>/wall_<name>.vtp`; returns the files written. Soft-sphere engine only: rapier
     /// does not measure the loads per triangle, and nothing is written on it.
     pub fn write_mesh_walls(
@@ -1366,7 +1366,7 @@ fn bottom_wall(scenario: &Scenario, r_max: f64) -> Wall {
     }
 }
 
-/// Centres [m], radii [m] and ids of the starting grains.
+/// Centres \[m\], radii \[m\] and ids of the starting grains.
 type InitialGrains = (Vec<Vector3<f64>>, Vec<f64>, Vec<u32>);
 
 /// Grains of the start: from the particle file, or inserted on a seeded lattice.

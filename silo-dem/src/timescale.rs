@@ -1,10 +1,10 @@
 //! Time scales of the Hertz contact, for choosing and checking the DEM time step.
 
-/// Rayleigh time of a sphere, `T_R = pi r sqrt(rho / G) / (0.1631 nu + 0.8766)` [s], with
+/// Rayleigh time of a sphere, `T_R = pi r sqrt(rho / G) / (0.1631 nu + 0.8766)` \[s\], with
 /// `G = E / (2 (1 + nu))` (the usual DEM estimate, e.g. LIGGGHTS and Thornton, "Granular
 /// Dynamics, Contact Mechanics and Particle System Simulations", 2015).
 ///
-/// * `radius` — sphere radius r [m]; `density` — rho [kg/m^3]; `youngs_modulus` — E [Pa];
+/// * `radius` — sphere radius r \[m\]; `density` — rho [kg/m^3]; `youngs_modulus` — E \[Pa\];
 ///   `poisson_ratio` — nu [-]
 pub fn rayleigh_time(radius: f64, density: f64, youngs_modulus: f64, poisson_ratio: f64) -> f64 {
     let shear_modulus = youngs_modulus / (2.0 * (1.0 + poisson_ratio));

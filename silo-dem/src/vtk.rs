@@ -66,9 +66,9 @@ pub fn polydata(state: &State) -> String {
     s
 }
 
-/// The `.vtp` text of a wall mesh displaced by `offset` [m], with per triangle (cell data) the
-/// force of the grains on it `force` [N], its area [m^2], the pressure (normal stress pushing
-/// the face along minus its normal) [Pa] and the magnitude of the shear stress [Pa].
+/// The `.vtp` text of a wall mesh displaced by `offset` \[m\], with per triangle (cell data) the
+/// force of the grains on it `force` \[N\], its area [m^2], the pressure (normal stress pushing
+/// the face along minus its normal) \[Pa\] and the magnitude of the shear stress \[Pa\].
 pub fn mesh_polydata(mesh: &TriMesh, offset: &Vector3<f64>, force: &[Vector3<f64>]) -> String {
     let (nv, nt) = (mesh.vertices.len(), mesh.len());
     let mut s = String::with_capacity(400 + nv * 60 + nt * 200);
@@ -121,9 +121,9 @@ pub fn mesh_polydata(mesh: &TriMesh, offset: &Vector3<f64>, force: &[Vector3<f64
     s
 }
 
-/// The stress of the force `force` [N] on triangle `t` of `mesh`: the pressure, the normal
-/// component pushing the face along minus its normal, per area [Pa], and the magnitude of the
-/// tangential component per area [Pa].
+/// The stress of the force `force` \[N\] on triangle `t` of `mesh`: the pressure, the normal
+/// component pushing the face along minus its normal, per area \[Pa\], and the magnitude of the
+/// tangential component per area \[Pa\].
 pub fn triangle_stress(mesh: &TriMesh, t: usize, force: &Vector3<f64>) -> (f64, f64) {
     let (n, a) = (mesh.normal(t), mesh.area(t));
     let normal = force.dot(&n);
@@ -160,7 +160,7 @@ impl SnapshotSeries {
         }
     }
 
-    /// Writes a snapshot of `state` at time `t` [s] and updates the collection.
+    /// Writes a snapshot of `state` at time `t` \[s\] and updates the collection.
     pub fn write(&mut self, t: f64, state: &State) -> Result<PathBuf, DemError> {
         let file = format!("{}_{:05}.vtp", self.stem, self.entries.len());
         let path = self.dir.join(&file);

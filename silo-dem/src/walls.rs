@@ -8,11 +8,11 @@ use nalgebra::Vector3;
 /// A sphere touching a wall.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WallContact {
-    /// overlap delta = r - distance to the closest point of the wall [m], > 0
+    /// overlap delta = r - distance to the closest point of the wall \[m\], > 0
     pub overlap: f64,
     /// unit normal from the wall to the sphere centre
     pub normal: Vector3<f64>,
-    /// the closest point of the wall [m]
+    /// the closest point of the wall \[m\]
     pub point: Vector3<f64>,
 }
 
@@ -21,34 +21,34 @@ pub struct WallContact {
 pub enum Wall {
     /// A one-sided infinite plane through `point` with unit `normal` pointing into the domain.
     Plane {
-        /// a point of the plane [m]
+        /// a point of the plane \[m\]
         point: Vector3<f64>,
         /// unit normal into the domain
         normal: Vector3<f64>,
     },
     /// The inner face of an infinite vertical cylinder on the z axis.
     Cylinder {
-        /// inner radius R_s [m]
+        /// inner radius R_s \[m\]
         radius: f64,
     },
     /// A horizontal plate at height `z` spanning `orifice_radius <= rho <= outer_radius`,
     /// two-sided, with the orifice's circular rim as an edge.
     OrificePlate {
-        /// height of the plate [m]
+        /// height of the plate \[m\]
         z: f64,
-        /// orifice radius D_o / 2 [m]
+        /// orifice radius D_o / 2 \[m\]
         orifice_radius: f64,
-        /// outer radius of the plate [m] (at least the silo radius)
+        /// outer radius of the plate \[m\] (at least the silo radius)
         outer_radius: f64,
     },
     /// The inner face of a cone on the z axis, radius `r_bottom` at z = 0 (the orifice) growing
     /// linearly to `r_top` at z = `height` (the cylinder); its two rims are edges.
     Cone {
-        /// radius at the bottom (the orifice's) [m]
+        /// radius at the bottom (the orifice's) \[m\]
         r_bottom: f64,
-        /// radius at the top (the silo's) [m]
+        /// radius at the top (the silo's) \[m\]
         r_top: f64,
-        /// height of the cone [m]
+        /// height of the cone \[m\]
         height: f64,
     },
     /// A wall of triangles, `Setup::meshes[index]` of the engine (its contacts are the mesh's,

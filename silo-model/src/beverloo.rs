@@ -7,7 +7,7 @@ use crate::fit::{levenberg_marquardt, linear_regression};
 /// Beverloo's mass flow rate [kg/s]; 0 when the effective orifice D_o - k d is not positive.
 ///
 /// * `c` — prefactor C [-]; `bulk_density` — rho_b [kg/m^3]; `gravity` — g [m/s^2];
-///   `orifice_diameter` — D_o [m]; `k` — empty-annulus factor [-]; `grain_diameter` — d [m]
+///   `orifice_diameter` — D_o \[m\]; `k` — empty-annulus factor [-]; `grain_diameter` — d \[m\]
 pub fn flow_rate(
     c: f64,
     bulk_density: f64,
@@ -38,7 +38,7 @@ pub struct BeverlooFit {
     pub rms_relative: f64,
 }
 
-/// Fits C and k to (D_o [m], Q [kg/s]) pairs by least squares on the relative residuals, starting
+/// Fits C and k to (D_o \[m\], Q [kg/s]) pairs by least squares on the relative residuals, starting
 /// from the straight line `Q^(2/5) = (C rho_b sqrt g)^(2/5) (D_o - k d)`.
 pub fn fit(
     points: &[(f64, f64)],

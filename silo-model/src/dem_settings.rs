@@ -27,7 +27,7 @@ pub enum ContactModel {
 
 /// Triangle meshes (STL files, ASCII or binary) that replace the analytic walls of the silo in
 /// the DEM. The mesh's coordinates are the silo's: the axis is z, the bottom (orifice plane) is
-/// at z = 0 [m]. A relative path is taken relative to the scenario file's folder.
+/// at z = 0 \[m\]. A relative path is taken relative to the scenario file's folder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MeshWalls {
@@ -40,7 +40,7 @@ pub struct MeshWalls {
     pub bottom: Option<PathBuf>,
     /// contacts of one grain with one mesh whose normals differ by less than this angle are one
     /// contact (the deepest is kept), so that a faceted curved wall pushes like a smooth one
-    /// [degrees], in [0, 60]
+    /// \[degrees\], in [0, 60]
     #[serde(default = "MeshWalls::default_coplanar_angle_deg")]
     pub coplanar_angle_deg: f64,
 }
@@ -133,7 +133,7 @@ pub struct RapierSettings {
     /// contacts, and each substep carries it a few contacts further
     #[serde(default = "RapierSettings::default_solver_iterations")]
     pub solver_iterations: usize,
-    /// natural frequency of the contact's penetration spring f [Hz] (see the type's docs)
+    /// natural frequency of the contact's penetration spring f \[Hz\] (see the type's docs)
     #[serde(default = "RapierSettings::default_contact_frequency")]
     pub contact_frequency: f64,
     /// damping ratio of the penetration spring [-]: 1 (critical) pushes overlaps out without
@@ -251,7 +251,7 @@ pub struct DemSettings {
     /// settings of the rapier engine
     #[serde(default, skip_serializing_if = "RapierSettings::is_default")]
     pub rapier: RapierSettings,
-    /// integration time step dt [s]; on the soft-sphere engine refused above 0.2 of the
+    /// integration time step dt \[s\]; on the soft-sphere engine refused above 0.2 of the
     /// Rayleigh time, on rapier above half a grain radius per step at `dem.rapier.max_speed`
     #[serde(default = "DemSettings::default_time_step")]
     pub time_step: f64,
@@ -271,38 +271,38 @@ pub struct DemSettings {
     /// the contact law
     #[serde(default)]
     pub contact: ContactModel,
-    /// Verlet-list skin [m]; lists are rebuilt when a grain has moved half of it
+    /// Verlet-list skin \[m\]; lists are rebuilt when a grain has moved half of it
     #[serde(default = "DemSettings::default_skin")]
     pub skin: f64,
-    /// settling with the shutter closed lasts at least this long [s]
+    /// settling with the shutter closed lasts at least this long \[s\]
     #[serde(default = "DemSettings::default_settle_time")]
     pub settle_time: f64,
     /// after `settle_time`, settling goes on until the mean kinetic energy per grain falls below
-    /// this [J]; 0 settles for exactly `settle_time`
+    /// this \[J\]; 0 settles for exactly `settle_time`
     #[serde(default)]
     pub settle_kinetic_energy: f64,
-    /// settling stops here even if the kinetic energy is still above the threshold [s]
+    /// settling stops here even if the kinetic energy is still above the threshold \[s\]
     #[serde(default = "DemSettings::default_settle_max_time")]
     pub settle_max_time: f64,
-    /// length of the discharge after the shutter opens [s]
+    /// length of the discharge after the shutter opens \[s\]
     #[serde(default = "DemSettings::default_discharge_time")]
     pub discharge_time: f64,
-    /// grains are removed when their centre falls this far below the bottom [m]
+    /// grains are removed when their centre falls this far below the bottom \[m\]
     #[serde(default = "DemSettings::default_removal_depth")]
     pub removal_depth: f64,
     /// re-insert removed grains at the top of the column (steady flow)
     #[serde(default)]
     pub reinsert: bool,
-    /// spacing of the measurement samples [s]
+    /// spacing of the measurement samples \[s\]
     #[serde(default = "DemSettings::default_sample_interval")]
     pub sample_interval: f64,
-    /// window over which the flow rate Q(t) is measured [s]
+    /// window over which the flow rate Q(t) is measured \[s\]
     #[serde(default = "DemSettings::default_flow_window")]
     pub flow_window: f64,
-    /// spacing of VTK particle snapshots [s]; 0 writes none
+    /// spacing of VTK particle snapshots \[s\]; 0 writes none
     #[serde(default)]
     pub snapshot_interval: f64,
-    /// spacing of checkpoints [s]; 0 writes none
+    /// spacing of checkpoints \[s\]; 0 writes none
     #[serde(default)]
     pub checkpoint_interval: f64,
     /// STL meshes in place of the analytic cylinder and bottom (none: the analytic walls)

@@ -30,7 +30,7 @@ pub enum Schedule {
 }
 
 impl Schedule {
-    /// The value at time `t` [s].
+    /// The value at time `t` \[s\].
     pub fn value(&self, t: f64) -> f64 {
         match self {
             Schedule::Constant(v) => *v,
@@ -135,12 +135,12 @@ pub enum Piston {
     /// Force control: a servo keeps the total downward force (weight included) at
     /// `pressure * pi R_s^2`; the piston moves under that force and the grains' reaction.
     Force {
-        /// surcharge sigma_0 on the free surface [Pa]
+        /// surcharge sigma_0 on the free surface \[Pa\]
         pressure: Schedule,
-        /// piston mass m_p [kg] (its inertia; its weight is part of the servo's force)
+        /// piston mass m_p \[kg\] (its inertia; its weight is part of the servo's force)
         #[serde(default = "default_piston_mass")]
         mass: f64,
-        /// settling under the load, with the shutter still closed, before the orifice opens [s]
+        /// settling under the load, with the shutter still closed, before the orifice opens \[s\]
         #[serde(default = "default_preload_time")]
         preload_time: f64,
     },
@@ -149,10 +149,10 @@ pub enum Piston {
     Velocity {
         /// downward speed of the piston [m/s] (>= 0)
         speed: Schedule,
-        /// settling under the piston's weight before the orifice opens [s]
+        /// settling under the piston's weight before the orifice opens \[s\]
         #[serde(default = "default_preload_time")]
         preload_time: f64,
-        /// piston mass m_p [kg] (its weight loads the column while it settles)
+        /// piston mass m_p \[kg\] (its weight loads the column while it settles)
         #[serde(default = "default_piston_mass")]
         mass: f64,
     },
@@ -166,7 +166,7 @@ fn default_preload_time() -> f64 {
 }
 
 impl Piston {
-    /// The time the column settles under the piston before the orifice opens [s].
+    /// The time the column settles under the piston before the orifice opens \[s\].
     pub fn preload_time(&self) -> f64 {
         match self {
             Piston::Force { preload_time, .. } | Piston::Velocity { preload_time, .. } => {
@@ -175,14 +175,14 @@ impl Piston {
         }
     }
 
-    /// The piston's mass [kg].
+    /// The piston's mass \[kg\].
     pub fn mass(&self) -> f64 {
         match self {
             Piston::Force { mass, .. } | Piston::Velocity { mass, .. } => *mass,
         }
     }
 
-    /// The surcharge at time `t` [Pa] (0 for a velocity-controlled piston, whose force is an
+    /// The surcharge at time `t` \[Pa\] (0 for a velocity-controlled piston, whose force is an
     /// outcome).
     pub fn surcharge(&self, t: f64) -> f64 {
         match self {
@@ -234,9 +234,9 @@ pub struct Vibration {
     /// vertical or horizontal
     #[serde(default)]
     pub direction: Direction,
-    /// frequency f [Hz]
+    /// frequency f \[Hz\]
     pub frequency: f64,
-    /// displacement amplitude A [m]
+    /// displacement amplitude A \[m\]
     pub amplitude: Schedule,
 }
 
@@ -247,7 +247,7 @@ impl Vibration {
     }
 
     /// The silo's displacement, velocity and acceleration along the direction at time `t`
-    /// ([m], [m/s], [m/s^2]): `s = A sin(w t)`, `s' = A' sin + A w cos`,
+    /// (\[m\], [m/s], [m/s^2]): `s = A sin(w t)`, `s' = A' sin + A w cos`,
     /// `s'' = 2 A' w cos - A w^2 sin` (A piecewise linear, so A'' = 0 between its points).
     pub fn motion(&self, t: f64) -> (f64, f64, f64) {
         let w = self.omega();
@@ -277,7 +277,7 @@ impl Vibration {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gate {
-    /// orifice diameter D_o(t) [m]; it replaces `silo.orifice_diameter`
+    /// orifice diameter D_o(t) \[m\]; it replaces `silo.orifice_diameter`
     pub diameter: Schedule,
 }
 
@@ -322,18 +322,18 @@ impl Drives {
         piston || vib || gate
     }
 
-    /// The orifice diameter at time `t` [m]: the gate's, or the silo's fixed one.
+    /// The orifice diameter at time `t` \[m\]: the gate's, or the silo's fixed one.
     pub fn orifice_diameter(&self, t: f64, fixed: f64) -> f64 {
         self.gate.as_ref().map_or(fixed, |g| g.diameter.value(t))
     }
 
-    /// The surcharge on the free surface at time `t` [Pa].
+    /// The surcharge on the free surface at time `t` \[Pa\].
     pub fn surcharge(&self, t: f64) -> f64 {
         self.piston.as_ref().map_or(0.0, |p| p.surcharge(t))
     }
 
     /// The silo's vibration displacement, velocity and acceleration at `t` as vectors
-    /// (x, y, z) [m], [m/s], [m/s^2]; zero without vibration.
+    /// (x, y, z) \[m\], [m/s], [m/s^2]; zero without vibration.
     pub fn silo_motion(&self, t: f64) -> ([f64; 3], [f64; 3], [f64; 3]) {
         match &self.vibration {
             None => ([0.0; 3], [0.0; 3], [0.0; 3]),

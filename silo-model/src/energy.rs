@@ -15,15 +15,15 @@ pub fn orifice_velocity(q: f64, orifice_density: f64, orifice_area: f64) -> f64 
     q / (orifice_density * orifice_area)
 }
 
-/// Gravity power on the grains in the silo, `W_g = M g v` (the paper's W_g) [W].
+/// Gravity power on the grains in the silo, `W_g = M g v` (the paper's W_g) \[W\].
 ///
-/// * `mass` — mass in the silo M [kg]; `gravity` — g [m/s^2]; `v` — column velocity [m/s]
+/// * `mass` — mass in the silo M \[kg\]; `gravity` — g [m/s^2]; `v` — column velocity [m/s]
 pub fn gravity_power(mass: f64, gravity: f64, v: f64) -> f64 {
     mass * gravity * v
 }
 
 /// Kinetic energy carried out of the orifice per unit time, `W_out = Q v_o^2 / 2` (the paper's
-/// W_out) [W].
+/// W_out) \[W\].
 ///
 /// * `q` — mass flow rate [kg/s]; `v_o` — exit velocity [m/s]
 pub fn outflow_power(q: f64, v_o: f64) -> f64 {
@@ -37,9 +37,9 @@ pub fn contact_area(radius: f64, height: f64, alpha: f64) -> f64 {
     std::f64::consts::PI * radius * (2.0 * height + alpha * radius)
 }
 
-/// Frictional dissipation, `W_D = mu(I) P A v` (the paper's W_D) [W].
+/// Frictional dissipation, `W_D = mu(I) P A v` (the paper's W_D) \[W\].
 ///
-/// * `mu` — effective friction [-]; `pressure` — mean column pressure P [Pa];
+/// * `mu` — effective friction [-]; `pressure` — mean column pressure P \[Pa\];
 ///   `area` — contact area A [m^2]; `v` — column velocity [m/s]
 pub fn dissipation_power(mu: f64, pressure: f64, area: f64, v: f64) -> f64 {
     mu * pressure * area * v
@@ -47,37 +47,37 @@ pub fn dissipation_power(mu: f64, pressure: f64, area: f64, v: f64) -> f64 {
 
 /// Power a piston injects through the free surface, `W_p = F v_s` with `v_s` the free surface's
 /// downward velocity, equal to the column velocity (Madrid, Darias & Pugnaloni, EPL 2018:
-/// forced flow; per unit mass discharged, `sigma_0 / rho_b`) [W].
+/// forced flow; per unit mass discharged, `sigma_0 / rho_b`) \[W\].
 ///
-/// * `force` — downward force on the free surface [N]; `v_s` — its velocity [m/s]
+/// * `force` — downward force on the free surface \[N\]; `v_s` — its velocity [m/s]
 pub fn piston_power(force: f64, v_s: f64) -> f64 {
     force * v_s
 }
 
 /// Power that vibration's fluidisation injects, `W_f = e_f Q`, with `e_f` the energy per unit
 /// mass discharged, `c (A w)^2` (calibrated against the DEM: Janda et al. EPL 2009 find gentle
-/// vibration barely changes Q; Pascot et al. 2020 find either sign at stronger shaking) [W].
+/// vibration barely changes Q; Pascot et al. 2020 find either sign at stronger shaking) \[W\].
 ///
 /// * `energy_per_mass` — e_f [J/kg]; `q` — mass flow rate [kg/s]
 pub fn fluidisation_power(energy_per_mass: f64, q: f64) -> f64 {
     energy_per_mass * q
 }
 
-/// Kinetic energy of the grains inside the silo, `K_in = M v^2 / 2` [J].
+/// Kinetic energy of the grains inside the silo, `K_in = M v^2 / 2` \[J\].
 pub fn internal_kinetic_energy(mass: f64, v: f64) -> f64 {
     0.5 * mass * v * v
 }
 
-/// Rate of change of the internal kinetic energy (the paper's dK_in/dt) [W]:
+/// Rate of change of the internal kinetic energy (the paper's dK_in/dt) \[W\]:
 /// `d(M v^2 / 2)/dt = (dM/dt) v^2 / 2 + M v dv/dt`.
 ///
-/// * `mass` — M [kg]; `dmass_dt` — dM/dt [kg/s]; `v` — column velocity [m/s];
+/// * `mass` — M \[kg\]; `dmass_dt` — dM/dt [kg/s]; `v` — column velocity [m/s];
 ///   `dv_dt` — its rate of change [m/s^2]
 pub fn internal_kinetic_rate(mass: f64, dmass_dt: f64, v: f64, dv_dt: f64) -> f64 {
     0.5 * dmass_dt * v * v + mass * v * dv_dt
 }
 
-/// One evaluation of every term of the balance at a state, [W] each.
+/// One evaluation of every term of the balance at a state, \[W\] each.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PowerBalance {
     /// gravity power W_g (in the lab's gravity g)
@@ -98,7 +98,7 @@ pub struct PowerBalance {
 
 impl PowerBalance {
     /// What the balance fails to close by,
-    /// `W_g + W_p + W_v - dK_in/dt - W_out - dE/dt - W_D` [W]; zero on an exact solution.
+    /// `W_g + W_p + W_v - dK_in/dt - W_out - dE/dt - W_D` \[W\]; zero on an exact solution.
     pub fn residual(&self) -> f64 {
         self.gravity + self.forcing + self.vibration
             - self.kinetic_rate

@@ -35,7 +35,7 @@ pub enum ModelError {
     /// The integrator could not continue (step size underflow, too many steps).
     #[error("ODE solver failed at t = {t} s: {message}")]
     Solver {
-        /// time reached [s]
+        /// time reached \[s\]
         t: f64,
         /// what the integrator reported
         message: String,

@@ -180,7 +180,7 @@ pub struct ParamFit {
 }
 
 /// Fits alpha of the paper's pressure law `P = rho_b g (h - gamma) / (mu (2 h / R_s + alpha))` to
-/// measured (M [kg], P [Pa]) pairs, mu and gamma fixed (ordinary least squares on P).
+/// measured (M \[kg\], P \[Pa\]) pairs, mu and gamma fixed (ordinary least squares on P).
 ///
 /// `ctx` gives R_s, rho_b, g and gamma (its own alpha is ignored); `alpha0` is the starting guess.
 pub fn fit_paper_alpha(

@@ -6,7 +6,7 @@
 //! `v = Q / (rho_b A_s)` and `W_out = Q^3 / (2 rho_o^2 A_o^2)`:
 //!
 //! * the *driving* energy `e(M, Q) = (W_g - W_D) / Q = g h - mu(I) P A / (rho_b A_s)` [J/kg],
-//!   with h = M / (rho_b A_s) the column height; e / g is the paper's radicand [m];
+//!   with h = M / (rho_b A_s) the column height; e / g is the paper's radicand \[m\];
 //! * the outflow coefficient `c = W_out / Q^3 = 1 / (2 rho_o^2 A_o^2)`.
 //!
 //! **Quasi-static form** (dK_in/dt neglected; the paper's Eq. for dM/dt): `e(M, Q) = c Q^2`, so
@@ -85,7 +85,7 @@ use crate::scenario::{DriveCoefficients, OdeForm, Scenario, SolverSettings};
 
 pub mod jacobian;
 
-/// The paper's radicand `gamma = (D_o - k d)^5 / D_o^4` [m], for which the quasi-static ODE gives
+/// The paper's radicand `gamma = (D_o - k d)^5 / D_o^4` \[m\], for which the quasi-static ODE gives
 /// Beverloo's rule (9.2e-3 m for D_o = 15 mm, d = 1 mm, k = 1.4).
 pub fn paper_gamma(orifice_diameter: f64, grain_diameter: f64, k: f64) -> f64 {
     (orifice_diameter - k * grain_diameter).powi(5) / orifice_diameter.powi(4)
@@ -121,31 +121,31 @@ impl StopReason {
 /// One point of a solution, with every term of the balance.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
-    /// time since the orifice opened [s]
+    /// time since the orifice opened \[s\]
     pub t: f64,
-    /// mass in the silo M [kg]
+    /// mass in the silo M \[kg\]
     pub mass: f64,
-    /// mass discharged so far M_0 - M [kg]
+    /// mass discharged so far M_0 - M \[kg\]
     pub discharged: f64,
     /// outlet mass flow rate Q = -dM/dt [kg/s]
     pub q: f64,
     /// dQ/dt [kg/s^2] (0 in the quasi-static form, where it is neglected)
     pub dq_dt: f64,
-    /// column height h [m]
+    /// column height h \[m\]
     pub height: f64,
-    /// mean column pressure P [Pa]
+    /// mean column pressure P \[Pa\]
     pub pressure: f64,
     /// inertial number I [-]
     pub inertial_number: f64,
     /// effective friction mu(I) [-]
     pub mu: f64,
-    /// the paper's radicand e / g [m] (gamma for the paper's law)
+    /// the paper's radicand e / g \[m\] (gamma for the paper's law)
     pub radicand: f64,
-    /// every power term [W]
+    /// every power term \[W\]
     pub powers: PowerBalance,
     /// the drives at this instant
     pub actuation: Actuation,
-    /// force of the piston on the free surface [N] (the surcharge's, or the one a
+    /// force of the piston on the free surface \[N\] (the surcharge's, or the one a
     /// velocity-controlled piston needs; 0 without a piston)
     pub piston_force: f64,
 }
@@ -154,9 +154,9 @@ pub struct Sample {
 /// inputs of the controller are the surcharge, the vibration amplitude and the gate diameter).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Actuation {
-    /// surcharge on the free surface sigma_0 [Pa]
+    /// surcharge on the free surface sigma_0 \[Pa\]
     pub surcharge: f64,
-    /// orifice diameter D_o [m]
+    /// orifice diameter D_o \[m\]
     pub orifice_diameter: f64,
     /// vertical acceleration of the silo s_z'' [m/s^2] (the silo frame's gravity is g + s_z'')
     pub silo_acceleration: f64,
@@ -174,11 +174,11 @@ pub struct Actuation {
 
 /// What every power term needs to know about the column at one state.
 struct Column {
-    /// mass in the silo, clamped at zero [kg]
+    /// mass in the silo, clamped at zero \[kg\]
     mass: f64,
-    /// column height [m]
+    /// column height \[m\]
     height: f64,
-    /// mean pressure [Pa]
+    /// mean pressure \[Pa\]
     pressure: f64,
     /// inertial number [-]
     inertial_number: f64,
@@ -208,7 +208,7 @@ pub struct Solution {
     pub samples: Vec<Sample>,
     /// why the solution ended
     pub stop: StopReason,
-    /// when it ended [s]
+    /// when it ended \[s\]
     pub stop_time: f64,
     /// integrator statistics
     pub stats: SolveStats,
@@ -217,11 +217,11 @@ pub struct Solution {
 /// The energy-balance model of one silo, with its parameters checked and derived once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlowModel {
-    /// silo radius R_s [m]
+    /// silo radius R_s \[m\]
     pub radius: f64,
-    /// orifice diameter D_o without a gate [m]
+    /// orifice diameter D_o without a gate \[m\]
     pub orifice_diameter: f64,
-    /// grain diameter d [m]
+    /// grain diameter d \[m\]
     pub grain_diameter: f64,
     /// grain material density rho [kg/m^3]
     pub grain_density: f64,
@@ -243,9 +243,9 @@ pub struct FlowModel {
     pub coefficients: DriveCoefficients,
     /// what acts on the silo
     pub drives: Drives,
-    /// initial mass M_0 [kg]
+    /// initial mass M_0 \[kg\]
     pub initial_mass: f64,
-    /// below this mass the silo counts as empty: one grain [kg]
+    /// below this mass the silo counts as empty: one grain \[kg\]
     pub empty_mass: f64,
     ctx: PressureContext,
     section_area: f64,
@@ -287,7 +287,7 @@ impl FlowModel {
         })
     }
 
-    /// The paper's radicand gamma [m] for the silo's own orifice.
+    /// The paper's radicand gamma \[m\] for the silo's own orifice.
     pub fn gamma(&self) -> f64 {
         self.ctx.gamma
     }
@@ -351,8 +351,8 @@ impl FlowModel {
         a
     }
 
-    /// The orifice a horizontal vibration of amplitude `amplitude` [m] leaves the flow,
-    /// `D_o - c_A A` (at least 0) [m] ([`DriveCoefficients::horizontal_orifice_sweep`]).
+    /// The orifice a horizontal vibration of amplitude `amplitude` \[m\] leaves the flow,
+    /// `D_o - c_A A` (at least 0) \[m\] ([`DriveCoefficients::horizontal_orifice_sweep`]).
     pub fn swept_orifice(&self, orifice_diameter: f64, amplitude: f64) -> f64 {
         (orifice_diameter - self.coefficients.horizontal_orifice_sweep * amplitude).max(0.0)
     }
@@ -369,7 +369,7 @@ impl FlowModel {
             / (self.gravity * self.grain_diameter)
     }
 
-    /// How much of the silo frame's acceleration s'' a vibration at `frequency` [Hz] passes to
+    /// How much of the silo frame's acceleration s'' a vibration at `frequency` \[Hz\] passes to
     /// the flow: `1 / sqrt(1 + (w tau_v)^2)`, the gain of a first-order lag with the response
     /// time tau_v of [`DriveCoefficients::vibration_response_time`] (1 for tau_v = 0: the exact
     /// silo-frame gravity g + s''(t)) [-].
@@ -378,7 +378,7 @@ impl FlowModel {
         1.0 / (1.0 + wt * wt).sqrt()
     }
 
-    /// Column height for a mass in the silo, h = M / (rho_b A_s) [m] (0 for M <= 0).
+    /// Column height for a mass in the silo, h = M / (rho_b A_s) \[m\] (0 for M <= 0).
     pub fn height(&self, mass: f64) -> f64 {
         mass.max(0.0) / (self.bulk_density * self.section_area)
     }
@@ -417,7 +417,7 @@ impl FlowModel {
     }
 
     /// The share eta of the piston's work that reaches an orifice of diameter `orifice_diameter`
-    /// [m] under an empty column, `eta = min(1, kappa_s gamma (D_o - k d) / D_s^2)` =
+    /// \[m\] under an empty column, `eta = min(1, kappa_s gamma (D_o - k d) / D_s^2)` =
     /// `min(1, kappa_s (D_o - k d)^6 / (D_o^4 D_s^2))`, and its slope deta/dD_o [1/m] (0 where
     /// the min holds at 1). Beverloo's empty annulus k d enters as it does in gamma, so that the
     /// forced flow scales as sqrt(rho_b P) (D_o - k d)^3 / D_s (Pugnaloni, Madrid & Darias,
@@ -443,7 +443,7 @@ impl FlowModel {
         (raw, slope)
     }
 
-    /// Mean column pressure P [Pa] at mass `mass` under actuation `act`.
+    /// Mean column pressure P \[Pa\] at mass `mass` under actuation `act`.
     ///
     /// The closure's own P(h) in the silo frame's gravity, plus the surcharge sigma_0:
     /// * the paper's law gains `sigma_0 (1 - eta e^(-h / lambda_s)) / (mu (2 h / R_s + alpha))`,
@@ -480,7 +480,7 @@ impl FlowModel {
         p.max(0.0)
     }
 
-    /// Mean column pressure P(M) [Pa] at rest.
+    /// Mean column pressure P(M) \[Pa\] at rest.
     pub fn mean_pressure(&self, mass: f64) -> f64 {
         self.pressure_under(mass, &self.at_rest())
     }
@@ -604,7 +604,7 @@ impl FlowModel {
         }
     }
 
-    /// The force on the free surface [N]: sigma_0 A_s for a force-controlled piston; for a
+    /// The force on the free surface \[N\]: sigma_0 A_s for a force-controlled piston; for a
     /// velocity-controlled one the force that makes the quasi-static flow rate equal
     /// rho_b A_s v_p (0 when the free flow is faster, infinite against a closed gate).
     pub fn piston_force(&self, mass: f64, act: &Actuation) -> f64 {
@@ -1009,7 +1009,7 @@ impl FlowModel {
     }
 }
 
-/// How fast a closed gate stops the flow in the inertial form [s].
+/// How fast a closed gate stops the flow in the inertial form \[s\].
 pub const CLOSED_GATE_TIME: f64 = 1e-3;
 
 /// The root of a strictly falling `f` on `[0, q_hi]` with `f(0) = f0 > 0`: Illinois-modified

@@ -8,7 +8,7 @@ use crate::error::{Result, invalid, require_non_negative, require_positive};
 /// What a pressure closure needs to know about the silo, fixed for one model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PressureContext {
-    /// silo radius R_s [m]
+    /// silo radius R_s \[m\]
     pub radius: f64,
     /// bulk density rho_b [kg/m^3]
     pub bulk_density: f64,
@@ -16,7 +16,7 @@ pub struct PressureContext {
     pub gravity: f64,
     /// bottom contact-area factor alpha [-]
     pub alpha: f64,
-    /// the paper's radicand gamma = (D_o - k d)^5 / D_o^4 [m]
+    /// the paper's radicand gamma = (D_o - k d)^5 / D_o^4 \[m\]
     pub gamma: f64,
 }
 
@@ -44,13 +44,13 @@ pub enum PressureLaw {
         /// wall friction coefficient mu_w [-]
         #[serde(default = "default_wall_friction")]
         wall_friction: f64,
-        /// pressure on the free surface sigma_0 [Pa]
+        /// pressure on the free surface sigma_0 \[Pa\]
         #[serde(default)]
         surcharge: f64,
     },
     /// The fluid limit: no wall support, isotropic stress, `P = sigma_0 + rho_b g h / 2`.
     Hydrostatic {
-        /// pressure on the free surface sigma_0 [Pa]
+        /// pressure on the free surface sigma_0 \[Pa\]
         #[serde(default)]
         surcharge: f64,
     },
@@ -76,7 +76,7 @@ impl Default for PressureLaw {
 }
 
 impl PressureLaw {
-    /// Mean column pressure P [Pa] for a column of height `height` [m].
+    /// Mean column pressure P \[Pa\] for a column of height `height` \[m\].
     pub fn mean_pressure(&self, ctx: &PressureContext, height: f64) -> f64 {
         let h = height.max(0.0);
         match *self {
@@ -119,7 +119,7 @@ impl PressureLaw {
     }
 }
 
-/// The paper's law `P = rho_b g (h - gamma) / (mu (2 h / R_s + alpha))` [Pa], 0 for h <= gamma.
+/// The paper's law `P = rho_b g (h - gamma) / (mu (2 h / R_s + alpha))` \[Pa\], 0 for h <= gamma.
 pub fn paper_pressure(ctx: &PressureContext, mu: f64, h: f64) -> f64 {
     if h <= ctx.gamma {
         return 0.0;
@@ -127,7 +127,7 @@ pub fn paper_pressure(ctx: &PressureContext, mu: f64, h: f64) -> f64 {
     ctx.bulk_density * ctx.gravity * (h - ctx.gamma) / (mu * (2.0 * h / ctx.radius + ctx.alpha))
 }
 
-/// Janssen's vertical stress averaged over a column of depth `h`, times (1 + 2K)/3 [Pa].
+/// Janssen's vertical stress averaged over a column of depth `h`, times (1 + 2K)/3 \[Pa\].
 ///
 /// `<sigma_v> = rho_b g lambda + (sigma_0 - rho_b g lambda) (lambda / h) (1 - exp(-h / lambda))`,
 /// which tends to `sigma_0 + rho_b g h / 2` for h << lambda and to `rho_b g lambda` for h >> lambda.
@@ -165,7 +165,7 @@ pub struct PressureGradient {
     pub gamma: f64,
 }
 
-/// The partial derivatives of [`paper_pressure`] at height `h` [m] (the law takes no
+/// The partial derivatives of [`paper_pressure`] at height `h` \[m\] (the law takes no
 /// surcharge: `surcharge` is 0):
 /// * `dP/dh = rho_b g (2 gamma / R_s + alpha) / (mu (2 h / R_s + alpha)^2)`,
 /// * `dP/dg = rho_b (h - gamma) / (mu (2 h / R_s + alpha))` (= P / g),
@@ -222,7 +222,7 @@ fn janssen_slope_closed(x: f64) -> f64 {
     ((-x).exp() * (1.0 + x) - 1.0) / (x * x)
 }
 
-/// The partial derivatives of [`janssen_mean_pressure`] at depth `h` >= 0 [m], arguments as
+/// The partial derivatives of [`janssen_mean_pressure`] at depth `h` >= 0 \[m\], arguments as
 /// there; with `k3 = (1 + 2K) / 3`, `S = rho_b g lambda`, `x = h / lambda` and
 /// `phi(x) = (1 - e^-x) / x`:
 /// * `dP/dh = k3 (sigma_0 - S) phi'(x) / lambda`,
@@ -247,7 +247,7 @@ pub fn janssen_mean_pressure_gradient(
     }
 }
 
-/// Janssen's vertical stress at depth `z` below the free surface [Pa].
+/// Janssen's vertical stress at depth `z` below the free surface \[Pa\].
 pub fn janssen_vertical_stress(
     ctx: &PressureContext,
     k: f64,
@@ -259,8 +259,8 @@ pub fn janssen_vertical_stress(
     saturated + (surcharge - saturated) * (-z / lambda).exp()
 }
 
-/// Janssen's screening length `lambda = D_s / (4 mu_w K)` [m] and saturated vertical stress
-/// `rho_b g lambda` [Pa].
+/// Janssen's screening length `lambda = D_s / (4 mu_w K)` \[m\] and saturated vertical stress
+/// `rho_b g lambda` \[Pa\].
 pub fn janssen_scales(ctx: &PressureContext, k: f64, wall_friction: f64) -> (f64, f64) {
     let lambda = ctx.radius / (2.0 * wall_friction * k);
     (lambda, ctx.bulk_density * ctx.gravity * lambda)

@@ -129,9 +129,9 @@ impl Rheology {
 /// rate estimated as the column velocity over the silo radius [-].
 ///
 /// * `v` — mean downward velocity of the grains in the column [m/s]
-/// * `radius` — silo radius R_s [m]
-/// * `diameter` — grain diameter d [m]
-/// * `pressure` — mean column pressure P [Pa]
+/// * `radius` — silo radius R_s \[m\]
+/// * `diameter` — grain diameter d \[m\]
+/// * `pressure` — mean column pressure P \[Pa\]
 /// * `density` — grain material density rho [kg/m^3]
 ///
 /// Returns +infinity when P = 0 and v > 0 (a pressure-free flow is fully inertial), 0 when v = 0.

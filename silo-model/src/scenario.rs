@@ -20,9 +20,9 @@ pub const STANDARD_GRAVITY: f64 = 9.81;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Silo {
-    /// inner radius of the cylinder R_s [m]
+    /// inner radius of the cylinder R_s \[m\]
     pub radius: f64,
-    /// diameter of the circular orifice in the flat bottom D_o [m]
+    /// diameter of the circular orifice in the flat bottom D_o \[m\]
     pub orifice_diameter: f64,
     /// a conical hopper between the cylinder and the orifice (DEM only: the energy-balance
     /// model is the paper's, for a flat bottom)
@@ -34,12 +34,12 @@ pub struct Silo {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Hopper {
-    /// half-angle of the cone from the vertical [degrees], in (0, 90)
+    /// half-angle of the cone from the vertical \[degrees\], in (0, 90)
     pub half_angle_deg: f64,
 }
 
 impl Hopper {
-    /// height of the cone, (R_s - D_o / 2) / tan(theta) [m]
+    /// height of the cone, (R_s - D_o / 2) / tan(theta) \[m\]
     pub fn height(&self, silo_radius: f64, orifice_diameter: f64) -> f64 {
         (silo_radius - 0.5 * orifice_diameter) / self.half_angle_deg.to_radians().tan()
     }
@@ -91,7 +91,7 @@ impl Silo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Grains {
-    /// grain diameter d [m]
+    /// grain diameter d \[m\]
     pub diameter: f64,
     /// density of the grain material rho [kg/m^3] (not the bulk density)
     #[serde(default = "Grains::default_density")]
@@ -102,7 +102,7 @@ pub struct Grains {
     /// normal coefficient of restitution e [-]
     #[serde(default = "Grains::default_restitution")]
     pub restitution: f64,
-    /// Young's modulus E [Pa] (soft, as in silo-mini, to allow a 1e-5 s step)
+    /// Young's modulus E \[Pa\] (soft, as in silo-mini, to allow a 1e-5 s step)
     #[serde(default = "Grains::default_youngs_modulus")]
     pub youngs_modulus: f64,
     /// Poisson's ratio nu [-]
@@ -127,7 +127,7 @@ impl Grains {
         0.3
     }
 
-    /// mass of one grain m_p = rho pi d^3 / 6 [kg]
+    /// mass of one grain m_p = rho pi d^3 / 6 \[kg\]
     pub fn grain_mass(&self) -> f64 {
         self.density * std::f64::consts::PI * self.diameter.powi(3) / 6.0
     }
@@ -154,7 +154,7 @@ impl Grains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Fill {
-    /// initial height of the granular column above the bottom z_0 [m]
+    /// initial height of the granular column above the bottom z_0 \[m\]
     pub height: f64,
     /// bulk density of the packing in the silo rho_b [kg/m^3]
     pub bulk_density: f64,
@@ -245,7 +245,7 @@ pub struct DriveCoefficients {
     /// narrowing and strong shear speeding the flow: Pongo et al., arXiv:2210.14115).
     #[serde(default)]
     pub horizontal_friction: f64,
-    /// tau_v: the response time of the flow to the silo frame's gravity g + s''(t) [s]; a
+    /// tau_v: the response time of the flow to the silo frame's gravity g + s''(t) \[s\]; a
     /// vibration at w passes `1 / sqrt(1 + (w tau_v)^2)` of s'' (0: the exact, instantaneous
     /// response)
     #[serde(default)]
@@ -258,7 +258,7 @@ pub struct DriveCoefficients {
     /// the next 0.2 s, while the screened transmission gives it 1%)
     #[serde(default)]
     pub surcharge_startup: f64,
-    /// t_s: the duration of that start-up [s] (calibrated with epsilon_s; the default, 0.16 s,
+    /// t_s: the duration of that start-up \[s\] (calibrated with epsilon_s; the default, 0.16 s,
     /// is where the DEM's surge ends through 15 and 18 mm)
     #[serde(default = "DriveCoefficients::default_startup_time")]
     pub surcharge_startup_time: f64,
@@ -372,10 +372,10 @@ impl Default for ModelParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSettings {
-    /// end of the integration if the silo has not emptied nor arrested before [s]
+    /// end of the integration if the silo has not emptied nor arrested before \[s\]
     #[serde(default = "SolverSettings::default_t_end")]
     pub t_end: f64,
-    /// spacing of the trace samples [s]
+    /// spacing of the trace samples \[s\]
     #[serde(default = "SolverSettings::default_output_interval")]
     pub output_interval: f64,
     /// relative tolerance of the adaptive step [-]

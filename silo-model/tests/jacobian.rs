@@ -176,7 +176,7 @@ fn steps(p: &Point, scale: &[f64; 4], pressure: f64) -> [(f64, bool); 4] {
     ]
 }
 
-/// The least column pressure over phases `thetas` at a point [Pa].
+/// The least column pressure over phases `thetas` at a point \[Pa\].
 fn least_pressure(model: &FlowModel, p: &Point, thetas: &[f64]) -> f64 {
     let axis = model.vibration_axis();
     thetas

@@ -10,7 +10,7 @@ use silo_control::{
 };
 use silo_model::{FlowModel, Scenario};
 
-/// Sample period [s].
+/// Sample period \[s\].
 pub const DT: f64 = 0.02;
 
 /// The gate alone (8 to 20 mm, 20 mm/s, at rest at 15 mm, move weight 0.5), resolved on

@@ -34,7 +34,7 @@ pub fn small(n: usize, settle: f64, discharge: f64) -> Scenario {
 
 /// The discharge samples of a piston run: the piston's work over them equals the integral of
 /// F dz it reports (trapezoids over every step, to 1%), it pushed the column down, and its
-/// servo ended at `final_surcharge` [Pa]. Returns the samples.
+/// servo ended at `final_surcharge` \[Pa\]. Returns the samples.
 pub fn assert_piston_work_is_its_force_integral(
     samples: &[silo_dem::DemSample],
     final_surcharge: f64,

@@ -295,7 +295,7 @@ fn assert_grains_conserved(sim: &Simulation, keep: &Keep) {
     common::assert_grains_conserved(&keep.0, sim.total_grains());
 }
 
-/// Samples one grain's centre through a run: (time [s], x [m]).
+/// Samples one grain's centre through a run: (time \[s\], x \[m\]).
 #[derive(Default)]
 struct Track(Vec<(f64, nalgebra::Vector3<f64>)>);
 

@@ -1,8 +1,8 @@
 //! Analytic Jacobians of the flow-rate ODE with respect to its state and to the controller's
 //! three actuators, for linearising `x' = f(x, u)` in a model-predictive controller.
 //!
-//! **Actuators** `u = (sigma_0, A, D_o)` ([`Input`]): the surcharge on the free surface [Pa], the
-//! vibration's displacement amplitude [m] and the orifice (gate) diameter [m]. The vibration's
+//! **Actuators** `u = (sigma_0, A, D_o)` ([`Input`]): the surcharge on the free surface \[Pa\], the
+//! vibration's displacement amplitude \[m\] and the orifice (gate) diameter \[m\]. The vibration's
 //! direction and frequency are hardware, not inputs: [`VibrationAxis`] takes them from the
 //! scenario's `drive.vibration`, or a vertical vibration at 50 Hz when there is none. At phase
 //! theta of the vibration `s = A sin(theta)` the actuators set the instantaneous [`Actuation`]
@@ -59,12 +59,12 @@ use crate::rheology::inertial_number_gradient;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Input {
-    /// surcharge on the free surface sigma_0 [Pa]
+    /// surcharge on the free surface sigma_0 \[Pa\]
     pub surcharge: f64,
-    /// vibration amplitude A [m] (displacement; the direction and frequency are the
+    /// vibration amplitude A \[m\] (displacement; the direction and frequency are the
     /// [`VibrationAxis`]'s)
     pub amplitude: f64,
-    /// orifice (gate) diameter D_o [m]
+    /// orifice (gate) diameter D_o \[m\]
     pub orifice_diameter: f64,
 }
 
@@ -76,12 +76,12 @@ impl Input {
     /// Index of the orifice diameter in `dq_du` and in each row of `df_du`.
     pub const ORIFICE_DIAMETER: usize = 2;
 
-    /// The inputs as `[sigma_0 [Pa], A [m], D_o [m]]`, in the order of the Jacobians' columns.
+    /// The inputs as `[sigma_0 \[Pa\], A \[m\], D_o \[m\]]`, in the order of the Jacobians' columns.
     pub fn to_array(&self) -> [f64; 3] {
         [self.surcharge, self.amplitude, self.orifice_diameter]
     }
 
-    /// The inputs from `[sigma_0 [Pa], A [m], D_o [m]]`.
+    /// The inputs from `[sigma_0 \[Pa\], A \[m\], D_o \[m\]]`.
     pub fn from_array(u: [f64; 3]) -> Self {
         Self {
             surcharge: u[0],
@@ -90,7 +90,7 @@ impl Input {
         }
     }
 
-    /// The instantaneous drives at vibration phase `theta` [rad] (the silo's displacement is
+    /// The instantaneous drives at vibration phase `theta` \[rad\] (the silo's displacement is
     /// `A sin(theta)`): `s'' = -A w^2 sin(theta)` [m/s^2] for a vertical axis (0 for a
     /// horizontal one), `(A w)^2` [m^2/s^2] as the vertical or horizontal vibration, the
     /// surcharge and the orifice diameter as given, and no velocity-controlled piston.
@@ -164,7 +164,7 @@ impl Input {
 pub struct VibrationAxis {
     /// vertical or horizontal
     pub direction: Direction,
-    /// frequency f [Hz]
+    /// frequency f \[Hz\]
     pub frequency: f64,
     /// how much of the silo frame's acceleration s'' the flow follows [-] (1: all of it; see
     /// [`FlowModel::vibration_gain`])
@@ -175,7 +175,7 @@ pub struct VibrationAxis {
 }
 
 impl VibrationAxis {
-    /// The frequency assumed when a scenario has no vibration [Hz].
+    /// The frequency assumed when a scenario has no vibration \[Hz\].
     pub const DEFAULT_FREQUENCY: f64 = 50.0;
 
     /// The scenario's axis: `drive.vibration`'s direction and frequency, or a vertical
@@ -197,7 +197,7 @@ impl VibrationAxis {
         TAU * self.frequency
     }
 
-    /// The vibration phase at time `t` [s], `w t` reduced to [0, 2 pi) [rad].
+    /// The vibration phase at time `t` \[s\], `w t` reduced to [0, 2 pi) \[rad\].
     pub fn phase(&self, t: f64) -> f64 {
         (self.omega() * t).rem_euclid(TAU)
     }
@@ -243,9 +243,9 @@ impl FlowJacobian {
 pub struct Linearisation<const N: usize> {
     /// f(x, u), in units of the state per second (kg/s, kg/s^2)
     pub f: [f64; N],
-    /// `df_dx[i][j] = df_i / dx_j` (state (M) or (M [kg], Q [kg/s]))
+    /// `df_dx[i][j] = df_i / dx_j` (state (M) or (M \[kg\], Q [kg/s]))
     pub df_dx: [[f64; N]; N],
-    /// `df_du[i][j] = df_i / du_j`, u = (sigma_0 [Pa], A [m], D_o [m]) (see [`Input`])
+    /// `df_du[i][j] = df_i / du_j`, u = (sigma_0 \[Pa\], A \[m\], D_o \[m\]) (see [`Input`])
     pub df_du: [[f64; 3]; N],
 }
 
@@ -287,7 +287,7 @@ struct EnergySlopes {
     flow: f64,
     /// de/dsigma_0 [m^3/kg]
     surcharge: f64,
-    /// de/ds'' [m]
+    /// de/ds'' \[m\]
     silo_acceleration: f64,
     /// de/d(vertical (A w)^2) [-]
     vertical_vibration: f64,
@@ -347,7 +347,7 @@ impl FlowModel {
         axis
     }
 
-    /// The scenario's actuators at time `t` [s]: the force-controlled piston's surcharge (0
+    /// The scenario's actuators at time `t` \[s\]: the force-controlled piston's surcharge (0
     /// without one, or for a velocity-controlled one), the vibration's amplitude (0 without
     /// one) and the gate's diameter (the silo's own without one). With
     /// `self.vibration_axis().phase(t)`, [`Input::actuation`] gives back
@@ -362,7 +362,7 @@ impl FlowModel {
     }
 
     /// The quasi-static flow rate Q [kg/s] and its analytic derivatives with respect to the mass
-    /// M [kg] and the inputs, at vibration phase `theta` [rad] (along
+    /// M \[kg\] and the inputs, at vibration phase `theta` \[rad\] (along
     /// [`FlowModel::vibration_axis`]), by the implicit function theorem on
     /// `e(M, Q, u) = c(D_o) Q^2`.
     ///
@@ -413,8 +413,8 @@ impl FlowModel {
     }
 
     /// The inertial form's right-hand side `f = (dM/dt, dQ/dt)` and its analytic Jacobians with
-    /// respect to the state (M [kg], Q [kg/s]) and the inputs, at vibration phase `theta`
-    /// [rad].
+    /// respect to the state (M \[kg\], Q [kg/s]) and the inputs, at vibration phase `theta`
+    /// \[rad\].
     ///
     /// `f` is the one the solver integrates: `dM/dt = -max(Q, 0)` (derivative -1 for Q >= 0,
     /// the right derivative at Q = 0) and `dQ/dt =`
@@ -471,8 +471,8 @@ impl FlowModel {
     }
 
     /// The Jacobians of [`FlowModel::inertial_linearisation`]: `(df/d(M, Q), df/du)`, rows
-    /// (dM/dt [kg/s], dQ/dt [kg/s^2]), columns (M [kg], Q [kg/s]) and
-    /// (sigma_0 [Pa], A [m], D_o [m]).
+    /// (dM/dt [kg/s], dQ/dt [kg/s^2]), columns (M \[kg\], Q [kg/s]) and
+    /// (sigma_0 \[Pa\], A \[m\], D_o \[m\]).
     pub fn inertial_jacobian(
         &self,
         mass: f64,
