@@ -2,6 +2,7 @@
 //! scenario (the seed paper's silo) and names the folder it wrote.
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -66,25 +67,25 @@ enum Command {
     /// Beverloo's rule: the flow rate for one orifice, or a fit of C and k to measured data.
     Beverloo {
         /// orifice diameter D_o [m] (for a single prediction)
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         orifice_diameter: Option<f64>,
         /// CSV file of measured points, columns `D_o [m]` and `Q [kg/s]` (header line first)
         #[arg(long, conflicts_with = "orifice_diameter")]
         fit: Option<PathBuf>,
         /// grain diameter d [m]
-        #[arg(long, default_value_t = 0.001)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.001)]
         grain_diameter: f64,
         /// bulk density rho_b [kg/m^3]
-        #[arg(long, default_value_t = 1160.0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1160.0)]
         bulk_density: f64,
         /// gravity g [m/s^2]
-        #[arg(long, default_value_t = 9.81)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 9.81)]
         gravity: f64,
         /// prefactor C [-]
-        #[arg(long, default_value_t = 0.58)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.58)]
         c: f64,
         /// empty-annulus factor k [-]
-        #[arg(long, default_value_t = 1.4)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1.4)]
         k: f64,
     },
     /// A DEM discharge: fill (or read the particle file), settle with the shutter closed, open
@@ -102,7 +103,7 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// worker threads, 0 for every core (results do not depend on it)
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// no progress bar (batch jobs)
         #[arg(long)]
@@ -140,7 +141,7 @@ enum Command {
         #[arg(long)]
         realtime: bool,
         /// DEM worker threads for `plant = "dem"`, 0 for every core
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// print the built-in control scenario (a template to edit) and stop
         #[arg(long, conflicts_with_all = ["scenario", "out", "controller", "realtime"])]
@@ -154,7 +155,7 @@ enum Command {
         #[arg(long)]
         listen: String,
         /// readings that stop for this long [s] lead to the safe action
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
         timeout_s: f64,
     },
     /// A simulated rig for a controller over TCP: serves the control scenario's simulated plant
@@ -169,10 +170,10 @@ enum Command {
         #[arg(long)]
         listen: String,
         /// serve this many controllers, then stop (default: until stopped)
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         connections: Option<usize>,
         /// DEM worker threads for `plant = "dem"`, 0 for every core
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// folder for a DEM plant's settled checkpoint (default: a fresh silo-out/rig-NNN)
         #[arg(long)]
@@ -188,7 +189,22 @@ enum ControllerArg {
     Pid,
 }
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // each cause once (anyhow's own report repeats a cause its message already holds)
+            eprint!("{}", silo::output::error_report(&e));
+            let bt = e.backtrace();
+            if bt.status() == std::backtrace::BacktraceStatus::Captured {
+                eprintln!("\nStack backtrace:\n{bt}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command.unwrap_or(Command::Run {
         scenario: None,
@@ -220,18 +236,23 @@ fn main() -> Result<()> {
             c,
             k,
         } => {
-            for (name, v) in [
-                ("--grain-diameter", grain_diameter),
-                ("--bulk-density", bulk_density),
-                ("--gravity", gravity),
-                ("--c", c),
+            // each option with the scenario key it stands for
+            for (name, key, v) in [
+                ("--grain-diameter", "grains.diameter", grain_diameter),
+                ("--bulk-density", "fill.bulk_density", bulk_density),
+                ("--gravity", "gravity", gravity),
+                ("--c", "model.beverloo_c", c),
             ] {
                 if !(v.is_finite() && v > 0.0) {
-                    bail!("invalid {name} = {v}: must be a finite number > 0");
+                    bail!(
+                        "invalid {name} = {v} (the scenario's `{key}`): must be a finite number > 0"
+                    );
                 }
             }
             if !(k.is_finite() && k >= 0.0) {
-                bail!("invalid --k = {k}: must be a finite number >= 0");
+                bail!(
+                    "invalid --k = {k} (the scenario's `model.beverloo_k`): must be a finite number >= 0"
+                );
             }
             let mut out = Summary::default();
             if let Some(path) = fit {
@@ -244,12 +265,13 @@ fn main() -> Result<()> {
                     .num("rms_relative_residual", f.rms_relative)
                     .text("points", pts.len());
             } else if let Some(d_o) = orifice_diameter {
+                let key = "(the scenario's `silo.orifice_diameter`)";
                 if !(d_o.is_finite() && d_o > 0.0) {
-                    bail!("invalid --orifice-diameter = {d_o}: must be a finite number > 0");
+                    bail!("invalid --orifice-diameter = {d_o} {key}: must be a finite number > 0");
                 }
                 if d_o <= k * grain_diameter {
                     bail!(
-                        "invalid --orifice-diameter = {d_o}: the effective orifice D_o - k d = {} m is not positive",
+                        "invalid --orifice-diameter = {d_o} {key}: the effective orifice D_o - k d = {} m is not positive",
                         d_o - k * grain_diameter
                     );
                 }

@@ -2,6 +2,8 @@
 //!
 //! A job never overwrites what an earlier job wrote: it names a fresh folder (`base/name-001`,
 //! `base/name-002`, ...), or refuses an explicit folder that already holds files.
+//!
+//! Also the report of an error that stops the command line ([`error_report`]).
 
 use std::fmt::Write as _;
 use std::fs;
@@ -101,5 +103,69 @@ impl Summary {
     /// Writes the lines to `path`.
     pub fn write(&self, path: &Path) -> Result<()> {
         fs::write(path, self.render()).with_context(|| format!("cannot write {}", path.display()))
+    }
+}
+
+/// The report of an error that stops a command: `Error: <message>`, then each cause in a
+/// `Caused by:` list (numbered when there are several, as anyhow writes them), leaving out a
+/// cause whose text the lines before it already hold. Many errors write their source into
+/// their own message (`cannot read scenario file `x`: No such file or directory`, or
+/// thiserror's `#[error("model: {0}")]` over a `#[from]` source), so anyhow's report printed it
+/// twice.
+pub fn error_report(error: &anyhow::Error) -> String {
+    let mut said = error.to_string();
+    let mut causes = Vec::new();
+    for cause in error.chain().skip(1) {
+        let text = cause.to_string();
+        if said.contains(text.trim()) {
+            continue;
+        }
+        said.push('\n');
+        said.push_str(&text);
+        causes.push(text);
+    }
+    let mut out = format!("Error: {}", error.to_string().trim_end());
+    out.push('\n');
+    if !causes.is_empty() {
+        out.push_str("\nCaused by:\n");
+        for (k, c) in causes.iter().enumerate() {
+            let mut lines = c.trim_end().lines();
+            let first = lines.next().unwrap_or("");
+            if causes.len() == 1 {
+                let _ = writeln!(out, "    {first}");
+            } else {
+                let _ = writeln!(out, "    {k}: {first}");
+            }
+            let indent = if causes.len() == 1 { 4 } else { 7 };
+            for line in lines {
+                let _ = writeln!(out, "{:indent$}{line}", "");
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_report;
+    use anyhow::Context;
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(io).context("cannot read x.toml: no such file");
+        assert_eq!(
+            error_report(&e),
+            "Error: cannot read x.toml: no such file\n"
+        );
+        // a cause with news is kept, numbered when there are several
+        let e = Err::<(), _>(anyhow::anyhow!("disk full"))
+            .context("cannot write a")
+            .context("job b")
+            .unwrap_err();
+        assert_eq!(
+            error_report(&e),
+            "Error: job b\n\nCaused by:\n    0: cannot write a\n    1: disk full\n"
+        );
     }
 }

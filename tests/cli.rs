@@ -8,6 +8,9 @@ fn silo(args: &[&str], cwd: &Path) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_silo"))
         .args(args)
         .current_dir(cwd)
+        // error reports without backtraces, whatever the caller's shell asks for
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
         .output()
         .expect("silo runs");
     (
@@ -262,4 +265,105 @@ fn fit_calibrates_on_dem_runs_and_validates_on_the_others() {
     // a folder without runs is refused
     let (ok, _, err) = silo(&["fit", "--traces", "fitted"], dir.path());
     assert!(!ok && err.contains("no run folder"), "{err}");
+}
+
+/// Asserts that no line of an error report says again what a line before it said.
+fn assert_no_line_twice(stderr: &str) {
+    let lines: Vec<&str> = stderr
+        .lines()
+        .map(|l| {
+            l.trim()
+                .trim_start_matches(|c: char| c.is_ascii_digit() || c == ':')
+                .trim()
+        })
+        .filter(|l| l.len() > 8)
+        .collect();
+    for (k, l) in lines.iter().enumerate() {
+        assert!(
+            !lines[..k].iter().any(|e| e.contains(l)),
+            "`{l}` is said twice in\n{stderr}"
+        );
+    }
+}
+
+#[test]
+fn an_error_names_each_cause_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (_, toml, _) = silo(&["scenario"], tmp.path());
+    let bad_value = toml.replace("orifice_diameter = 0.015", "orifice_diameter = -0.015");
+    let bad_type = toml.replace("radius = 0.015", "radius = \"wide\"");
+    let unclosed = toml.replacen("[silo]", "[silo", 1);
+    for (file, text, says) in [
+        (
+            "value.toml",
+            Some(bad_value),
+            "`silo.orifice_diameter` = -0.015",
+        ),
+        ("type.toml", Some(bad_type), "expected f64"),
+        ("unclosed.toml", Some(unclosed), "unclosed table"),
+        (
+            "missing.toml",
+            None,
+            "cannot read scenario file `missing.toml`",
+        ),
+    ] {
+        if let Some(text) = text {
+            std::fs::write(tmp.path().join(file), text).unwrap();
+        }
+        for command in ["model", "dem", "run"] {
+            let (ok, _, err) = silo(&[command, "--scenario", file], tmp.path());
+            assert!(
+                !ok && err.starts_with("Error: ") && err.contains(says),
+                "{err}"
+            );
+            assert_no_line_twice(&err);
+            assert_eq!(err.matches(says).count(), 1, "{err}");
+        }
+    }
+    // a control scenario's errors: the file, then what is wrong with it, once
+    let (ok, _, err) = silo(&["control", "--scenario", "value.toml"], tmp.path());
+    assert!(
+        !ok && err.contains("value.toml") && err.contains("Caused by"),
+        "{err}"
+    );
+    assert_no_line_twice(&err);
+}
+
+#[test]
+fn negative_numbers_reach_the_checks_that_name_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ok, _, err) = silo(&["beverloo", "--orifice-diameter", "-0.01"], tmp.path());
+    assert!(!ok, "{err}");
+    assert!(!err.contains("unexpected argument"), "{err}");
+    assert!(
+        err.contains("--orifice-diameter = -0.01") && err.contains("silo.orifice_diameter"),
+        "{err}"
+    );
+    for (flag, key) in [
+        ("--grain-diameter", "grains.diameter"),
+        ("--bulk-density", "fill.bulk_density"),
+        ("--gravity", "gravity"),
+        ("--c", "model.beverloo_c"),
+        ("--k", "model.beverloo_k"),
+    ] {
+        let (ok, _, err) = silo(
+            &["beverloo", "--orifice-diameter", "0.015", flag, "-2.5"],
+            tmp.path(),
+        );
+        assert!(
+            !ok && err.contains(&format!("{flag} = -2.5")) && err.contains(key),
+            "{err}"
+        );
+    }
+    // a count that cannot be negative: clap's own message, naming the option and the value
+    let (ok, _, err) = silo(&["dem", "--threads", "-1"], tmp.path());
+    assert!(
+        !ok && err.contains("'-1'") && err.contains("--threads"),
+        "{err}"
+    );
+    let (ok, _, err) = silo(
+        &["serve", "--listen", "127.0.0.1:0", "--timeout-s", "-1"],
+        tmp.path(),
+    );
+    assert!(!ok && err.contains("--timeout-s = -1"), "{err}");
 }
