@@ -1006,18 +1006,99 @@ pub fn validate(traces: &[Trace], model: &ModelParams) -> Result<Vec<Validation>
         .collect()
 }
 
-/// The run folders under `dir` (each holding a `trace.csv`), sorted by name.
+/// The DEM run folders under `dir` (each holding a DEM `trace.csv`), sorted by name; an error
+/// if there is none. The other folders ([`scan_runs`]'s `skipped`) are left out.
 pub fn run_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+    let scan = scan_runs(dir)?;
+    if scan.runs.is_empty() {
+        bail!("no run folder with a DEM trace.csv under {}", dir.display());
+    }
+    Ok(scan.runs)
+}
+
+/// The folders under a folder of runs, sorted by name: the DEM runs, and the others with why
+/// each is not one.
+#[derive(Debug, Clone, Default)]
+pub struct RunScan {
+    /// the DEM run folders
+    pub runs: Vec<PathBuf>,
+    /// the folders that are not DEM runs, each with the reason
+    pub skipped: Vec<(PathBuf, String)>,
+}
+
+/// Sorts the folders under `dir` into DEM runs and others (an error only if `dir` cannot be
+/// read).
+///
+/// A folder is a DEM run when it holds a `trace.csv` and no `control.toml`, and its trace begins
+/// with a DEM trace's columns (`t [s]`, `phase`, as `silo dem` and the drive_sweep example write
+/// it) or a `scenario.toml` is beside it (a damaged DEM run: reading it is then an error, not a
+/// skip). The others are skipped: a control run (`silo control`: `control.toml` and the closed
+/// loop's trace), a model run (`silo run`, `silo model`: `trace_<form>.csv`), a fit's output,
+/// any folder without a DEM trace.
+pub fn scan_runs(dir: &Path) -> Result<RunScan> {
+    let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("trace.csv").is_file())
+        .filter(|p| p.is_dir())
         .collect();
-    v.sort();
-    if v.is_empty() {
-        bail!("no run folder with a trace.csv under {}", dir.display());
+    folders.sort();
+    let mut scan = RunScan::default();
+    for folder in folders {
+        match not_a_dem_run(&folder) {
+            None => scan.runs.push(folder),
+            Some(why) => scan.skipped.push((folder, why)),
+        }
     }
-    Ok(v)
+    Ok(scan)
+}
+
+/// Why `folder` is not a DEM run, or None if it is one (see [`scan_runs`]).
+fn not_a_dem_run(folder: &Path) -> Option<String> {
+    let trace = folder.join("trace.csv");
+    let control = folder.join("control.toml").is_file();
+    if !trace.is_file() {
+        return Some(if control {
+            "a control run (control.toml), not a DEM discharge".into()
+        } else if folder.join("trace_quasi_static.csv").is_file()
+            || folder.join("trace_inertial.csv").is_file()
+        {
+            "a model run (trace_<form>.csv), not a DEM discharge".into()
+        } else if folder.join("calibrated_model.toml").is_file() {
+            "a fit's output (calibrated_model.toml), not a DEM discharge".into()
+        } else {
+            "no trace.csv".into()
+        });
+    }
+    let first = csv::Reader::from_path(&trace)
+        .ok()
+        .and_then(|mut r| r.headers().ok().cloned())
+        .filter(|h| !h.iter().all(str::is_empty))
+        .map(|h| h.iter().take(2).collect::<Vec<_>>().join(", "));
+    let begins = |first: &Option<String>| match first {
+        Some(f) => format!("its trace.csv begins `{f}`"),
+        None => "its trace.csv has no header line".into(),
+    };
+    if control {
+        return Some(format!(
+            "a control run (control.toml; {}), not a DEM discharge",
+            begins(&first)
+        ));
+    }
+    let dem = DemSample::CSV_HEADER;
+    if first.as_deref() == Some(&format!("{}, {}", dem[0], dem[1])) {
+        return None;
+    }
+    // a trace that does not begin as a DEM trace's next to its scenario: a damaged DEM run,
+    // whose reading says what is wrong
+    if folder.join("scenario.toml").is_file() {
+        return None;
+    }
+    Some(format!(
+        "{} and no scenario.toml is there, not a DEM trace (`{}, {}`, ...)",
+        begins(&first),
+        dem[0],
+        dem[1]
+    ))
 }
 
 /// The undriven flow a run's drive is measured against: early and late, DEM and ODE [kg/s].

@@ -110,9 +110,10 @@ enum Command {
         quiet: bool,
     },
     /// Calibrate the model's drive terms (and alpha, rho_o / rho_b) on DEM traces and check it
-    /// on the others: every folder under DIR with a trace.csv (as `silo dem` or the
-    /// drive_sweep example write them; a `run.toml` with `role = "validate"` keeps a run out of
-    /// the fit). Prints the fitted values with standard errors and the validation table; writes
+    /// on the others: every DEM run folder under DIR (as `silo dem` or the drive_sweep example
+    /// write them; a `run.toml` with `role = "validate"` keeps a run out of the fit). Other
+    /// folders (control or model runs, fits) are skipped, each with a line saying why; a
+    /// damaged DEM run is an error. Prints the fitted values with standard errors and the validation table; writes
     /// calibrated_model.toml and validation.csv.
     Fit {
         /// folder of run folders
@@ -372,7 +373,19 @@ fn run() -> Result<()> {
 
 fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
     use silo::calibrate::{self, Role, Trace};
-    let traces: Vec<Trace> = calibrate::run_dirs(traces_dir)?
+    let scan = calibrate::scan_runs(traces_dir)?;
+    // a folder of runs (silo-out by default) holds other jobs' folders too: each is named once
+    for (dir, why) in &scan.skipped {
+        eprintln!("skipped {}: {why}", dir.display());
+    }
+    if scan.runs.is_empty() {
+        bail!(
+            "no run folder with a DEM trace.csv under {}",
+            traces_dir.display()
+        );
+    }
+    let traces: Vec<Trace> = scan
+        .runs
         .iter()
         .map(|d| Trace::read(d))
         .collect::<Result<_>>()?;

@@ -247,8 +247,27 @@ fn fit_calibrates_on_dem_runs_and_validates_on_the_others() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
     std::fs::write(runs.join("c/run.toml"), "role = \"validate\"\n").unwrap();
+    // other jobs' folders beside the DEM runs (as in silo-out): a control run, a model run
+    for args in [
+        &["control", "--out", "runs/ctl"][..],
+        &["run", "--out", "runs/model"][..],
+    ] {
+        let (ok, _, err) = silo(args, dir.path());
+        assert!(ok, "{err}");
+    }
     let (ok, out, err) = silo(&["fit", "--traces", "runs", "--out", "fitted"], dir.path());
     assert!(ok, "{err}");
+    // each is skipped with one line that names it and says why
+    let skipped: Vec<&str> = err.lines().filter(|l| l.starts_with("skipped ")).collect();
+    assert_eq!(skipped.len(), 2, "{err}");
+    assert!(
+        skipped[0].contains("runs/ctl") && skipped[0].contains("a control run"),
+        "{err}"
+    );
+    assert!(
+        skipped[1].contains("runs/model") && skipped[1].contains("a model run"),
+        "{err}"
+    );
     // rho_o / rho_b and k come out of two orifices, in physical ranges
     let ratio = value(&out, "model.orifice_density_ratio");
     assert!(ratio > 0.2 && ratio < 1.0, "{out}");
@@ -265,6 +284,27 @@ fn fit_calibrates_on_dem_runs_and_validates_on_the_others() {
     // a folder without runs is refused
     let (ok, _, err) = silo(&["fit", "--traces", "fitted"], dir.path());
     assert!(!ok && err.contains("no run folder"), "{err}");
+    // a DEM run that is damaged is an error, not a skip: one whose scenario is lost, one whose
+    // trace lost its header
+    std::fs::remove_file(runs.join("c/scenario.toml")).unwrap();
+    let (ok, _, err) = silo(&["fit", "--traces", "runs", "--out", "f2"], dir.path());
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("run `c`")
+            && err.contains("c/scenario.toml")
+            && !err.contains("skipped runs/c:"),
+        "{err}"
+    );
+    assert_no_line_twice(&err);
+    std::fs::remove_dir_all(runs.join("c")).unwrap();
+    let trace = runs.join("b/trace.csv");
+    let text = std::fs::read_to_string(&trace).unwrap();
+    std::fs::write(&trace, text.split_once('\n').unwrap().1).unwrap();
+    let (ok, _, err) = silo(&["fit", "--traces", "runs", "--out", "f3"], dir.path());
+    assert!(
+        !ok && err.contains("b/trace.csv") && err.contains("no column"),
+        "{err}"
+    );
 }
 
 /// Asserts that no line of an error report says again what a line before it said.
