@@ -181,7 +181,16 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Print the built-in default scenario as TOML (a template to edit).
-    Scenario,
+    Scenario {
+        /// every key with its meaning, SI unit, default and valid range as comments; optional
+        /// keys and sections commented out (reads back to the same scenario)
+        #[arg(long, conflicts_with = "reference_markdown")]
+        commented: bool,
+        /// print the Markdown reference of every key instead (regenerates
+        /// docs/guide/scenario.md: `silo scenario --reference-markdown > docs/guide/scenario.md`)
+        #[arg(long)]
+        reference_markdown: bool,
+    },
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -364,8 +373,22 @@ fn run() -> Result<()> {
             };
             control_job::rig(&file, &options, &listen, connections, &dir)
         }
-        Command::Scenario => {
-            print!("{}", Scenario::paper().to_toml_string());
+        Command::Scenario {
+            commented,
+            reference_markdown,
+        } => {
+            if reference_markdown {
+                print!(
+                    "{}",
+                    silo_model::reference::guide_markdown(
+                        &[silo_model::reference::scenario_part()]
+                    )
+                );
+            } else if commented {
+                print!("{}", silo_model::reference::commented_scenario());
+            } else {
+                print!("{}", Scenario::paper().to_toml_string());
+            }
             Ok(())
         }
     }

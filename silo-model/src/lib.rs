@@ -24,6 +24,7 @@ pub mod error;
 pub mod fit;
 pub mod ode;
 pub mod pressure;
+pub mod reference;
 pub mod rheology;
 pub mod scenario;
 
