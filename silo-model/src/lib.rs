@@ -12,8 +12,33 @@
 //! * [`ode`] — the flow-rate ODE (quasi-static and inertial), solved with Dopri5.
 //! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k).
 //! * [`drive`] — what acts on the silo: piston, vibration, orifice gate, as schedules over time.
+//! * [`reference`](mod@reference) — every scenario key's unit, range and meaning; the commented
+//!   template and the Markdown reference are generated from it.
 //!
 //! SI units everywhere.
+//!
+//! The paper's silo (R_s = D_o = 15 mm, d = 1 mm, rho_o = rho_b / 2, its pressure law) solved
+//! in the quasi-static form: while the column is tall the ODE's flow rate is Beverloo's with
+//! C = pi sqrt2 / 8, and the silo empties.
+//!
+//! ```
+//! use silo_model::ode::C_ENERGY;
+//! use silo_model::{FlowModel, OdeForm, Scenario, StopReason};
+//!
+//! let s = Scenario::paper();
+//! let model = FlowModel::new(&s)?;
+//! let solution = model.solve(OdeForm::QuasiStatic, &s.solver)?;
+//! assert_eq!(solution.stop, StopReason::Empty);
+//!
+//! let free = s.silo.orifice_diameter - s.model.beverloo_k * s.grains.diameter;
+//! let beverloo = C_ENERGY * s.fill.bulk_density * s.gravity.sqrt() * free.powf(2.5);
+//! let q0 = solution.samples[0].q; // [kg/s]
+//! assert!((q0 / beverloo - 1.0).abs() < 1e-9, "{q0} against {beverloo}");
+//! // the mass is conserved: what left is what was there
+//! let last = solution.samples.last().unwrap();
+//! assert!((last.discharged + last.mass - model.initial_mass).abs() < 1e-12);
+//! # Ok::<(), silo_model::ModelError>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod beverloo;
