@@ -378,12 +378,8 @@ fn run() -> Result<()> {
             reference_markdown,
         } => {
             if reference_markdown {
-                print!(
-                    "{}",
-                    silo_model::reference::guide_markdown(
-                        &[silo_model::reference::scenario_part()]
-                    )
-                );
+                // the scenario file's keys, then [control]'s
+                print!("{}", silo::silo_control::reference::guide_markdown());
             } else if commented {
                 print!("{}", silo_model::reference::commented_scenario());
             } else {

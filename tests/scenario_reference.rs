@@ -9,7 +9,10 @@
 use std::path::Path;
 use std::process::Command;
 
+use silo::control_job::DEFAULT_CONTROL_SCENARIO;
+use silo::silo_control::reference::{CONTROL, control_reference};
 use silo::silo_model::Scenario;
+use silo::silo_model::reference::{Reference, SCENARIO};
 
 const GUIDE: &str = "docs/guide/scenario.md";
 
@@ -125,6 +128,13 @@ fn the_markdown_reference_is_what_the_code_generates() {
         "### `[dem.contact]`",
         "### `[dem.mesh]`",
         "### `[dem.rapier]`",
+        "### `[control]`",
+        "### `[control.actuators.gate]`",
+        "### `[control.mpc]`",
+        "### `[control.mpc.move_blocking]`",
+        "### `[control.pid.gains]`",
+        "### `[control.sensor]`",
+        "### `[control.estimator]`",
     ] {
         assert!(generated.contains(&format!("\n{heading}\n")), "{heading}");
     }
@@ -136,5 +146,47 @@ fn the_markdown_reference_is_what_the_code_generates() {
         "| `speed` (`\"velocity\"`) |",
     ] {
         assert!(generated.contains(row), "{row}");
+    }
+}
+
+/// The keys of `t` as the reference sees them: tables that are (or hold) documented sections
+/// are walked into, any other value (a free table such as `plant_model` included) is a key.
+fn keys_of(t: &toml::Table, prefix: &str, reference: &Reference, out: &mut Vec<String>) {
+    for (k, v) in t {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) if reference.holds_sections(&path) => {
+                keys_of(sub, &path, reference, out)
+            }
+            _ => out.push(path),
+        }
+    }
+}
+
+#[test]
+fn every_key_of_the_built_in_control_scenario_is_documented() {
+    let doc: toml::Table = DEFAULT_CONTROL_SCENARIO.parse().unwrap();
+    let (model, control) = (Reference::scenario(), control_reference());
+    let mut keys = Vec::new();
+    let mut scenario = doc.clone();
+    let section = scenario.remove("control").expect("a [control] section");
+    keys_of(&scenario, "", &model, &mut keys);
+    let scenario_keys = keys.len();
+    let mut table = toml::Table::new();
+    table.insert("control".into(), section);
+    keys_of(&table, "", &control, &mut keys);
+    assert!(keys.len() > scenario_keys + 15, "{keys:?}");
+    for (i, path) in keys.iter().enumerate() {
+        let docs = if i < scenario_keys { SCENARIO } else { CONTROL };
+        assert!(
+            docs.iter()
+                .flat_map(|s| s.keys.iter())
+                .any(|k| k.path == path),
+            "`{path}` of the built-in control scenario is not documented"
+        );
     }
 }

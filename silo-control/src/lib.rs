@@ -68,6 +68,7 @@ pub mod model;
 pub mod mpc;
 pub mod pid;
 pub mod plant;
+pub mod reference;
 pub mod serve;
 pub mod tcp_plant;
 

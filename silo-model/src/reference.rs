@@ -1046,8 +1046,8 @@ of silo_model::reference and silo_control::reference: do not edit by hand. The t
 generates; `SILO_BLESS=1 cargo test --test scenario_reference` rewrites it. -->
 
 Every key of a scenario file (`silo run`, `silo model`, `silo dem`), and of the `[control]`
-section a control scenario adds (`silo control`, `silo rig`; `silo serve` receives the same
-keys in a client's `configure` message). `silo scenario --commented` prints the default
+section a control scenario adds (`silo control`, `silo rig`; `silo serve` receives them, less
+the plant's, in a client's `configure` message). `silo scenario --commented` prints the default
 scenario with these notes as comments; `silo scenario` prints it bare. Unknown keys are refused,
 naming the key.
 
