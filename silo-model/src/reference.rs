@@ -440,7 +440,7 @@ impl Reference {
             out.push_str(format!("# {line}").trim_end());
             out.push('\n');
         }
-        let mut first = true;
+        let mut first = heading.is_empty();
         for section in self.sections {
             let resolved = self.resolve_section(section)?;
             match self.base_variant(section) {
