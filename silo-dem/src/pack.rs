@@ -13,11 +13,12 @@
 //! use silo_dem::pack::Lattice;
 //!
 //! let lattice = Lattice { grains: 200, ..Lattice::silo_mini(7) };
-//! let centres = lattice.centres().unwrap();
-//! assert_eq!(centres.len(), 200);
+//! let packing = lattice.build().unwrap();
+//! assert_eq!(packing.centres.len(), 200);
 //! // every centre clears the wall by the lattice's gap
 //! let reach = lattice.silo_radius - lattice.grain_diameter / 2.0 - lattice.wall_gap;
-//! assert!(centres.iter().all(|c| c[0].hypot(c[1]) <= reach));
+//! assert!(packing.centres.iter().all(|c| c[0].hypot(c[1]) <= reach));
+//! assert_eq!(packing.particle_file().lines().count(), 201);
 //! ```
 
 use std::fmt::Write as _;
@@ -88,6 +89,13 @@ impl Lattice {
                 })
             }
         };
+        if self.grains == 0 {
+            return Err(PackError::Invalid {
+                field: "grains",
+                value: 0.0,
+                reason: "must be at least 1",
+            });
+        }
         positive("silo_radius", self.silo_radius)?;
         positive("grain_diameter", self.grain_diameter)?;
         positive("spacing", self.spacing)?;
@@ -178,51 +186,57 @@ impl Lattice {
             .collect())
     }
 
+    /// The packing: [`Lattice::centres`] with the grains' diameter.
+    pub fn build(&self) -> Result<Packing, PackError> {
+        Ok(Packing {
+            centres: self.centres()?,
+            grain_diameter: self.grain_diameter,
+        })
+    }
+}
+
+/// Equal grains at rest, ready to be written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Packing {
+    /// the grains' centres \[m\]
+    pub centres: Vec<[f64; 3]>,
+    /// their diameter d \[m\]
+    pub grain_diameter: f64,
+}
+
+impl Packing {
+    /// Height of the highest centre \[m\] (0 for no grain).
+    pub fn top(&self) -> f64 {
+        self.centres.iter().map(|c| c[2]).fold(0.0, f64::max)
+    }
+
     /// The particle file (`id,x,y,z,d` \[m\], ids from 1, nine decimals of mantissa), as
     /// [`crate::particles::read_particle_file`] reads it.
-    pub fn particle_file(&self) -> Result<String, PackError> {
+    pub fn particle_file(&self) -> String {
         let mut text = String::from("id,x,y,z,d\n");
-        for (i, c) in self.centres()?.iter().enumerate() {
-            let _ = writeln!(
-                text,
-                "{},{},{},{},{}",
-                i + 1,
-                sci(c[0], 9),
-                sci(c[1], 9),
-                sci(c[2], 9),
-                sci(self.grain_diameter, 6)
-            );
+        let d = sci(self.grain_diameter, 6);
+        for (i, c) in self.centres.iter().enumerate() {
+            let (x, y, z) = (sci(c[0], 9), sci(c[1], 9), sci(c[2], 9));
+            let _ = writeln!(text, "{},{x},{y},{z},{d}", i + 1);
         }
-        Ok(text)
+        text
     }
 
     /// The same grains as a LIGGGHTS `read_data` file (`atom_style granular`: id, type,
-    /// diameter \[m\], density [kg/m^3], x, y, z \[m\]) in the box `[lo, hi]` \[m\].
-    pub fn liggghts_data(
-        &self,
-        density: f64,
-        lo: [f64; 3],
-        hi: [f64; 3],
-    ) -> Result<String, PackError> {
-        let centres = self.centres()?;
+    /// diameter \[m\], density \[kg/m^3\], x, y, z \[m\]) in the box from `lo` to `hi` \[m\].
+    pub fn liggghts_data(&self, density: f64, lo: [f64; 3], hi: [f64; 3]) -> String {
         let mut text = String::from("silo-mini initial lattice (written by `silo pack`)\n\n");
-        let _ = write!(text, "{} atoms\n1 atom types\n\n", centres.len());
+        let _ = write!(text, "{} atoms\n1 atom types\n\n", self.centres.len());
         for (k, axis) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(text, "{} {} {axis}lo {axis}hi", lo[k], hi[k]);
         }
         text.push_str("\nAtoms\n\n");
-        for (i, c) in centres.iter().enumerate() {
-            let _ = writeln!(
-                text,
-                "{} 1 {} {density:.1} {} {} {}",
-                i + 1,
-                sci(self.grain_diameter, 6),
-                sci(c[0], 9),
-                sci(c[1], 9),
-                sci(c[2], 9)
-            );
+        let d = sci(self.grain_diameter, 6);
+        for (i, c) in self.centres.iter().enumerate() {
+            let (x, y, z) = (sci(c[0], 9), sci(c[1], 9), sci(c[2], 9));
+            let _ = writeln!(text, "{} 1 {d} {density:.1} {x} {y} {z}", i + 1);
         }
-        Ok(text)
+        text
     }
 }
 

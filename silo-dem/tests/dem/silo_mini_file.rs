@@ -28,21 +28,16 @@ fn same_text(name: &str, shipped: &str, made: &str) {
 
 #[test]
 fn the_shipped_start_is_what_the_generator_makes() {
-    let lattice = Lattice::silo_mini(12345);
+    let packing = Lattice::silo_mini(12345).build().unwrap();
     let shipped = std::fs::read_to_string(bench("init_particles.csv")).unwrap();
     assert_eq!(shipped.lines().count(), 6001);
-    same_text(
-        "init_particles.csv",
-        &shipped,
-        &lattice.particle_file().unwrap(),
-    );
+    same_text("init_particles.csv", &shipped, &packing.particle_file());
     let data = std::fs::read_to_string(bench("data.silo")).unwrap();
-    let made = lattice
-        .liggghts_data(2000.0, [-0.016, -0.016, -0.01], [0.016, 0.016, 0.17])
-        .unwrap();
+    let made = packing.liggghts_data(2000.0, [-0.016, -0.016, -0.01], [0.016, 0.016, 0.17]);
     same_text("data.silo", &data, &made);
     // another seed is another packing
-    assert_ne!(Lattice::silo_mini(12346).particle_file().unwrap(), shipped);
+    let other = Lattice::silo_mini(12346).build().unwrap();
+    assert_ne!(other.particle_file(), shipped);
 }
 
 #[test]
