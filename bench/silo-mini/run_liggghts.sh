@@ -20,6 +20,7 @@ if ! command -v liggghts >/dev/null; then
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq liggghts >/dev/null
 fi
 mkdir -p "$out"
+out=$(cd "$out" && pwd)
 cp "$here/data.silo" "$here/bottom_annulus.stl" "$here/in.silo_liggghts" "$out/"
 cd "$out"
 if [ "$np" = 1 ]; then
