@@ -40,7 +40,7 @@
 //!    pressures, else they stay as the start has them). Against each loaded run's reference
 //!    point by point in time (`Offsets::Points`): the start-up is a feature of the first
 //!    0.1-0.2 s, where the quasi-static model runs 10-30% above every DEM run, loaded or not;
-//!    against a straight line through the reference's error (sessions 14-15) that deficit
+//!    against a straight line through the reference's error (as fitted before commit 67b58c9) that deficit
 //!    stays in the loaded runs' residuals and the fit drives epsilon_s or t_s to 0. The DEM's
 //!    top load reaches the orifice over a depth of the order of Janssen's wall-friction length
 //!    or shorter (drive_sweep on ten packings: 0.34 +- 0.05 silo diameters with the start-up
@@ -65,10 +65,10 @@ use silo_dem::{DemSample, Phase};
 use silo_model::fit::{fit_paper_alpha, levenberg_marquardt_with_step};
 use silo_model::{Direction, FlowModel, ModelParams, Piston, PressureLaw, Scenario};
 
-/// Window of the flow rate [s] (0.1 s: five periods of a 50 Hz vibration, and about 350 grains
+/// Window of the flow rate \[s\] (0.1 s: five periods of a 50 Hz vibration, and about 350 grains
 /// of silo-mini, so that the DEM's own fluctuations stay near 2-3%).
 pub const FLOW_WINDOW: f64 = 0.1;
-/// The comparison starts here [s].
+/// The comparison starts here \[s\].
 pub const COMPARE_FROM: f64 = 0.1;
 /// ... and ends when this share of the initial mass is left [-] (below it the free surface
 /// is a crater reaching the orifice and the flow dies away in the DEM: no column is left for
@@ -100,7 +100,7 @@ pub struct RunMeta {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<String>,
     /// how long the settled packing rested with the orifice shut before it opened, a piston's
-    /// preload included [s]: undriven runs are pooled into a drive's reference flow only with
+    /// preload included \[s\]: undriven runs are pooled into a drive's reference flow only with
     /// the reference's rest ([`reference_flow`])
     #[serde(default, skip_serializing_if = "is_zero")]
     pub rest: f64,
@@ -119,11 +119,11 @@ pub struct Trace {
     pub meta: RunMeta,
     /// the scenario, its fill set to the DEM's packing
     pub scenario: Scenario,
-    /// sample times since the orifice opened [s]
+    /// sample times since the orifice opened \[s\]
     pub t: Vec<f64>,
-    /// mass in the silo [kg]
+    /// mass in the silo \[kg\]
     pub mass: Vec<f64>,
-    /// column pressure Tr(sigma)/3 [Pa]
+    /// column pressure Tr(sigma)/3 \[Pa\]
     pub pressure: Vec<f64>,
 }
 
@@ -156,7 +156,7 @@ impl Trace {
     }
 
     /// A trace from series sampled at equal intervals from t = 0 (the orifice's opening): times
-    /// [s], mass in the silo [kg], column pressure [Pa].
+    /// \[s\], mass in the silo \[kg\], column pressure \[Pa\].
     pub fn from_series(
         name: &str,
         meta: RunMeta,
@@ -387,7 +387,7 @@ fn distinct(values: impl Iterator<Item = f64>) -> usize {
     v.len()
 }
 
-/// The largest surcharge a run's force-controlled piston exerts [Pa] (0 without one).
+/// The largest surcharge a run's force-controlled piston exerts \[Pa\] (0 without one).
 fn surcharge_of(s: &Scenario) -> f64 {
     match &s.drive.piston {
         Some(Piston::Force { pressure, .. }) => pressure.range().1,
@@ -483,12 +483,12 @@ enum Offsets {
 enum ReferenceError {
     /// slope and intercept in the mass share left
     Line(f64, f64),
-    /// (time since the opening [s], error), ascending in time
+    /// (time since the opening \[s\], error), ascending in time
     Points(Vec<(f64, f64)>),
 }
 
 impl ReferenceError {
-    /// The error at mass share `share` and time `t` [s] (beyond the reference's samples, the
+    /// The error at mass share `share` and time `t` \[s\] (beyond the reference's samples, the
     /// nearest end's).
     fn at(&self, share: f64, t: f64) -> f64 {
         match self {
@@ -1030,7 +1030,7 @@ pub struct RunScan {
 /// read).
 ///
 /// A folder is a DEM run when it holds a `trace.csv` and no `control.toml`, and its trace begins
-/// with a DEM trace's columns (`t [s]`, `phase`, as `silo dem` and the drive_sweep example write
+/// with a DEM trace's columns (`t \[s\]`, `phase`, as `silo dem` and the drive_sweep example write
 /// it) or a `scenario.toml` is beside it (a damaged DEM run: reading it is then an error, not a
 /// skip). The others are skipped: a control run (`silo control`: `control.toml` and the closed
 /// loop's trace), a model run (`silo run`, `silo model`: `trace_<form>.csv`), a fit's output,
@@ -1406,7 +1406,7 @@ pub struct EffectSummary {
     pub beyond_twice: usize,
     /// of them with the wrong sign [-]
     pub wrong_direction: usize,
-    /// the largest miss [scatters]
+    /// the largest miss \[scatters\]
     pub max_miss: f64,
 }
 

@@ -38,7 +38,7 @@ impl DemPlant {
     /// A plant from a settled checkpoint (written after `Simulation::settle`), with `threads`
     /// workers: the scenario gains the drives the active actuators need, held at `initial`
     /// (the piston is put on the column and loaded before the orifice opens), then the run is
-    /// stepped to the opening. `discharge_time` bounds the run [s].
+    /// stepped to the opening. `discharge_time` bounds the run \[s\].
     pub fn from_settled(
         checkpoint: &Path,
         threads: usize,
@@ -111,12 +111,12 @@ impl DemPlant {
         &self.sim
     }
 
-    /// Time since the orifice opened [s].
+    /// Time since the orifice opened \[s\].
     pub fn time(&self) -> f64 {
         self.sim.time()
     }
 
-    /// Mass in the silo when the orifice opened [kg].
+    /// Mass in the silo when the orifice opened \[kg\].
     pub fn initial_mass(&self) -> f64 {
         self.initial_mass
     }

@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use silo_control::{ServeOptions, Server};
 
-/// Serves on `listen` (e.g. `127.0.0.1:7000`) with a reading timeout of `timeout_s` [s].
+/// Serves on `listen` (e.g. `127.0.0.1:7000`) with a reading timeout of `timeout_s` \[s\].
 pub fn run(listen: &str, timeout_s: f64) -> Result<()> {
     if !(timeout_s.is_finite() && timeout_s > 0.0) {
         bail!("invalid --timeout-s = {timeout_s}: must be a finite time > 0 [s]");
