@@ -63,38 +63,32 @@ impl ControlError {
 /// Shorthand result type of this crate.
 pub type Result<T, E = ControlError> = std::result::Result<T, E>;
 
+impl From<silo_model::validate::Invalid> for ControlError {
+    fn from(e: silo_model::validate::Invalid) -> Self {
+        ControlError::Invalid {
+            field: e.field,
+            value: e.value,
+            reason: e.reason,
+        }
+    }
+}
+
 /// Builds [`ControlError::Invalid`].
 pub(crate) fn invalid(field: &str, value: f64, reason: impl Into<String>) -> ControlError {
-    ControlError::Invalid {
-        field: field.to_string(),
-        value,
-        reason: reason.into(),
-    }
+    silo_model::validate::Invalid::new(field, value, reason).into()
 }
 
-/// Requires `value` to be finite and strictly positive.
+/// [`silo_model::validate::positive`] as this crate's error.
 pub(crate) fn require_positive(field: &str, value: f64) -> Result<()> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, value, "must be a finite number > 0"))
-    }
+    Ok(silo_model::validate::positive(field, value)?)
 }
 
-/// Requires `value` to be finite and non-negative.
+/// [`silo_model::validate::non_negative`] as this crate's error.
 pub(crate) fn require_non_negative(field: &str, value: f64) -> Result<()> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, value, "must be a finite number >= 0"))
-    }
+    Ok(silo_model::validate::non_negative(field, value)?)
 }
 
-/// Requires `value` to be finite.
+/// [`silo_model::validate::finite`] as this crate's error.
 pub(crate) fn require_finite(field: &str, value: f64) -> Result<()> {
-    if value.is_finite() {
-        Ok(())
-    } else {
-        Err(invalid(field, value, "must be a finite number"))
-    }
+    Ok(silo_model::validate::finite(field, value)?)
 }

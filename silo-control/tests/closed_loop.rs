@@ -4,30 +4,18 @@
 
 use silo_control::pid::Split;
 use silo_control::{
-    Actuator, ActuatorSet, Actuators, Channel, Controller, EstimatorConfig, LoadCell, LoopTrace,
-    MpcConfig, MpcController, OdePlant, PidConfig, PidController, PidGains, Sensor, run_loop,
+    Actuator, Actuators, Channel, Controller, LoopTrace, MpcConfig, MpcController, PidConfig,
+    PidController, PidGains, run_loop,
 };
-use silo_model::{FlowModel, Scenario};
+use silo_model::Scenario;
 
-const DT: f64 = 0.02;
+mod common;
+use common::{DT, Rig};
 
-struct Rig {
-    model: FlowModel,
-    plant_model: FlowModel,
-    actuators: ActuatorSet,
-    estimator: EstimatorConfig,
-    sensor: Sensor,
-    q0: f64,
-}
-
+/// silo-mini with a 0.3 m column, the gate (and the surcharge, 0 to 500 Pa), noise seed 3.
 fn rig(with_surcharge: bool) -> Rig {
     let mut scenario = Scenario::silo_mini();
     scenario.fill.height = 0.3;
-    let model = FlowModel::new(&scenario).unwrap();
-    let mut plant_scenario = scenario.clone();
-    plant_scenario.fill.bulk_density *= 1.2;
-    plant_scenario.model.orifice_density_ratio *= 1.2;
-    let plant_model = FlowModel::new(&plant_scenario).unwrap();
     let actuators = Actuators {
         gate: Some(Actuator::active(0.008, 0.020, 0.02, 0.015).move_weight(0.5)),
         surcharge: with_surcharge.then(|| {
@@ -36,26 +24,8 @@ fn rig(with_surcharge: bool) -> Rig {
                 .use_weight(0.05)
         }),
         ..Actuators::default()
-    }
-    .resolve(&model)
-    .unwrap();
-    let sensor = Sensor {
-        load_cell: LoadCell::Silo,
-        noise_std: 2e-5,
-        resolution: 1e-5,
-        delay: 1,
-        seed: 3,
     };
-    let estimator = EstimatorConfig::for_sensor(&sensor);
-    let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
-    Rig {
-        model,
-        plant_model,
-        actuators,
-        estimator,
-        sensor,
-        q0,
-    }
+    Rig::build(&scenario, actuators, 3)
 }
 
 /// Far above the widest gate's flow for 0.6 s, then far below the narrowest's.
@@ -64,13 +34,7 @@ fn reference(q0: f64) -> impl Fn(f64) -> f64 {
 }
 
 fn run(rig: &Rig, controller: &mut dyn Controller) -> LoopTrace {
-    let mut plant = OdePlant::new(
-        rig.plant_model.clone(),
-        rig.actuators,
-        rig.sensor.clone(),
-        rig.actuators.rest_input(),
-    )
-    .unwrap();
+    let mut plant = rig.plant();
     run_loop(controller, &mut plant, reference(rig.q0), 100, |_, _| {}).unwrap()
 }
 

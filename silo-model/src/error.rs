@@ -48,30 +48,28 @@ pub enum ModelError {
 /// Shorthand result type of this crate.
 pub type Result<T, E = ModelError> = std::result::Result<T, E>;
 
+impl From<crate::validate::Invalid> for ModelError {
+    fn from(e: crate::validate::Invalid) -> Self {
+        ModelError::Invalid {
+            field: e.field,
+            value: e.value,
+            reason: e.reason,
+        }
+    }
+}
+
 /// Builds [`ModelError::Invalid`].
 pub(crate) fn invalid(field: &str, value: f64, reason: impl Into<String>) -> ModelError {
-    ModelError::Invalid {
-        field: field.to_string(),
-        value,
-        reason: reason.into(),
-    }
+    crate::validate::Invalid::new(field, value, reason).into()
 }
 
-/// Requires `value` to be finite and strictly positive.
+/// [`crate::validate::positive`] as this crate's error.
 pub(crate) fn require_positive(field: &str, value: f64) -> Result<()> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, value, "must be a finite number > 0"))
-    }
+    Ok(crate::validate::positive(field, value)?)
 }
 
-/// Requires `value` to be finite and non-negative (also the check of a schedule whose every
-/// value must be, as `Schedule::validate` takes it).
+/// [`crate::validate::non_negative`] as this crate's error (also the check of a schedule whose
+/// every value must be, as `Schedule::validate` takes it).
 pub fn require_non_negative(field: &str, value: f64) -> Result<()> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, value, "must be a finite number >= 0"))
-    }
+    Ok(crate::validate::non_negative(field, value)?)
 }

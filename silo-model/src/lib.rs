@@ -12,6 +12,7 @@
 //! * [`ode`] — the flow-rate ODE (quasi-static and inertial), solved with Dopri5.
 //! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k).
 //! * [`drive`] — what acts on the silo: piston, vibration, orifice gate, as schedules over time.
+//! * [`validate`] — the range checks every crate's settings use.
 //! * [`reference`](mod@reference) — every scenario key's unit, range and meaning; the commented
 //!   template and the Markdown reference are generated from it.
 //!
@@ -52,6 +53,7 @@ pub mod pressure;
 pub mod reference;
 pub mod rheology;
 pub mod scenario;
+pub mod validate;
 
 pub use dem_settings::{ContactModel, DemSettings, EngineKind, MeshWalls, RapierSettings};
 pub use drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};

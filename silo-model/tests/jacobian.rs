@@ -3,6 +3,9 @@
 //! `inertial_dq_dt_under`), over the paper's silo with every pressure law and rheology, with
 //! and without surcharge and vibration, two gates and masses from full to nearly empty.
 
+mod common;
+use common::laws;
+
 use std::f64::consts::{PI, TAU};
 
 use silo_model::ode::jacobian::{FlowJacobian, Input, VibrationAxis};
@@ -13,21 +16,6 @@ const REL: f64 = 1e-6;
 /// An entry below this share of its natural scale counts as zero (its error is measured
 /// against the scale instead).
 const ZERO: f64 = 1e-4;
-
-fn laws() -> [(&'static str, PressureLaw); 3] {
-    [
-        ("paper", PressureLaw::default()),
-        (
-            "janssen",
-            PressureLaw::Janssen {
-                k: 0.5,
-                wall_friction: 0.55,
-                surcharge: 0.0,
-            },
-        ),
-        ("hydrostatic", PressureLaw::Hydrostatic { surcharge: 0.0 }),
-    ]
-}
 
 fn rheologies() -> [(&'static str, Rheology); 2] {
     [

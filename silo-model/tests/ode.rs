@@ -2,6 +2,8 @@
 //! Torricelli without friction, the energy balance closing along every solution, and the inertial
 //! form tending to the quasi-static one as the silo widens.
 
+mod common;
+
 use silo_model::ode::{C_ENERGY, paper_gamma};
 use silo_model::{FlowModel, OdeForm, PressureLaw, Rheology, Scenario, StopReason};
 
@@ -82,26 +84,15 @@ fn frictionless_silo_drains_like_torricelli() {
 
 fn variants() -> Vec<(String, Scenario)> {
     let mut out = Vec::new();
-    let laws = [
-        ("paper", PressureLaw::default()),
-        (
-            "janssen",
-            PressureLaw::Janssen {
-                k: 0.5,
-                wall_friction: 0.55,
-                surcharge: 0.0,
-            },
-        ),
-        (
-            "janssen+load",
-            PressureLaw::Janssen {
-                k: 0.45,
-                wall_friction: 0.8,
-                surcharge: 200.0,
-            },
-        ),
-        ("hydrostatic", PressureLaw::Hydrostatic { surcharge: 0.0 }),
-    ];
+    let mut laws = common::laws().to_vec();
+    laws.push((
+        "janssen+load",
+        PressureLaw::Janssen {
+            k: 0.45,
+            wall_friction: 0.8,
+            surcharge: 200.0,
+        },
+    ));
     let rheologies = [
         ("const", Rheology::default()),
         ("jop", Rheology::glass_beads()),

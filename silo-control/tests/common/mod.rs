@@ -45,28 +45,43 @@ pub struct Rig {
     pub q0: f64,
 }
 
+/// silo-mini's model for the controller, the gate alone, the load cell's noise seed 7.
 pub fn rig() -> Rig {
-    let scenario = Scenario::silo_mini();
-    let model = FlowModel::new(&scenario).unwrap();
-    let mut plant_scenario = scenario.clone();
-    plant_scenario.fill.bulk_density *= 1.2;
-    plant_scenario.model.orifice_density_ratio *= 1.2;
-    let plant_model = FlowModel::new(&plant_scenario).unwrap();
-    let actuators = gate_actuators(&model);
-    let sensor = silo_cell(7);
-    let estimator = EstimatorConfig::for_sensor(&sensor);
-    let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
-    Rig {
-        model,
-        plant_model,
-        actuators,
-        sensor,
-        estimator,
-        q0,
-    }
+    let gate = Actuator::active(0.008, 0.020, 0.02, 0.015).move_weight(0.5);
+    Rig::build(
+        &Scenario::silo_mini(),
+        Actuators {
+            gate: Some(gate),
+            ..Actuators::default()
+        },
+        7,
+    )
 }
 
 impl Rig {
+    /// `scenario`'s model for the controller; the plant's bulk density and orifice density
+    /// ratio 20% higher; `actuators` resolved on the model; the silo's load cell
+    /// ([`silo_cell`]) with noise `seed`.
+    pub fn build(scenario: &Scenario, actuators: Actuators, seed: u64) -> Rig {
+        let model = FlowModel::new(scenario).unwrap();
+        let mut plant_scenario = scenario.clone();
+        plant_scenario.fill.bulk_density *= 1.2;
+        plant_scenario.model.orifice_density_ratio *= 1.2;
+        let plant_model = FlowModel::new(&plant_scenario).unwrap();
+        let actuators = actuators.resolve(&model).unwrap();
+        let sensor = silo_cell(seed);
+        let estimator = EstimatorConfig::for_sensor(&sensor);
+        let q0 = model.free_flow_under(model.initial_mass, &model.at_rest());
+        Rig {
+            model,
+            plant_model,
+            actuators,
+            sensor,
+            estimator,
+            q0,
+        }
+    }
+
     pub fn plant(&self) -> OdePlant {
         OdePlant::new(
             self.plant_model.clone(),
