@@ -2,9 +2,9 @@
 
 use thiserror::Error;
 
-use crate::contact::ContactError;
-use crate::mesh::MeshError;
-use crate::particles::ParticleFileError;
+use crate::io::particles::ParticleFileError;
+use crate::physics::contact::ContactError;
+use crate::physics::mesh::MeshError;
 
 /// Everything that can stop a DEM run from starting or going on.
 #[derive(Debug, Error)]

@@ -55,24 +55,30 @@
 #![warn(missing_docs)]
 
 pub mod backend;
-pub mod checkpoint;
-pub mod contact;
-pub mod engine;
 pub mod error;
-pub mod fill;
-pub mod isa;
-mod kernel;
-pub mod mesh;
-pub mod neighbours;
-pub mod pack;
-pub mod particles;
-pub mod rapier_engine;
-pub mod sim;
-pub mod team;
-pub mod timescale;
-pub mod vtk;
-pub mod walls;
+pub mod io;
+pub mod physics;
+pub mod rapier;
+pub mod run;
+pub mod soft_sphere;
+
+// The paths from before the rooms, which the workspace's callers use.
+pub use io::{checkpoint, pack, particles, vtk};
+pub use physics::{contact, mesh, timescale, walls};
+pub use rapier as rapier_engine;
+pub use run as sim;
+pub use run::fill;
+pub use soft_sphere::{isa, neighbours, team};
+
+/// The soft-sphere engine and its state types at their former path (`silo_dem::engine`):
+/// re-exported from [`crate::soft_sphere`].
+pub mod engine {
+    pub use crate::soft_sphere::{
+        Accounts, ContactState, Engine, Law, MAX_WALLS, MeshLoads, Removed, SORT_EVERY, SORT_MIN,
+        Setup, SoftSphere, State, WallMotion, WallSums, spatial_order,
+    };
+}
 
 pub use backend::{Caveat, Engine, Quality};
 pub use error::DemError;
-pub use sim::{DemSample, Observer, Phase, Simulation};
+pub use run::{DemSample, Observer, Phase, Simulation};

@@ -98,9 +98,9 @@ use serde::{Deserialize, Serialize};
 use silo_model::{EngineKind, Scenario};
 
 use crate::backend::{Caveat, Engine, Quality};
-use crate::engine::{ContactState, Removed, Setup, State, WallMotion};
 use crate::error::DemError;
-use crate::walls::Wall;
+use crate::physics::walls::Wall;
+use crate::soft_sphere::{ContactState, Removed, Setup, State, WallMotion};
 
 type V = rapier3d_f64::math::Vector;
 
@@ -425,7 +425,7 @@ impl RapierEngine {
                 // the shutter: a slab whose top face is the plane (only the upward-facing plane
                 // through the origin is used, as the fill plug)
                 Wall::Plane { point, normal }
-                    if normal.z > 0.5 && w == crate::sim::WALL_SHUTTER =>
+                    if normal.z > 0.5 && w == crate::run::WALL_SHUTTER =>
                 {
                     let half = scenario.silo.radius + 4.0 * r_max;
                     let t = 2.0 * r_max;
@@ -438,7 +438,7 @@ impl RapierEngine {
                 // the piston's face, facing down: a slab above the plane, its body at the
                 // face's height (the driver moves it there, [`Engine::move_wall`])
                 Wall::Plane { point, normal }
-                    if normal.z < -0.5 && w == crate::sim::WALL_PISTON =>
+                    if normal.z < -0.5 && w == crate::run::WALL_PISTON =>
                 {
                     let half = scenario.silo.radius + 4.0 * r_max;
                     let t = 2.0 * r_max;
@@ -500,7 +500,7 @@ impl RapierEngine {
 
     /// The aperture of the orifice plate as the world holds it (NaN without a plate) \[m\].
     fn plate_radius(&self) -> f64 {
-        match self.setup.walls.get(crate::sim::WALL_BOTTOM) {
+        match self.setup.walls.get(crate::run::WALL_BOTTOM) {
             Some(Wall::OrificePlate { orifice_radius, .. }) => *orifice_radius,
             _ => f64::NAN,
         }
@@ -541,7 +541,7 @@ impl RapierEngine {
         };
         // a run resumed with a gate its checkpoint did not have gets the rim's hook
         if scenario.drive.gate.is_some() {
-            for &c in &engine.h.wall_colliders[crate::sim::WALL_BOTTOM] {
+            for &c in &engine.h.wall_colliders[crate::run::WALL_BOTTOM] {
                 if let Some(c) = engine.world.colliders.get_mut(c)
                     && !c
                         .active_hooks()
@@ -551,11 +551,11 @@ impl RapierEngine {
                 }
             }
         }
-        let wanted = engine.setup.walls[crate::sim::WALL_BOTTOM];
+        let wanted = engine.setup.walls[crate::run::WALL_BOTTOM];
         if let Wall::OrificePlate { orifice_radius, .. } = wanted
             && orifice_radius != plate_radius
         {
-            engine.reshape_wall(crate::sim::WALL_BOTTOM, wanted, 0.0)?;
+            engine.reshape_wall(crate::run::WALL_BOTTOM, wanted, 0.0)?;
         }
         Ok(engine)
     }
@@ -685,7 +685,7 @@ impl Engine for RapierEngine {
         self.state.contact.elastic_tangential = f64::NAN;
     }
     fn step(&mut self) -> Removed {
-        let plate = crate::sim::WALL_BOTTOM;
+        let plate = crate::run::WALL_BOTTOM;
         let motion = self.state.wall_motion[plate];
         if motion.radial_rate != 0.0 {
             let hook = RimHook {

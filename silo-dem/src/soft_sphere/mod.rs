@@ -3,7 +3,7 @@
 //! list rebuilt on displacement, and the running energy accounts of the budget.
 //!
 //! One step works on chunks of grains of a fixed length for the system's size (about 500:
-//! [`chunk_len`]) that the worker threads ([`crate::team`]) may run in parallel:
+//! [`chunk_len`]) that the worker threads ([`crate::soft_sphere::team`]) may run in parallel:
 //! 1. half kick and drift (gravity work, crossings of the orifice plane, largest displacement);
 //! 2. contact forces of each chunk: its touching pairs are batched and computed together
 //!    (the `kernel` module); each grain's sums within its chunk are kept in pair order, the
@@ -23,17 +23,22 @@
 //! LIGGGHTS' `atom_modify sort` does. The ids stay with the grains, and the pair histories are
 //! carried over to the new numbers.
 
+pub mod isa;
+mod kernel;
+pub mod neighbours;
+pub mod team;
+
 use std::sync::Arc;
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
-use crate::kernel::{Batch, Results, SUB_BATCH};
-use crate::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
-use crate::neighbours::{NeighbourList, chunk_len};
-use crate::team::Workers;
-use crate::walls::Wall;
+use crate::physics::contact::{ContactLaw, HertzMindlin, LinearSpringDashpot};
+use crate::physics::mesh::{MAX_MESH_CONTACTS, MeshShear, MeshWall};
+use crate::physics::walls::Wall;
+use crate::soft_sphere::kernel::{Batch, Results, SUB_BATCH};
+use crate::soft_sphere::neighbours::{NeighbourList, chunk_len};
+use crate::soft_sphere::team::Workers;
 
 /// Where a removed grain is parked, far from everything, until the next list rebuild drops it.
 const PARKING: f64 = 1.0e6;
@@ -681,7 +686,7 @@ fn read_back<S: Sink>(
     (row, own): (&mut usize, &mut Reaction),
 ) {
     #[cfg(target_arch = "x86_64")]
-    if crate::isa::has_avx2() {
+    if crate::soft_sphere::isa::has_avx2() {
         // SAFETY: the processor supports AVX2, checked just above
         unsafe {
             read_back_avx2(
@@ -824,7 +829,7 @@ fn row_unit<L: ContactLaw>(law: &L, env: &Env, ctx: &Ctx, u: RowUnit, valid: boo
     )
 }
 
-/// [`row_unit`] compiled for AVX2 (see [`crate::isa`]).
+/// [`row_unit`] compiled for AVX2 (see [`crate::soft_sphere::isa`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn row_unit_avx2<L: ContactLaw>(
@@ -1684,7 +1689,7 @@ impl SoftSphere {
         let (force, torque) = (&st.force, &st.torque);
         let inverse = &self.inverse;
         let work = |(c, (((pos, vel), omega), (xr, vw))): DriftChunk| {
-            crate::isa::fast(|| {
+            crate::soft_sphere::isa::fast(|| {
                 let mut sums = DriftSums::default();
                 for l in 0..pos.len() {
                     let i = c * ch + l;
@@ -1773,14 +1778,14 @@ impl SoftSphere {
 
     fn serial_pass<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
         #[cfg(target_arch = "x86_64")]
-        if crate::isa::has_avx2() {
+        if crate::soft_sphere::isa::has_avx2() {
             // SAFETY: the processor supports AVX2, checked just above
             return unsafe { self.serial_pass_avx2(law, kick, fuse) };
         }
         self.serial_pass_here(law, kick, fuse)
     }
 
-    /// [`Self::serial_pass`] compiled for AVX2 (see [`crate::isa`]).
+    /// [`Self::serial_pass`] compiled for AVX2 (see [`crate::soft_sphere::isa`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn serial_pass_avx2<L: ContactLaw>(&mut self, law: &L, kick: bool, fuse: bool) -> Removed {
@@ -1966,7 +1971,7 @@ impl SoftSphere {
         };
         let work = |u: RowUnit| {
             #[cfg(target_arch = "x86_64")]
-            if crate::isa::has_avx2() {
+            if crate::soft_sphere::isa::has_avx2() {
                 // SAFETY: the processor supports AVX2, checked just above
                 return unsafe { row_unit_avx2(law, &env, &ctx, u, valid) };
             }
@@ -1997,7 +2002,7 @@ impl SoftSphere {
         let (pair_out, inverse) = (&self.pair_out, &self.inverse);
         let work =
             |(c, (((((force, torque), vel), omega), local), (pos, (xr, vw)))): GatherChunk| {
-                crate::isa::fast(|| {
+                crate::soft_sphere::isa::fast(|| {
                     let mut gone = Vec::new();
                     let mut powers = (0.0f64, 0.0f64);
                     let mut drift = DriftSums::default();

@@ -1,7 +1,9 @@
 //! A discharge run: the silo of a [`Scenario`] filled (from a particle file or by seeded
 //! insertion), settled with the shutter closed, then discharged through the orifice, measured
 //! every sample interval. A run can be stopped and resumed from a checkpoint (see
-//! [`crate::checkpoint`]).
+//! [`crate::io::checkpoint`]).
+
+pub mod fill;
 
 use std::sync::Arc;
 
@@ -12,14 +14,14 @@ use serde::{Deserialize, Serialize};
 use silo_model::{ContactModel, EngineKind, Piston, Scenario};
 
 use crate::backend::Engine;
-use crate::contact::{HertzMindlin, LinearSpringDashpot, Material};
-use crate::engine::{Accounts, Law, Setup, SoftSphere, State};
 use crate::error::DemError;
-use crate::mesh::{MeshWall, TriMesh};
-use crate::particles::read_particle_file;
-use crate::rapier_engine::RapierEngine;
-use crate::timescale::rayleigh_time;
-use crate::walls::Wall;
+use crate::io::particles::read_particle_file;
+use crate::physics::contact::{HertzMindlin, LinearSpringDashpot, Material};
+use crate::physics::mesh::{MeshWall, TriMesh};
+use crate::physics::timescale::rayleigh_time;
+use crate::physics::walls::Wall;
+use crate::rapier::RapierEngine;
+use crate::soft_sphere::{Accounts, Law, Setup, SoftSphere, State};
 
 /// Index of the cylinder in the wall list.
 pub const WALL_CYLINDER: usize = 0;
@@ -378,7 +380,7 @@ impl Simulation {
     pub(crate) fn assemble(
         scenario: Scenario,
         state: State,
-        resumed: Option<(Driver, Option<crate::rapier_engine::Snapshot>)>,
+        resumed: Option<(Driver, Option<crate::rapier::Snapshot>)>,
         threads: usize,
     ) -> Result<Simulation, DemError> {
         let (driver, snapshot) = match resumed {
@@ -679,7 +681,7 @@ impl Simulation {
     }
 
     /// Runs `f` on the engine's worker threads (on this thread if it has none), the other
-    /// workers waiting for the passes of the steps it takes ([`crate::team::Workers::run`]).
+    /// workers waiting for the passes of the steps it takes ([`crate::soft_sphere::team::Workers::run`]).
     /// Outside, every pass wakes the workers and then this thread again, which on a shared
     /// machine costs a fifth of a two-thread step. Results do not depend on it.
     pub fn on_workers<R: Send>(&mut self, f: impl FnOnce(&mut Simulation) -> R + Send) -> R {
@@ -1187,7 +1189,7 @@ impl Simulation {
             let Some(loads) = soft.mesh_loads(m) else {
                 continue;
             };
-            crate::vtk::write_mesh(
+            crate::io::vtk::write_mesh(
                 &path,
                 &soft.setup.meshes[m].mesh,
                 &soft.state.wall_motion[w].offset,
@@ -1329,7 +1331,8 @@ pub const MAX_START_OVERLAP: f64 = 0.05;
 /// Refuses a start where two grains overlap by more than [`MAX_START_OVERLAP`], naming both.
 fn check_overlaps(pos: &[Vector3<f64>], radius: &[f64], id: &[u32]) -> Result<(), DemError> {
     let active = vec![true; pos.len()];
-    let list = crate::neighbours::NeighbourList::build(pos, radius, &active, 0.0, None, None);
+    let list =
+        crate::soft_sphere::neighbours::NeighbourList::build(pos, radius, &active, 0.0, None, None);
     for i in 0..pos.len() {
         for &j in &list.partner[list.start[i] as usize..list.start[i + 1] as usize] {
             let j = j as usize;
@@ -1422,7 +1425,7 @@ fn initial_grains(scenario: &Scenario) -> Result<InitialGrains, DemError> {
         let m = scenario.fill.bulk_density * scenario.silo.section_area() * scenario.fill.height;
         (m / scenario.grains.grain_mass()).round().max(1.0) as usize
     });
-    let (pos, radius) = crate::fill::lattice(
+    let (pos, radius) = crate::run::fill::lattice(
         n,
         r_s,
         scenario.grains.diameter,

@@ -1,6 +1,6 @@
 //! The [`Engine`] trait: what the driver ([`crate::Simulation`]) asks of an engine, so that one
 //! scenario runs on the soft-sphere engine ([`SoftSphere`]) or on rapier
-//! ([`crate::rapier_engine::RapierEngine`]) with the same phases and measurements.
+//! ([`crate::rapier::RapierEngine`]) with the same phases and measurements.
 //!
 //! Every engine reports its grains, wall switches, wall motions and running totals in a
 //! [`State`] (the soft-sphere engine's own state; rapier keeps one as a mirror of its bodies,
@@ -11,9 +11,9 @@
 use nalgebra::Vector3;
 use silo_model::EngineKind;
 
-use crate::engine::{Removed, SoftSphere, State};
 use crate::error::DemError;
-use crate::walls::Wall;
+use crate::physics::walls::Wall;
+use crate::soft_sphere::{Removed, SoftSphere, State};
 
 /// How far a measurement of an engine can be trusted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,7 +60,7 @@ pub trait Engine: Send + Sync {
     fn state(&self) -> &State;
     /// Time step \[s\].
     fn dt(&self) -> f64;
-    /// The walls' rest shapes, in the order of [`crate::sim::WALLS`].
+    /// The walls' rest shapes, in the order of [`crate::run::WALLS`].
     fn walls(&self) -> &[Wall];
     /// Height of the orifice plane \[m\].
     fn bottom_z(&self) -> f64;
@@ -77,7 +77,7 @@ pub trait Engine: Send + Sync {
     /// The engine's worker threads, if it has its own: a loop of steps run on them (see
     /// [`crate::Simulation::on_workers`]) keeps them waiting for each pass, instead of waking
     /// them for each one.
-    fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
+    fn workers(&self) -> Option<std::sync::Arc<crate::soft_sphere::team::Workers>> {
         None
     }
     /// Removes grain `i` now (its mass and kinetic energy go to the accounts).
@@ -119,7 +119,7 @@ pub trait Engine: Send + Sync {
         None
     }
     /// The rapier engine, for its checkpoint.
-    fn as_rapier(&self) -> Option<&crate::rapier_engine::RapierEngine> {
+    fn as_rapier(&self) -> Option<&crate::rapier::RapierEngine> {
         None
     }
 }
@@ -149,7 +149,7 @@ impl Engine for SoftSphere {
     fn step_ahead(&mut self) -> Removed {
         SoftSphere::step_ahead(self)
     }
-    fn workers(&self) -> Option<std::sync::Arc<crate::team::Workers>> {
+    fn workers(&self) -> Option<std::sync::Arc<crate::soft_sphere::team::Workers>> {
         self.pool.clone()
     }
     fn remove(&mut self, i: usize) {

@@ -211,7 +211,7 @@ impl Packing {
     }
 
     /// The particle file (`id,x,y,z,d` \[m\], ids from 1, nine decimals of mantissa), as
-    /// [`crate::particles::read_particle_file`] reads it.
+    /// [`crate::io::particles::read_particle_file`] reads it.
     pub fn particle_file(&self) -> String {
         let mut text = String::from("id,x,y,z,d\n");
         let d = sci(self.grain_diameter, 6);

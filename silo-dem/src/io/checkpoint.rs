@@ -13,13 +13,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use silo_model::Scenario;
 
-use crate::engine::State;
 use crate::error::DemError;
-use crate::sim::{Driver, Simulation};
+use crate::run::{Driver, Simulation};
+use crate::soft_sphere::State;
 
 const MAGIC: &[u8; 16] = b"silo-dem ckpt v2";
 /// A rapier run's checkpoint: the same body, then rapier's world
-/// ([`crate::rapier_engine::Snapshot`]).
+/// ([`crate::rapier::Snapshot`]).
 const MAGIC_RAPIER: &[u8; 16] = b"silo-dem rapr v1";
 
 #[derive(Serialize, Deserialize)]
@@ -138,7 +138,7 @@ impl Simulation {
         let rest = &bytes[MAGIC.len() + used..];
         let mut snapshot = None;
         if rapier {
-            let (world, used): (crate::rapier_engine::Snapshot, usize) =
+            let (world, used): (crate::rapier::Snapshot, usize) =
                 bincode::serde::decode_from_slice(rest, config())
                     .map_err(|e| bad(format!("corrupt or truncated rapier world: {e}")))?;
             if used != rest.len() {
@@ -146,7 +146,7 @@ impl Simulation {
             }
             snapshot = Some(world);
         } else if !rest.is_empty() {
-            let (mesh, used): (Vec<Vec<crate::mesh::MeshShear>>, usize) =
+            let (mesh, used): (Vec<Vec<crate::physics::mesh::MeshShear>>, usize) =
                 bincode::serde::decode_from_slice(rest, config()).map_err(|e| {
                     bad(format!(
                         "trailing bytes after the state that are not mesh histories: {e}"
@@ -186,11 +186,11 @@ impl Simulation {
         ]
         .iter()
         .all(|&l| l == n)
-            && body.state.wall_on.len() == crate::sim::WALLS
-            && body.state.wall_motion.len() == crate::sim::WALLS
+            && body.state.wall_on.len() == crate::run::WALLS
+            && body.state.wall_motion.len() == crate::run::WALLS
             // the soft-sphere engine's own parts (rapier's state leaves them empty)
             && (rapier
-                || (body.state.wall_shear.len() == crate::sim::WALLS * n
+                || (body.state.wall_shear.len() == crate::run::WALLS * n
                     && body.state.list.start.len() == n + 1));
         if !consistent {
             return Err(bad("array lengths disagree".into()));

@@ -6,7 +6,7 @@
 //! Everything here is deterministic: rows are built independently and concatenated in order, so
 //! the list does not depend on the number of threads.
 
-use crate::team::Workers;
+use crate::soft_sphere::team::Workers;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -101,7 +101,8 @@ impl NeighbourList {
             }
             (counts, partners, crossing)
         };
-        let chunk = |c: usize| crate::isa::fast(|| rows(c * ch..((c + 1) * ch).min(n)));
+        let chunk =
+            |c: usize| crate::soft_sphere::isa::fast(|| rows(c * ch..((c + 1) * ch).min(n)));
         let chunks: Vec<ChunkRows> = match workers {
             Some(w) => w.map((0..n.div_ceil(ch)).collect(), chunk),
             None => (0..n.div_ceil(ch)).map(chunk).collect(),

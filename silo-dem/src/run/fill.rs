@@ -1,12 +1,12 @@
 //! Seeded insertion: grains placed on a jittered hexagonal lattice inside the cylinder, above
-//! the closed bottom, at rest, to settle under gravity (the way [`crate::pack`] builds
+//! the closed bottom, at rest, to settle under gravity (the way [`crate::io::pack`] builds
 //! silo-mini's start). Sizes come from the same seeded generator.
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::walls::Wall;
+use crate::physics::walls::Wall;
 
 /// `n` grains of mean diameter `diameter` \[m\], uniform in `diameter (1 +- spread)`, on a
 /// lattice of spacing 1.1 times the largest diameter, jittered by up to 2% of the spacing, in a

@@ -6,8 +6,8 @@
 
 use nalgebra::Vector3;
 
-use crate::contact::ContactLaw;
-use crate::engine::PairOut;
+use crate::physics::contact::ContactLaw;
+use crate::soft_sphere::PairOut;
 
 /// A 4 x 4 transpose of AVX2 vectors: `(a, b, c, d)` -> `[(a0, b0, c0, d0), .., (a3, b3, c3,
 /// d3)]` (for use inside `#[target_feature(enable = "avx2")]` functions).
@@ -118,7 +118,7 @@ impl Batch {
         bottom: f64,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if crate::isa::has_avx2() {
+        if crate::soft_sphere::isa::has_avx2() {
             // SAFETY: the processor supports AVX2, checked just above
             unsafe { self.gather_avx2(part, grains, shear, k0, bottom) };
             return;
@@ -126,7 +126,7 @@ impl Batch {
         self.gather_here(part, grains, shear, k0, bottom);
     }
 
-    /// [`Self::gather`] with AVX2 (see [`crate::isa`]), four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
+    /// [`Self::gather`] with AVX2 (see [`crate::soft_sphere::isa`]), four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
     /// into the quantities' arrays with 4 x 4 transposes instead of a store per value. The
     /// same differences as [`Self::gather_here`]'s, so the same bits.
     #[cfg(target_arch = "x86_64")]
@@ -259,7 +259,7 @@ impl Batch {
     /// multiply-add is enabled, so both give the same bits.
     pub(crate) fn compute<L: ContactLaw>(&mut self, m: usize, law: &L, dt: f64) {
         #[cfg(target_arch = "x86_64")]
-        if crate::isa::has_avx2() {
+        if crate::soft_sphere::isa::has_avx2() {
             // SAFETY: the processor supports AVX2, checked just above
             unsafe { compute_avx2(self, m, law, dt) };
             return;

@@ -52,7 +52,7 @@ pub enum Wall {
         height: f64,
     },
     /// A wall of triangles, `Setup::meshes[index]` of the engine (its contacts are the mesh's,
-    /// several per grain: [`crate::mesh`]); [`Wall::contact`] and [`Wall::near`] see nothing.
+    /// several per grain: [`crate::physics::mesh`]); [`Wall::contact`] and [`Wall::near`] see nothing.
     Mesh {
         /// index of the mesh in the engine's setup
         index: usize,
