@@ -1,8 +1,9 @@
-//! Errors of the DEM crate.
+//! Errors of the DEM crate: [`DemError`], and the particle file's [`ParticleFileError`] that it
+//! wraps (defined here, beside the crate's error, so that the errors depend on no room but the
+//! physics whose errors they wrap; [`crate::io::particles`] re-exports it).
 
 use thiserror::Error;
 
-use crate::io::particles::ParticleFileError;
 use crate::physics::contact::ContactError;
 use crate::physics::mesh::MeshError;
 
@@ -81,6 +82,29 @@ pub enum DemError {
         /// the engine's name
         engine: &'static str,
         /// what it cannot do
+        message: String,
+    },
+}
+
+/// A particle file that cannot be used.
+#[derive(Debug, Error)]
+pub enum ParticleFileError {
+    /// The file could not be opened or read.
+    #[error("cannot read particle file `{path}`: {message}")]
+    Io {
+        /// the file
+        path: String,
+        /// what failed
+        message: String,
+    },
+    /// A line is malformed.
+    #[error("particle file `{path}`, line {line}: {message}")]
+    Line {
+        /// the file
+        path: String,
+        /// 1-based line number (the header is line 1)
+        line: u64,
+        /// what is wrong
         message: String,
     },
 }

@@ -64,19 +64,32 @@ pub mod soft_sphere;
 
 // The paths from before the rooms, which the workspace's callers use.
 pub use io::{checkpoint, pack, particles, vtk};
-pub use physics::{contact, mesh, timescale, walls};
+pub use physics::{contact, timescale, walls};
 pub use rapier as rapier_engine;
-pub use run as sim;
 pub use run::fill;
 pub use soft_sphere::{isa, neighbours, team};
 
-/// The soft-sphere engine and its state types at their former path (`silo_dem::engine`):
-/// re-exported from [`crate::soft_sphere`].
+/// The soft-sphere engine and the state types at their former path (`silo_dem::engine`):
+/// re-exported from [`crate::soft_sphere`] and [`crate::backend`].
 pub mod engine {
-    pub use crate::soft_sphere::{
-        Accounts, ContactState, Engine, Law, MAX_WALLS, MeshLoads, Removed, SORT_EVERY, SORT_MIN,
-        Setup, SoftSphere, State, WallMotion, WallSums, spatial_order,
+    pub use crate::backend::{
+        Accounts, ContactState, Law, MAX_WALLS, Removed, Setup, State, WallMotion, WallSums,
     };
+    pub use crate::soft_sphere::{MeshLoads, SORT_EVERY, SORT_MIN, SoftSphere, spatial_order};
+}
+
+/// Walls of triangles at their former path (`silo_dem::mesh`): [`crate::physics::mesh`], with
+/// the STL reader of [`crate::io::stl`].
+pub mod mesh {
+    pub use crate::io::stl::parse_stl;
+    pub use crate::physics::mesh::*;
+}
+
+/// The driver at its former path (`silo_dem::sim`): [`crate::run`], with the wall indices of
+/// [`crate::backend`].
+pub mod sim {
+    pub use crate::backend::{WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER, WALLS};
+    pub use crate::run::*;
 }
 
 pub use backend::{Caveat, Engine, Quality};

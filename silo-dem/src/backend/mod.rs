@@ -1,6 +1,10 @@
-//! The [`Engine`] trait: what the driver ([`crate::Simulation`]) asks of an engine, so that one
-//! scenario runs on the soft-sphere engine ([`SoftSphere`]) or on rapier
-//! ([`crate::rapier::RapierEngine`]) with the same phases and measurements.
+//! The interface between the driver and the engines: the [`Engine`] trait (what the driver,
+//! [`crate::run`], asks of an engine, so that one scenario runs on the soft-sphere engine or on
+//! rapier with the same phases and measurements), the state every engine keeps ([`State`]), its
+//! fixed parameters ([`Setup`]), the walls' order ([`WallId`]), the Verlet list's data
+//! ([`NeighbourList`]), and what an engine cannot measure ([`Caveat`], [`Quality`]). This room
+//! depends on no engine and no driver: the engines ([`crate::soft_sphere`], [`crate::rapier`])
+//! and the driver depend on it.
 //!
 //! Every engine reports its grains, wall switches, wall motions and running totals in a
 //! [`State`] (the soft-sphere engine's own state; rapier keeps one as a mirror of its bodies,
@@ -8,12 +12,23 @@
 //! engine cannot measure it says in [`Engine::caveats`], and the driver reports such values as
 //! NaN (not measured) or flags them (unreliable) instead of passing them off as measured.
 
+mod list;
+mod state;
+mod walls;
+
+use std::any::Any;
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use silo_model::EngineKind;
 
 use crate::error::DemError;
 use crate::physics::walls::Wall;
-use crate::soft_sphere::{Removed, SoftSphere, State};
+pub use list::NeighbourList;
+pub use state::{
+    Accounts, ContactState, Law, MAX_WALLS, Removed, Setup, State, WallMotion, WallSums,
+};
+pub use walls::{WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER, WALLS, WallId};
 
 /// How far a measurement of an engine can be trusted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,7 +75,7 @@ pub trait Engine: Send + Sync {
     fn state(&self) -> &State;
     /// Time step \[s\].
     fn dt(&self) -> f64;
-    /// The walls' rest shapes, in the order of [`crate::run::WALLS`].
+    /// The walls' rest shapes, in the order of the [`WallId`]s.
     fn walls(&self) -> &[Wall];
     /// Height of the orifice plane \[m\].
     fn bottom_z(&self) -> f64;
@@ -69,7 +84,7 @@ pub trait Engine: Send + Sync {
     /// One time step; returns the grains removed below the outlet in it (already removed).
     fn step(&mut self) -> Removed;
     /// One time step that may also make part of the next one (see
-    /// [`SoftSphere::step_ahead`]), with the same results as [`Engine::step`]. The caller
+    /// [`crate::soft_sphere::SoftSphere::step_ahead`]), with the same results as [`Engine::step`]. The caller
     /// must neither read nor change the engine before its next step.
     fn step_ahead(&mut self) -> Removed {
         self.step()
@@ -77,7 +92,7 @@ pub trait Engine: Send + Sync {
     /// The engine's worker threads, if it has its own: a loop of steps run on them (see
     /// [`crate::Simulation::on_workers`]) keeps them waiting for each pass, instead of waking
     /// them for each one.
-    fn workers(&self) -> Option<std::sync::Arc<crate::soft_sphere::team::Workers>> {
+    fn workers(&self) -> Option<Arc<dyn Threads>> {
         None
     }
     /// Removes grain `i` now (its mass and kinetic energy go to the accounts).
@@ -85,20 +100,20 @@ pub trait Engine: Send + Sync {
     /// Puts removed grain `i` back at `x` \[m\], at rest.
     fn revive(&mut self, i: usize, x: Vector3<f64>);
     /// Switches wall `w` on or off (the shutter is switched off to open the orifice).
-    fn set_wall(&mut self, w: usize, on: bool);
+    fn set_wall(&mut self, w: WallId, on: bool);
     /// Moves wall `w` to `offset` \[m\] from its rest shape with velocity `velocity` [m/s] and
     /// radial rate `radial_rate` [m/s], for the step about to be taken.
     fn move_wall(
         &mut self,
-        w: usize,
+        w: WallId,
         offset: Vector3<f64>,
         velocity: Vector3<f64>,
         radial_rate: f64,
     );
     /// Gives wall `w` a new rest shape `wall` that lies `travel` \[m\] from the old one (the
     /// gate's plate with another aperture); an engine that cannot reshape that wall says so.
-    fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError>;
-    /// Grains in the simulation [-].
+    fn reshape_wall(&mut self, w: WallId, wall: Wall, travel: f64) -> Result<(), DemError>;
+    /// Grains in the simulation \[-\].
     fn alive_count(&self) -> usize {
         self.state().alive.iter().filter(|a| **a).count()
     }
@@ -110,83 +125,19 @@ pub trait Engine: Send + Sync {
     fn caveats(&self) -> &'static [Caveat] {
         &[]
     }
-    /// The soft-sphere engine, for what only it has (checkpoints, the Verlet skin).
-    fn as_soft_sphere(&self) -> Option<&SoftSphere> {
-        None
-    }
-    /// The soft-sphere engine, mutably.
-    fn as_soft_sphere_mut(&mut self) -> Option<&mut SoftSphere> {
-        None
-    }
-    /// The rapier engine, for its checkpoint.
-    fn as_rapier(&self) -> Option<&crate::rapier::RapierEngine> {
-        None
-    }
+    /// The engine as [`Any`], for the downcasts to a concrete engine
+    /// ([`as_soft_sphere`](#method.as_soft_sphere), [`as_rapier`](#method.as_rapier)), which
+    /// each engine's module defines on `dyn Engine` so that this trait names none of them.
+    fn as_any(&self) -> &dyn Any;
+    /// The engine as [`Any`], mutably.
+    fn as_any_mut(&mut self) -> &mut dyn Any;
 }
 
-impl Engine for SoftSphere {
-    fn kind(&self) -> EngineKind {
-        EngineKind::SoftSphere
-    }
-    fn state(&self) -> &State {
-        &self.state
-    }
-    fn dt(&self) -> f64 {
-        self.setup.dt
-    }
-    fn walls(&self) -> &[Wall] {
-        &self.setup.walls
-    }
-    fn bottom_z(&self) -> f64 {
-        self.setup.bottom_z
-    }
-    fn prime(&mut self) {
-        SoftSphere::prime(self)
-    }
-    fn step(&mut self) -> Removed {
-        SoftSphere::step(self)
-    }
-    fn step_ahead(&mut self) -> Removed {
-        SoftSphere::step_ahead(self)
-    }
-    fn workers(&self) -> Option<std::sync::Arc<crate::soft_sphere::team::Workers>> {
-        self.pool.clone()
-    }
-    fn remove(&mut self, i: usize) {
-        SoftSphere::remove(self, i)
-    }
-    fn revive(&mut self, i: usize, x: Vector3<f64>) {
-        SoftSphere::revive(self, i, x)
-    }
-    fn set_wall(&mut self, w: usize, on: bool) {
-        SoftSphere::set_wall(self, w, on)
-    }
-    fn move_wall(
-        &mut self,
-        w: usize,
-        offset: Vector3<f64>,
-        velocity: Vector3<f64>,
-        radial_rate: f64,
-    ) {
-        SoftSphere::move_wall(self, w, offset, velocity, radial_rate)
-    }
-    fn reshape_wall(&mut self, w: usize, wall: Wall, travel: f64) -> Result<(), DemError> {
-        SoftSphere::reshape_wall(self, w, wall, travel);
-        Ok(())
-    }
-    fn alive_count(&self) -> usize {
-        SoftSphere::alive_count(self)
-    }
-    fn kinetic_energy(&self) -> (f64, f64) {
-        SoftSphere::kinetic_energy(self)
-    }
-    fn is_finite(&self) -> bool {
-        SoftSphere::is_finite(self)
-    }
-    fn as_soft_sphere(&self) -> Option<&SoftSphere> {
-        Some(self)
-    }
-    fn as_soft_sphere_mut(&mut self) -> Option<&mut SoftSphere> {
-        Some(self)
-    }
+/// Worker threads of an engine as the driver uses them: to run a loop of steps on them (see
+/// [`Engine::workers`]), so that they wait for each pass of a step instead of being woken for
+/// it.
+pub trait Threads: Send + Sync {
+    /// Runs `f` on one of the threads while the others help with the passes it starts; returns
+    /// when `f` has.
+    fn run_dyn(&self, f: &mut (dyn FnMut() + Send));
 }

@@ -5,7 +5,8 @@
 use std::path::Path;
 
 use nalgebra::Vector3;
-use thiserror::Error;
+
+pub use crate::error::ParticleFileError;
 
 /// A grain as a particle file gives it: at rest, at a position.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,29 +17,6 @@ pub struct InitialGrain {
     pub position: Vector3<f64>,
     /// diameter \[m\]
     pub diameter: f64,
-}
-
-/// A particle file that cannot be used.
-#[derive(Debug, Error)]
-pub enum ParticleFileError {
-    /// The file could not be opened or read.
-    #[error("cannot read particle file `{path}`: {message}")]
-    Io {
-        /// the file
-        path: String,
-        /// what failed
-        message: String,
-    },
-    /// A line is malformed.
-    #[error("particle file `{path}`, line {line}: {message}")]
-    Line {
-        /// the file
-        path: String,
-        /// 1-based line number (the header is line 1)
-        line: u64,
-        /// what is wrong
-        message: String,
-    },
 }
 
 /// Reads a particle file. The header must be `id,x,y,z,d`; ids must be unique; diameters finite

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 
+use crate::backend::State;
 use crate::error::DemError;
 use crate::physics::mesh::TriMesh;
-use crate::soft_sphere::State;
 
 fn io(path: &Path, e: std::io::Error) -> DemError {
     DemError::Io {

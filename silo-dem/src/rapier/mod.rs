@@ -97,10 +97,12 @@ use rapier3d_f64::prelude::{
 use serde::{Deserialize, Serialize};
 use silo_model::{EngineKind, Scenario};
 
-use crate::backend::{Caveat, Engine, Quality};
+use crate::backend::{
+    Caveat, ContactState, Engine, Quality, Removed, Setup, State, WALL_BOTTOM, WALL_PISTON,
+    WALL_SHUTTER, WallMotion,
+};
 use crate::error::DemError;
 use crate::physics::walls::Wall;
-use crate::soft_sphere::{ContactState, Removed, Setup, State, WallMotion};
 
 type V = rapier3d_f64::math::Vector;
 
@@ -424,9 +426,7 @@ impl RapierEngine {
                 }
                 // the shutter: a slab whose top face is the plane (only the upward-facing plane
                 // through the origin is used, as the fill plug)
-                Wall::Plane { point, normal }
-                    if normal.z > 0.5 && w == crate::run::WALL_SHUTTER =>
-                {
+                Wall::Plane { point, normal } if normal.z > 0.5 && w == WALL_SHUTTER => {
                     let half = scenario.silo.radius + 4.0 * r_max;
                     let t = 2.0 * r_max;
                     Some(ColliderBuilder::cuboid(half, half, t).translation(V::new(
@@ -437,9 +437,7 @@ impl RapierEngine {
                 }
                 // the piston's face, facing down: a slab above the plane, its body at the
                 // face's height (the driver moves it there, [`Engine::move_wall`])
-                Wall::Plane { point, normal }
-                    if normal.z < -0.5 && w == crate::run::WALL_PISTON =>
-                {
+                Wall::Plane { point, normal } if normal.z < -0.5 && w == WALL_PISTON => {
                     let half = scenario.silo.radius + 4.0 * r_max;
                     let t = 2.0 * r_max;
                     Some(ColliderBuilder::cuboid(half, half, t).translation(V::new(
@@ -500,7 +498,7 @@ impl RapierEngine {
 
     /// The aperture of the orifice plate as the world holds it (NaN without a plate) \[m\].
     fn plate_radius(&self) -> f64 {
-        match self.setup.walls.get(crate::run::WALL_BOTTOM) {
+        match self.setup.walls.get(WALL_BOTTOM) {
             Some(Wall::OrificePlate { orifice_radius, .. }) => *orifice_radius,
             _ => f64::NAN,
         }
@@ -541,7 +539,7 @@ impl RapierEngine {
         };
         // a run resumed with a gate its checkpoint did not have gets the rim's hook
         if scenario.drive.gate.is_some() {
-            for &c in &engine.h.wall_colliders[crate::run::WALL_BOTTOM] {
+            for &c in &engine.h.wall_colliders[WALL_BOTTOM] {
                 if let Some(c) = engine.world.colliders.get_mut(c)
                     && !c
                         .active_hooks()
@@ -551,11 +549,11 @@ impl RapierEngine {
                 }
             }
         }
-        let wanted = engine.setup.walls[crate::run::WALL_BOTTOM];
+        let wanted = engine.setup.walls[WALL_BOTTOM];
         if let Wall::OrificePlate { orifice_radius, .. } = wanted
             && orifice_radius != plate_radius
         {
-            engine.reshape_wall(crate::run::WALL_BOTTOM, wanted, 0.0)?;
+            engine.reshape_wall(WALL_BOTTOM, wanted, 0.0)?;
         }
         Ok(engine)
     }
@@ -685,7 +683,7 @@ impl Engine for RapierEngine {
         self.state.contact.elastic_tangential = f64::NAN;
     }
     fn step(&mut self) -> Removed {
-        let plate = crate::run::WALL_BOTTOM;
+        let plate = WALL_BOTTOM;
         let motion = self.state.wall_motion[plate];
         if motion.radial_rate != 0.0 {
             let hook = RimHook {
@@ -817,8 +815,19 @@ impl Engine for RapierEngine {
     fn caveats(&self) -> &'static [Caveat] {
         Self::CAVEATS
     }
-    fn as_rapier(&self) -> Option<&RapierEngine> {
-        Some(self)
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+/// The rapier engine behind a [`dyn Engine`](Engine), for its checkpoint.
+impl dyn Engine {
+    /// The rapier engine, if this is one.
+    pub fn as_rapier(&self) -> Option<&RapierEngine> {
+        self.as_any().downcast_ref()
     }
 }
 

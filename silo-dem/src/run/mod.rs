@@ -3,6 +3,7 @@
 //! every sample interval. A run can be stopped and resumed from a checkpoint (see
 //! [`crate::io::checkpoint`]).
 
+mod checkpoint;
 pub mod fill;
 
 use std::sync::Arc;
@@ -13,7 +14,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use silo_model::{ContactModel, EngineKind, Piston, Scenario};
 
-use crate::backend::Engine;
+use crate::backend::{
+    Accounts, Engine, Law, Setup, State, WALL_BOTTOM, WALL_CYLINDER, WALL_PISTON, WALL_SHUTTER,
+    WALLS, WallId,
+};
 use crate::error::DemError;
 use crate::io::particles::read_particle_file;
 use crate::physics::contact::{HertzMindlin, LinearSpringDashpot, Material};
@@ -21,20 +25,10 @@ use crate::physics::mesh::{MeshWall, TriMesh};
 use crate::physics::timescale::rayleigh_time;
 use crate::physics::walls::Wall;
 use crate::rapier::RapierEngine;
-use crate::soft_sphere::{Accounts, Law, Setup, SoftSphere, State};
+use crate::soft_sphere::SoftSphere;
 
-/// Index of the cylinder in the wall list.
-pub const WALL_CYLINDER: usize = 0;
-/// Index of the bottom plate (with the orifice).
-pub const WALL_BOTTOM: usize = 1;
-/// Index of the shutter that closes the orifice while filling.
-pub const WALL_SHUTTER: usize = 2;
-/// Index of the piston on the free surface (present only with a piston drive).
-pub const WALL_PISTON: usize = 3;
-/// Number of walls of a run.
-pub const WALLS: usize = 4;
 /// The walls that belong to the silo and vibrate with it.
-const SILO_WALLS: [usize; 3] = [WALL_CYLINDER, WALL_BOTTOM, WALL_SHUTTER];
+const SILO_WALLS: [WallId; 3] = [WALL_CYLINDER, WALL_BOTTOM, WALL_SHUTTER];
 
 /// Largest time step as a fraction of the Rayleigh time (the usual bound for Hertz contacts:
 /// LIGGGHTS warns above 20%).
@@ -681,12 +675,16 @@ impl Simulation {
     }
 
     /// Runs `f` on the engine's worker threads (on this thread if it has none), the other
-    /// workers waiting for the passes of the steps it takes ([`crate::soft_sphere::team::Workers::run`]).
+    /// workers waiting for the passes of the steps it takes ([`crate::backend::Threads`]).
     /// Outside, every pass wakes the workers and then this thread again, which on a shared
     /// machine costs a fifth of a two-thread step. Results do not depend on it.
     pub fn on_workers<R: Send>(&mut self, f: impl FnOnce(&mut Simulation) -> R + Send) -> R {
         match self.engine.workers() {
-            Some(w) => w.run(|| f(self)),
+            Some(w) => {
+                let (mut f, mut out) = (Some(f), None);
+                w.run_dyn(&mut || out = f.take().map(|f| f(self)));
+                out.expect("the workers ran it")
+            }
             None => f(self),
         }
     }

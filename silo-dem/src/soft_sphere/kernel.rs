@@ -7,7 +7,6 @@
 use nalgebra::Vector3;
 
 use crate::physics::contact::ContactLaw;
-use crate::soft_sphere::PairOut;
 
 /// A 4 x 4 transpose of AVX2 vectors: `(a, b, c, d)` -> `[(a0, b0, c0, d0), .., (a3, b3, c3,
 /// d3)]` (for use inside `#[target_feature(enable = "avx2")]` functions).
@@ -27,6 +26,12 @@ macro_rules! transpose {
         ]
     }};
 }
+
+/// What a pair gives its partner (the kernel computes it), flat: the contact force on the
+/// grain f (the partner receives minus it), its damping part f_d, its tangential part f_t, and
+/// the partner's lever arm times n x f_t (the partner's torque is minus it), 3 components each.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct PairOut(pub(crate) [f64; 12]);
 
 /// Inputs per contact.
 const IN: usize = 20;

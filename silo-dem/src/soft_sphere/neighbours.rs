@@ -6,9 +6,10 @@
 //! Everything here is deterministic: rows are built independently and concatenated in order, so
 //! the list does not depend on the number of threads.
 
-use crate::soft_sphere::team::Workers;
 use nalgebra::Vector3;
-use serde::{Deserialize, Serialize};
+
+pub use crate::backend::NeighbourList;
+use crate::soft_sphere::team::Workers;
 
 /// About how many rows make a work unit of every parallel loop (a chunk): large enough that most
 /// partners of a grain lie in its own chunk (the engine numbers the grains in layers:
@@ -30,40 +31,7 @@ pub fn chunk_len(n: usize) -> usize {
 /// with partners in later chunks as (partner, pair from the chunk's first).
 type ChunkRows = (Vec<u32>, Vec<u32>, Vec<(u32, u32)>);
 
-/// The half Verlet list with its pair history.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct NeighbourList {
-    /// row starts: the partners of grain i are `partner[start[i]..start[i + 1]]`
-    pub start: Vec<u32>,
-    /// partner j > i of each pair, ascending within a row
-    pub partner: Vec<u32>,
-    /// tangential displacement of i relative to j stored for each pair \[m\]
-    pub shear: Vec<Vector3<f64>>,
-    /// transposed rows of the pairs whose two grains lie in different chunks ([`chunk_len`]):
-    /// the pairs in which grain j is such a partner are `in_pair[in_start[j]..in_start[j + 1]]`,
-    /// ascending
-    pub in_start: Vec<u32>,
-    /// pair indices of the transposed rows
-    pub in_pair: Vec<u32>,
-    /// grain positions when the list was built \[m\]
-    pub ref_pos: Vec<Vector3<f64>>,
-    /// the skin the list was built with \[m\]
-    pub skin: f64,
-    /// the longest row [-]
-    pub max_row: usize,
-}
-
 impl NeighbourList {
-    /// Number of pairs in the list.
-    pub fn len(&self) -> usize {
-        self.partner.len()
-    }
-
-    /// Whether the list holds no pair.
-    pub fn is_empty(&self) -> bool {
-        self.partner.is_empty()
-    }
-
     /// Builds the list for `pos`/`radius`, skipping grains with `active[i] == false`, and carries
     /// over the history of `previous` (whose grain indices map to the new ones by `map`:
     /// `map[old] = Some(new)`, or `None` for a grain that is gone). With `workers` the rows are
@@ -278,38 +246,6 @@ impl NeighbourList {
                 }
             }
         }
-    }
-
-    /// Checks a list read from a file against `n` grains: rows ascending from 0 to the number
-    /// of pairs, every partner j of row i with i < j < n, one history per pair. Returns what is
-    /// wrong.
-    pub fn check(&self, n: usize) -> Result<(), String> {
-        if self.start.len() != n + 1 || self.start.first() != Some(&0) {
-            return Err(format!("{} row starts for {n} grains", self.start.len()));
-        }
-        if *self.start.last().expect("n + 1 starts") as usize != self.partner.len()
-            || self.shear.len() != self.partner.len()
-        {
-            return Err(format!(
-                "the rows end at {}, with {} partners and {} histories",
-                self.start[n],
-                self.partner.len(),
-                self.shear.len()
-            ));
-        }
-        for i in 0..n {
-            let (a, b) = (self.start[i] as usize, self.start[i + 1] as usize);
-            if a > b {
-                return Err(format!("row {i} starts after it ends ({a} > {b})"));
-            }
-            if let Some(&j) = self.partner[a..b]
-                .iter()
-                .find(|&&j| j as usize <= i || j as usize >= n)
-            {
-                return Err(format!("row {i} holds partner {j} (of {n} grains)"));
-            }
-        }
-        Ok(())
     }
 
     /// Finds the transposed rows of the pairs across chunks (`in_start`, `in_pair`) from the

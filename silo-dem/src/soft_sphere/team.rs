@@ -280,6 +280,13 @@ impl Workers {
     }
 }
 
+/// The driver runs its loops of steps on the workers through this ([`Workers::run`]).
+impl crate::backend::Threads for Workers {
+    fn run_dyn(&self, f: &mut (dyn FnMut() + Send)) {
+        self.run(f)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

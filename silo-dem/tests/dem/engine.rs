@@ -312,7 +312,7 @@ fn tempdir() -> tempfile::TempDir {
 #[test]
 fn renumbering_in_space_keeps_every_grain_and_every_contact() {
     use nalgebra::Vector3;
-    use silo_dem::engine::{Engine, SORT_EVERY, SORT_MIN, Setup, spatial_order};
+    use silo_dem::engine::{SORT_EVERY, SORT_MIN, Setup, SoftSphere, spatial_order};
     use silo_dem::walls::Wall;
     use std::collections::BTreeMap;
 
@@ -349,19 +349,19 @@ fn renumbering_in_space_keeps_every_grain_and_every_contact() {
         removal_z: -2.0,
         threads: 1,
     };
-    let mut state = Engine::initial_state(pos, vec![r; n], (0..n as u32).collect(), 2000.0, 1);
+    let mut state = SoftSphere::initial_state(pos, vec![r; n], (0..n as u32).collect(), 2000.0, 1);
     // stirred, so that the contacts build tangential history
     for (k, v) in state.vel.iter_mut().enumerate() {
         let w = |m: usize| ((k * m) % 17) as f64 / 8.0 - 1.0;
         *v = 0.02 * Vector3::new(w(37), w(53), w(71));
     }
-    let mut e = Engine::new(setup, state).unwrap();
+    let mut e = SoftSphere::new(setup, state).unwrap();
     e.prime();
     for _ in 0..300 {
         e.step();
     }
     type Grain = [u64; 15];
-    let grains = |e: &Engine| -> BTreeMap<u32, Grain> {
+    let grains = |e: &SoftSphere| -> BTreeMap<u32, Grain> {
         let st = &e.state;
         (0..st.pos.len())
             .map(|i| {
@@ -384,7 +384,7 @@ fn renumbering_in_space_keeps_every_grain_and_every_contact() {
     };
     // the history of each contact, by its grains' ids (the lower id's displacement relative
     // to the higher's)
-    let history = |e: &Engine| -> BTreeMap<(u32, u32), [u64; 3]> {
+    let history = |e: &SoftSphere| -> BTreeMap<(u32, u32), [u64; 3]> {
         let (st, l) = (&e.state, &e.state.list);
         let mut h = BTreeMap::new();
         for i in 0..st.pos.len() {

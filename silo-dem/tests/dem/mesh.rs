@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use nalgebra::Vector3;
 use silo_dem::Simulation;
-use silo_dem::engine::{Engine, Setup};
+use silo_dem::engine::{Setup, SoftSphere};
 use silo_dem::mesh::{self, Feature, MeshError, MeshWall, TriMesh, parse_stl};
 use silo_dem::walls::Wall;
 use silo_model::{MeshWalls, Scenario};
@@ -19,7 +19,12 @@ const R: f64 = 0.001;
 const DT: f64 = 1e-5;
 
 /// One grain of radius R at `x` with velocity `v` over `wall` (and its meshes).
-fn one_grain(wall: Wall, meshes: Vec<Arc<MeshWall>>, x: Vector3<f64>, v: Vector3<f64>) -> Engine {
+fn one_grain(
+    wall: Wall,
+    meshes: Vec<Arc<MeshWall>>,
+    x: Vector3<f64>,
+    v: Vector3<f64>,
+) -> SoftSphere {
     let setup = Setup {
         dt: DT,
         gravity: Vector3::new(0.0, 0.0, -9.81),
@@ -31,9 +36,9 @@ fn one_grain(wall: Wall, meshes: Vec<Arc<MeshWall>>, x: Vector3<f64>, v: Vector3
         removal_z: -2.0,
         threads: 1,
     };
-    let mut state = Engine::initial_state(vec![x], vec![R], vec![0], 2000.0, 1);
+    let mut state = SoftSphere::initial_state(vec![x], vec![R], vec![0], 2000.0, 1);
     state.vel[0] = v;
-    let mut e = Engine::new(setup, state).unwrap();
+    let mut e = SoftSphere::new(setup, state).unwrap();
     e.prime();
     e
 }
