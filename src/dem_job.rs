@@ -14,6 +14,19 @@ use silo_model::{Scenario, beverloo};
 use crate::output::Summary;
 use crate::plot::{Curve, Panel, stacked_png};
 
+/// Spacing of the VTK snapshots of the built-in `silo dem` scenario ([`default_scenario`]) \[s\].
+pub const DEFAULT_SNAPSHOT_INTERVAL: f64 = 0.05;
+
+/// The scenario `silo dem` runs without `--scenario`: silo-mini (`Scenario::silo_mini`, grains
+/// inserted on a seeded lattice) with a VTK snapshot every [`DEFAULT_SNAPSHOT_INTERVAL`]: at the
+/// opening and every 0.05 s of the 0.6 s discharge, and every 0.05 s of the settling before it
+/// (23 in all, about 26 MB). Snapshots only read the state: the trace is the same without them.
+pub fn default_scenario() -> Scenario {
+    let mut s = Scenario::silo_mini();
+    s.dem.snapshot_interval = DEFAULT_SNAPSHOT_INTERVAL;
+    s
+}
+
 /// How a DEM job reports and saves.
 #[derive(Debug, Clone, Default)]
 pub struct DemOptions {
@@ -36,12 +49,77 @@ pub struct DemReport {
 struct JobObserver {
     csv: csv::Writer<std::fs::File>,
     samples: Vec<DemSample>,
-    snapshots: Option<(SnapshotSeries, f64, f64)>,
+    /// the series, its spacing \[s\] and the slot of the last snapshot: a snapshot is taken at
+    /// the first sample of each slot `[k, k + 1) * spacing` of the trace's time, which counts
+    /// from the orifice's opening, so that the discharge's are at t = 0, spacing, 2 spacing, ...
+    snapshots: Option<(SnapshotSeries, f64, Option<i64>)>,
     checkpoint: Option<(PathBuf, f64, f64)>,
     bar: Option<ProgressBar>,
     started: Instant,
     steps_at_start: u64,
-    end_time: f64,
+}
+
+/// Where a run stands, for the progress bar: the position in ms of the planned run (settle,
+/// load, discharge) and the phase with its own time, e.g. `settle 0.23/0.50 s`.
+fn standing(sim: &Simulation) -> (u64, String) {
+    let st = sim.engine.state();
+    let since = st.step.saturating_sub(sim.driver.phase_start) as f64 * sim.engine.dt();
+    let d = &sim.scenario.dem;
+    let preload = sim
+        .scenario
+        .drive
+        .piston
+        .as_ref()
+        .map_or(0.0, |p| p.preload_time());
+    let ms = |t: f64| (t * 1000.0).round().max(0.0) as u64;
+    let (before, length, text) = match sim.driver.phase {
+        Phase::Settling if since > d.settle_time => (
+            0.0,
+            d.settle_time,
+            format!(
+                "settle {since:.2}/{:.2} s, until calm (at most {:.2} s)",
+                d.settle_time, d.settle_max_time
+            ),
+        ),
+        Phase::Settling => (
+            0.0,
+            d.settle_time,
+            format!("settle {since:.2}/{:.2} s", d.settle_time),
+        ),
+        Phase::Settled => (0.0, d.settle_time, "settled".to_string()),
+        Phase::Loading => (
+            d.settle_time,
+            preload,
+            format!("piston load {since:.2}/{preload:.2} s"),
+        ),
+        Phase::Discharging => (
+            d.settle_time + preload,
+            d.discharge_time,
+            format!("discharge {since:.3}/{:.3} s", d.discharge_time),
+        ),
+        Phase::Done => (
+            d.settle_time + preload,
+            d.discharge_time,
+            "done".to_string(),
+        ),
+    };
+    let at = if sim.driver.phase == Phase::Done {
+        length
+    } else {
+        since.min(length)
+    };
+    (ms(before + at), text)
+}
+
+/// The planned length of a run in ms: settle, the piston's load, discharge.
+fn planned_ms(scenario: &Scenario) -> u64 {
+    let preload = scenario
+        .drive
+        .piston
+        .as_ref()
+        .map_or(0.0, |p| p.preload_time());
+    let d = &scenario.dem;
+    ((d.settle_time + preload + d.discharge_time) * 1000.0).round() as u64
 }
 
 impl JobObserver {
@@ -61,11 +139,12 @@ impl Observer for JobObserver {
             .map_err(|e| self.io(Path::new("trace.csv"), e))?;
         self.samples.push(*s);
         let t = sim.engine.state().time;
-        if let Some((series, every, next)) = &mut self.snapshots
-            && t + 1e-12 >= *next
-        {
-            series.write(s.t, sim.engine.state())?;
-            *next += *every;
+        if let Some((series, every, last)) = &mut self.snapshots {
+            let slot = ((s.t + 1e-9) / *every).floor() as i64;
+            if *last != Some(slot) {
+                series.write(s.t, sim.engine.state())?;
+                *last = Some(slot);
+            }
         }
         if let Some((path, every, next)) = &mut self.checkpoint
             && t + 1e-12 >= *next
@@ -82,13 +161,11 @@ impl Observer for JobObserver {
             let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
             let rate = (st.step - self.steps_at_start) as f64 * sim.grains_in_simulation() as f64
                 / elapsed;
-            bar.set_position((st.time / self.end_time * 1000.0) as u64);
+            let (at, text) = standing(sim);
+            bar.set_position(at);
             bar.set_message(format!(
-                "{} t = {:.3} s, {} grains left, {:.2e} particle-steps/s",
-                sim.driver.phase.name(),
-                sim.time(),
+                "{text}, {} grains, {rate:.1e} grain-steps/s",
                 sim.grains_in_simulation(),
-                rate
             ));
         }
     }
@@ -107,7 +184,11 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     let now = sim.engine.state().time;
     let snapshots = (d.snapshot_interval > 0.0).then(|| {
         let sub = dir.join("snapshots");
-        (SnapshotSeries::new(sub, "grains"), d.snapshot_interval, now)
+        (
+            SnapshotSeries::new(sub, "grains"),
+            d.snapshot_interval,
+            None,
+        )
     });
     if snapshots.is_some() {
         std::fs::create_dir_all(dir.join("snapshots"))?;
@@ -119,13 +200,17 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
             now + d.checkpoint_interval,
         )
     });
-    let end_time = d.settle_time + d.discharge_time;
     let bar = (!options.quiet).then(|| {
-        let bar = ProgressBar::new(1000);
+        let bar = ProgressBar::new(planned_ms(&scenario));
         bar.set_style(
-            ProgressStyle::with_template("{bar:30} {percent:>3}% {elapsed_precise} {msg}")
-                .expect("a valid template"),
+            ProgressStyle::with_template(
+                "{bar:24} {percent:>3}% {elapsed} elapsed, ~{eta} left: {wide_msg}",
+            )
+            .expect("a valid template"),
         );
+        // a resumed run starts part way: its time left is estimated from this job's pace
+        bar.set_position(standing(&sim).0);
+        bar.reset_eta();
         bar
     });
     let mut obs = JobObserver {
@@ -136,7 +221,6 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         bar,
         started: Instant::now(),
         steps_at_start: sim.engine.state().step,
-        end_time,
     };
     let mut discharge_wall = 0.0;
     let mut discharge_particle_steps = 0.0;

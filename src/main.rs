@@ -89,11 +89,15 @@ enum Command {
         k: f64,
     },
     /// A DEM discharge: fill (or read the particle file), settle with the shutter closed, open
-    /// it and discharge; writes trace.csv, summary.txt, discharge.png, VTK snapshots and
-    /// checkpoints into the output folder.
+    /// it and discharge; writes trace.csv, summary.txt, discharge.png and checkpoint.bin into
+    /// the output folder, and VTK snapshots (snapshots/grains.pvd) every `snapshot_interval`
+    /// seconds of a scenario's [dem] section (none if it is 0, the default of a scenario file:
+    /// ask for them with `[dem] snapshot_interval = 0.05`: the discharge's are then at t = 0,
+    /// 0.05, 0.1, ... s); the built-in scenario writes one every 0.05 s. Checkpoints along the
+    /// way with `checkpoint_interval`.
     Dem {
         /// scenario TOML (default: the built-in silo-mini case, grains inserted on a seeded
-        /// lattice)
+        /// lattice, a snapshot every 0.05 s)
         #[arg(long, conflicts_with = "resume")]
         scenario: Option<PathBuf>,
         /// resume from a checkpoint written by an earlier `silo dem` (bitwise the same run)
@@ -305,7 +309,7 @@ fn run() -> Result<()> {
                 None => {
                     let s = match &scenario {
                         Some(p) => Scenario::from_file(p)?,
-                        None => Scenario::silo_mini(),
+                        None => dem_job::default_scenario(),
                     };
                     silo_dem::Simulation::new(s, threads)?
                 }

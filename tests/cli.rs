@@ -166,7 +166,38 @@ fn dem_writes_trace_summary_plot_snapshots_and_checkpoint() {
     assert!(out.join("snapshots/grains.pvd").exists());
     let vtp = std::fs::read_to_string(out.join("snapshots/grains_00000.vtp")).unwrap();
     assert!(vtp.contains("NumberOfPoints=\"120\""));
+    // one at the first sample, then every 0.025 s of the trace's time: the opening (t = 0) is
+    // one of them
+    let pvd = std::fs::read_to_string(out.join("snapshots/grains.pvd")).unwrap();
+    let times: Vec<f64> = pvd
+        .lines()
+        .filter_map(|l| l.split("timestep=\"").nth(1)?.split('"').next())
+        .map(|t| t.parse().unwrap())
+        .collect();
+    let expected = [-0.045, -0.025, 0.0, 0.025, 0.05];
+    assert_eq!(times.len(), expected.len(), "{pvd}");
+    for (t, e) in times.iter().zip(expected) {
+        assert!((t - e).abs() < 1e-9, "{pvd}");
+    }
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    // the snapshots only read the state: the same run without them has the same trace
+    let quiet = dir.path().join("no-snapshots.toml");
+    let mut plain = s.clone();
+    plain.dem.snapshot_interval = 0.0;
+    std::fs::write(&quiet, plain.to_toml_string()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--threads", "2", "--scenario"])
+        .arg(&quiet)
+        .arg("--out")
+        .arg(dir.path().join("plain"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!dir.path().join("plain/snapshots").exists());
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("plain/trace.csv")).unwrap(),
+        trace
+    );
     let header = trace.lines().next().unwrap();
     assert!(header.starts_with("t [s],phase,") && header.contains("W_g [J]"));
     // 10 settling samples + 10 discharge samples
@@ -406,4 +437,44 @@ fn negative_numbers_reach_the_checks_that_name_them() {
         tmp.path(),
     );
     assert!(!ok && err.contains("--timeout-s = -1"), "{err}");
+}
+
+#[test]
+fn the_default_dem_run_writes_snapshots() {
+    // the built-in scenario is silo-mini with snapshots; a scenario's own default stays none
+    let d = silo::dem_job::default_scenario();
+    assert_eq!(d.dem.snapshot_interval, 0.05);
+    let mut back = d.clone();
+    back.dem.snapshot_interval = 0.0;
+    let mini = silo::silo_model::Scenario::silo_mini();
+    assert_eq!(back.to_toml_string(), mini.to_toml_string());
+    assert_eq!(mini.dem.snapshot_interval, 0.0);
+    // `silo dem` with no scenario writes its first snapshot at its first sample (the whole run
+    // takes minutes: it is stopped once the snapshot is there)
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("default");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_silo"))
+        .args(["dem", "--quiet", "--threads", "1", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let pvd = out.join("snapshots/grains.pvd");
+    let started = std::time::Instant::now();
+    while !pvd.is_file() && started.elapsed().as_secs() < 120 {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("silo dem stopped early: {status}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let pvd = std::fs::read_to_string(&pvd).expect("a snapshot within two minutes");
+    assert!(pvd.contains("file=\"grains_00000.vtp\""), "{pvd}");
+    let vtp = std::fs::read_to_string(out.join("snapshots/grains_00000.vtp")).unwrap();
+    assert!(vtp.contains("NumberOfPoints=\"6000\""));
+    // the help says how a scenario file asks for them
+    let (ok, help, _) = silo(&["dem", "--help"], dir.path());
+    assert!(ok && help.contains("snapshot_interval = 0.05"), "{help}");
 }
