@@ -18,7 +18,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
-use plotters::prelude::SeriesLabelPosition;
 use serde::Deserialize;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -32,7 +31,7 @@ use silo_model::{FlowModel, Scenario};
 
 use crate::dem_plant::DemPlant;
 use crate::output::Summary;
-use crate::plot::{Curve, Panel, stacked_png};
+use crate::plot::{Curve, Framed, Panel, stacked_png};
 
 /// The built-in control scenario (`silo control` without `--scenario`; `silo control
 /// --template` prints it).
@@ -515,7 +514,8 @@ pub fn run(file: &ControlFile, options: &ControlOptions, dir: &Path) -> Result<C
         &dir.join("control.png"),
         &file.scenario.name,
         &trace,
-        &active,
+        kind,
+        &resolved,
     )?;
 
     let qs = resolved.flow_scale;
@@ -646,35 +646,57 @@ fn write_trace(
     Ok(())
 }
 
-fn plot(path: &Path, name: &str, trace: &LoopTrace, active: &[Channel]) -> Result<()> {
+/// Q with Q_ref and the estimate, M, and each active actuator on an axis that spans its bounds.
+fn plot(
+    path: &Path,
+    name: &str,
+    trace: &LoopTrace,
+    plant: PlantKind,
+    resolved: &Resolved,
+) -> Result<()> {
     let dt = trace.sample_period;
-    let series = |label: &str, shift: f64, ys: &[f64], dashed: bool| Curve {
-        label: label.to_string(),
-        points: trace
-            .time
-            .iter()
-            .zip(ys)
-            .map(|(t, y)| (t + shift, *y))
-            .collect(),
-        dashed,
+    let series = |label: &str, shift: f64, ys: &[f64]| {
+        Curve::new(
+            label,
+            trace
+                .time
+                .iter()
+                .zip(ys)
+                .map(|(t, y)| (t + shift, *y))
+                .collect(),
+        )
     };
-    let mut panels = vec![
-        Panel {
-            y_label: "flow rate Q [kg/s]".into(),
-            curves: vec![
-                series("plant, mean over each sample", 0.5 * dt, &trace.flow, false),
-                series("reference Q_ref", 0.5 * dt, &trace.reference, true),
-                series("estimated", 0.0, &trace.estimated_flow, false),
+    // the plant's name gives its colour: an ODE plant's is the model's, a DEM plant's the DEM's
+    let plant_name = match plant {
+        PlantKind::Ode => "ODE plant",
+        PlantKind::Dem => "DEM plant",
+        PlantKind::Tcp => "rig",
+    };
+    let mut panels: Vec<Framed> = vec![
+        Panel::new(
+            "flow rate Q [kg/s]",
+            vec![
+                series(
+                    &format!("{plant_name}, mean over each sample"),
+                    0.5 * dt,
+                    &trace.flow,
+                ),
+                series("reference Q_ref", 0.5 * dt, &trace.reference).dashed(),
+                series("estimated", 0.0, &trace.estimated_flow),
             ],
-            legend: SeriesLabelPosition::LowerLeft,
-        },
-        Panel {
-            y_label: "mass in the silo M [kg]".into(),
-            curves: vec![series("plant", dt, &trace.mass, false)],
-            legend: SeriesLabelPosition::UpperRight,
-        },
+        )
+        .into(),
+        Panel::new(
+            "mass in the silo M [kg]",
+            vec![series(plant_name, dt, &trace.mass)],
+        )
+        .into(),
     ];
-    for &c in active {
+    let (t0, t1) = (
+        trace.time.first().copied().unwrap_or(0.0),
+        trace.time.last().copied().unwrap_or(0.0) + dt,
+    );
+    for c in resolved.actuators.active() {
         let (label, scale) = match c {
             Channel::Surcharge => ("surcharge [Pa]", 1.0),
             Channel::Amplitude => ("vibration amplitude A [mm]", 1e3),
@@ -685,10 +707,23 @@ fn plot(path: &Path, name: &str, trace: &LoopTrace, active: &[Channel]) -> Resul
             .iter()
             .map(|u| scale * u.to_array()[c.index()])
             .collect();
-        panels.push(Panel {
-            y_label: label.into(),
-            curves: vec![series(c.name(), 0.0, &ys, false)],
-            legend: SeriesLabelPosition::UpperRight,
+        let limits = resolved.actuators.limits(c);
+        let (lo, hi) = (scale * limits.min, scale * limits.max);
+        let bound = |v: f64| vec![(t0, v), (t1, v)];
+        // 0.008 m in mm is 8, not 8.000000000000002
+        let tidy = |v: f64| (v * 1e6).round() / 1e6;
+        panels.push(Framed {
+            // the axis spans the actuator's bounds, which are drawn
+            y_range: Some((lo, hi)),
+            ..Panel::new(
+                label,
+                vec![
+                    series(c.name(), 0.0, &ys),
+                    Curve::new(format!("bounds [{}, {}]", tidy(lo), tidy(hi)), bound(lo)).dashed(),
+                    Curve::new("", bound(hi)).dashed(),
+                ],
+            )
+            .into()
         });
     }
     stacked_png(path, &format!("closed loop: {name}"), "t [s]", &panels)

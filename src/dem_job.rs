@@ -9,10 +9,11 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use silo_dem::vtk::SnapshotSeries;
 use silo_dem::{DemError, DemSample, Observer, Phase, Simulation};
-use silo_model::{Scenario, beverloo};
+use silo_model::ode::Solution;
+use silo_model::{FlowModel, OdeForm, Scenario, beverloo};
 
 use crate::output::Summary;
-use crate::plot::{Curve, Panel, stacked_png};
+use crate::plot::{Band, Curve, Framed, Panel, stacked_png};
 
 /// Spacing of the VTK snapshots of the built-in `silo dem` scenario ([`default_scenario`]) \[s\].
 pub const DEFAULT_SNAPSHOT_INTERVAL: f64 = 0.05;
@@ -253,7 +254,9 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
         summary.text(c.quality.name(), c.columns.join(", "));
     }
     summary.text("grains", sim.total_grains());
-    if let Some(rho_b) = sim.settled_bulk_density() {
+    let rho_b = sim.settled_bulk_density();
+    let mut q_window = None;
+    if let Some(rho_b) = rho_b {
         let q_b = beverloo::flow_rate(
             g.model.beverloo_c,
             rho_b,
@@ -267,6 +270,7 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
             .num("Q_beverloo_kg_s", q_b);
         let t_end = d.discharge_time;
         let window = (0.1 * t_end / 0.6, 0.5 * t_end / 0.6);
+        q_window = Some(window);
         if let Some(q) = sim.flow_rate_between(window.0, window.1) {
             summary
                 .num("Q_kg_s", q)
@@ -294,58 +298,157 @@ pub fn run(mut sim: Simulation, dir: &Path, options: &DemOptions) -> Result<DemR
     }
     summary.num("discharge_wall_s", discharge_wall);
     summary.write(&dir.join("summary.txt"))?;
-    plot(&sim.scenario, &obs.samples, &dir.join("discharge.png"))?;
+    plot(
+        &sim.scenario,
+        &obs.samples,
+        rho_b,
+        q_window,
+        &dir.join("discharge.png"),
+    )?;
     Ok(DemReport {
         dir: dir.to_path_buf(),
         summary,
     })
 }
 
-/// Discharged mass, flow rate and the cumulative energy budget against time.
-fn plot(scenario: &Scenario, samples: &[DemSample], path: &Path) -> Result<()> {
-    let dis: Vec<&DemSample> = samples
-        .iter()
-        .filter(|s| !s.phase.before_discharge())
-        .collect();
+/// The quasi-static ODE for the DEM's packing (its bulk density `rho_b` and the mass in the silo
+/// at the opening, `m0`), sampled like the DEM's trace until `t_end` \[s\].
+fn model_beside(scenario: &Scenario, rho_b: f64, m0: f64, t_end: f64) -> Result<Solution> {
+    let mut s = scenario.clone();
+    crate::calibrate::fill_from_dem(&mut s, rho_b, m0);
+    s.solver.t_end = t_end;
+    s.solver.output_interval = s.dem.sample_interval;
+    Ok(FlowModel::new(&s)?.solve(OdeForm::QuasiStatic, &s.solver)?)
+}
+
+/// Discharged mass, flow rate and the cumulative energy budget against time, the model beside
+/// the DEM: Beverloo's rule for the packing's bulk density `rho_b` and the quasi-static ODE for
+/// the packing, with the window the summary's Q is measured over shaded.
+fn plot(
+    scenario: &Scenario,
+    samples: &[DemSample],
+    rho_b: Option<f64>,
+    q_window: Option<(f64, f64)>,
+    path: &Path,
+) -> Result<()> {
+    // the discharge, from the sample at its opening (the last before it, at t = 0)
+    let Some(first) = samples.iter().position(|s| !s.phase.before_discharge()) else {
+        return Ok(());
+    };
+    let from = match first.checked_sub(1) {
+        Some(k) if samples[k].t.abs() < 1e-9 => k,
+        _ => first,
+    };
+    let dis: Vec<&DemSample> = samples[from..].iter().filter(|s| s.t >= -1e-9).collect();
     if dis.len() < 2 {
         return Ok(());
     }
-    let curve = |label: &str, f: &dyn Fn(&DemSample) -> f64, dashed: bool| Curve {
-        label: label.to_string(),
-        points: dis.iter().map(|s| (s.t, f(s))).collect(),
-        dashed,
-    };
-    let panels = [
-        Panel {
-            y_label: "mass [kg]".into(),
-            curves: vec![
-                curve("in the silo", &|s| s.mass_silo, false),
-                curve("discharged", &|s| s.mass_out, true),
-            ],
-            legend: plotters::prelude::SeriesLabelPosition::UpperRight,
-        },
-        Panel {
-            y_label: "Q [kg/s]".into(),
-            curves: vec![curve("DEM, windowed", &|s| s.flow_rate, false)],
-            legend: plotters::prelude::SeriesLabelPosition::LowerRight,
-        },
-        Panel {
-            y_label: "energy [J]".into(),
-            curves: vec![
-                curve("W_g", &|s| s.budget.gravity, false),
-                curve(
-                    "W_D",
-                    &|s| s.budget.dissipated_normal + s.budget.dissipated_tangential,
-                    true,
-                ),
-                curve("E_out", &|s| s.budget.out, true),
-                curve("residual", &|s| s.budget.residual(), false),
-            ],
-            legend: plotters::prelude::SeriesLabelPosition::UpperLeft,
-        },
-    ];
-    let mut panels = panels.to_vec();
     let times: Vec<f64> = dis.iter().map(|s| s.t).collect();
-    panels.extend(crate::plot::drive_panels(scenario, &times));
-    stacked_png(path, "DEM discharge", "t [s]", &panels)
+    let curve = |label: &str, f: &dyn Fn(&DemSample) -> f64| {
+        Curve::new(label, dis.iter().map(|s| (s.t, f(s))).collect())
+    };
+    let mut mass = Panel::new(
+        "mass [kg]",
+        vec![
+            curve("DEM, in the silo", &|s| s.mass_silo),
+            curve("DEM, discharged", &|s| s.mass_out).dashed(),
+        ],
+    );
+    let mut flow = Panel::new("Q [kg/s]", vec![curve("DEM, windowed", &|s| s.flow_rate)]);
+    if let Some(rho_b) = rho_b {
+        let g = scenario;
+        // through the gate's aperture where a gate drives the orifice
+        let d_o = |t: f64| {
+            g.drive
+                .gate
+                .as_ref()
+                .map_or(g.silo.orifice_diameter, |gate| gate.diameter.value(t))
+        };
+        let q_b = |t: f64| {
+            beverloo::flow_rate(
+                g.model.beverloo_c,
+                rho_b,
+                g.gravity,
+                d_o(t),
+                g.model.beverloo_k,
+                g.grains.diameter,
+            )
+        };
+        let points = if g.drive.gate.is_some() {
+            times.iter().map(|&t| (t, q_b(t))).collect()
+        } else {
+            vec![(times[0], q_b(0.0)), (times[times.len() - 1], q_b(0.0))]
+        };
+        flow.curves.push(
+            Curve::new(
+                format!(
+                    "Beverloo, C = {}, k = {}, the DEM's rho_b = {rho_b:.0} kg/m^3",
+                    g.model.beverloo_c, g.model.beverloo_k
+                ),
+                points,
+            )
+            .dashed(),
+        );
+        let m0 = dis[0].mass_silo;
+        match model_beside(scenario, rho_b, m0, times[times.len() - 1]) {
+            Ok(sol) => {
+                let label = format!(
+                    "{}, the DEM's rho_b and M_0",
+                    crate::model_job::form_label(OdeForm::QuasiStatic)
+                );
+                mass.curves.push(Curve::new(
+                    &label,
+                    sol.samples.iter().map(|s| (s.t, s.mass)).collect(),
+                ));
+                flow.curves.push(Curve::new(
+                    label,
+                    sol.samples.iter().map(|s| (s.t, s.q)).collect(),
+                ));
+            }
+            // the plot goes without it; the run's results do not depend on it
+            Err(e) => eprintln!("note: discharge.png has no model curve: {e:#}"),
+        }
+    }
+    let mut flow = Framed::from(flow);
+    if let Some((from, to)) = q_window {
+        flow.bands.push(Band {
+            label: format!("window of Q_kg_s, [{from:.2}, {to:.2}] s"),
+            from,
+            to,
+        });
+    }
+    // the budget counts from the opening: the sample at it holds the settling's
+    let budget = |label: &str, f: &dyn Fn(&DemSample) -> f64| {
+        Curve::new(
+            label,
+            dis.iter()
+                .filter(|s| !s.phase.before_discharge())
+                .map(|s| (s.t, f(s)))
+                .collect(),
+        )
+    };
+    let energy = Panel::new(
+        "energy [J]",
+        vec![
+            budget("W_g, work of gravity", &|s| s.budget.gravity),
+            budget("W_D, dissipated", &|s| {
+                s.budget.dissipated_normal + s.budget.dissipated_tangential
+            })
+            .dashed(),
+            budget("E_out, carried out", &|s| s.budget.out).dashed(),
+            budget("residual", &|s| s.budget.residual()),
+        ],
+    );
+    let mut panels = vec![mass.into(), flow, energy.into()];
+    panels.extend(
+        crate::plot::drive_panels(scenario, &times)
+            .into_iter()
+            .map(Framed::from),
+    );
+    stacked_png(
+        path,
+        &format!("DEM discharge: {}", scenario.name),
+        "t [s]",
+        &panels,
+    )
 }

@@ -8,8 +8,6 @@ use silo_model::ode::{C_ENERGY, Solution};
 use silo_model::{FlowModel, OdeForm, Scenario, beverloo};
 
 use crate::output::{Summary, write_csv};
-use plotters::prelude::SeriesLabelPosition;
-
 use crate::plot::{Curve, Panel, stacked_png};
 
 /// Header of a model trace, every column with its unit.
@@ -56,6 +54,14 @@ pub fn mid_flow(solution: &Solution, initial_mass: f64) -> Option<f64> {
         .iter()
         .find(|s| s.mass <= 0.5 * initial_mass)
         .map(|s| s.q)
+}
+
+/// A form's legend label (which gives its colour, the same in every plot).
+pub fn form_label(form: OdeForm) -> &'static str {
+    match form {
+        OdeForm::QuasiStatic => "ODE, quasi-static",
+        OdeForm::Inertial => "ODE, inertial",
+    }
 }
 
 fn form_tag(form: OdeForm) -> &'static str {
@@ -146,38 +152,31 @@ pub fn run(scenario: &Scenario, forms: &[OdeForm], dir: &Path) -> Result<ModelRe
             )
             .num(&format!("{tag}_max_residual_over_W_g"), worst)
             .text(&format!("{tag}_rhs_evaluations"), sol.stats.rhs_evaluations);
-        m_curves.push(Curve {
-            label: format!("ODE, {}", tag.replace('_', "-")),
-            points: sol.samples.iter().map(|s| (s.t, s.mass)).collect(),
-            dashed: false,
-        });
-        q_curves.push(Curve {
-            label: format!("ODE, {}", tag.replace('_', "-")),
-            points: sol.samples.iter().map(|s| (s.t, s.q)).collect(),
-            dashed: false,
-        });
+        let label = form_label(form);
+        m_curves.push(Curve::new(
+            label,
+            sol.samples.iter().map(|s| (s.t, s.mass)).collect(),
+        ));
+        q_curves.push(Curve::new(
+            label,
+            sol.samples.iter().map(|s| (s.t, s.q)).collect(),
+        ));
         solutions.push(sol);
     }
     let t_max = solutions.iter().map(|s| s.stop_time).fold(0.0, f64::max);
-    q_curves.push(Curve {
-        label: format!(
-            "Beverloo, C = {}, k = {}",
-            scenario.model.beverloo_c, scenario.model.beverloo_k
-        ),
-        points: vec![(0.0, q_bev), (t_max, q_bev)],
-        dashed: true,
-    });
+    q_curves.push(
+        Curve::new(
+            format!(
+                "Beverloo, C = {}, k = {}",
+                scenario.model.beverloo_c, scenario.model.beverloo_k
+            ),
+            vec![(0.0, q_bev), (t_max, q_bev)],
+        )
+        .dashed(),
+    );
     let mut panels = vec![
-        Panel {
-            y_label: "mass in the silo M [kg]".into(),
-            curves: m_curves,
-            legend: SeriesLabelPosition::UpperRight,
-        },
-        Panel {
-            y_label: "flow rate Q [kg/s]".into(),
-            curves: q_curves,
-            legend: SeriesLabelPosition::LowerLeft,
-        },
+        Panel::new("mass in the silo M [kg]", m_curves),
+        Panel::new("flow rate Q [kg/s]", q_curves),
     ];
     let times: Vec<f64> = solutions
         .first()
