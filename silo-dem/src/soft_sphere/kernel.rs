@@ -2,30 +2,11 @@
 //! into structure-of-arrays buffers, the contact law runs over them in one loop without
 //! branches (which the compiler vectorises), and the results are read back in pair order. Every
 //! contact is computed with exactly the same operations whatever batch it falls in, so batching
-//! changes nothing in the results.
+//! changes nothing in the results. The AVX2 gather and read-out are in the `avx2` module.
 
 use nalgebra::Vector3;
 
 use crate::physics::contact::ContactLaw;
-
-/// A 4 x 4 transpose of AVX2 vectors: `(a, b, c, d)` -> `[(a0, b0, c0, d0), .., (a3, b3, c3,
-/// d3)]` (for use inside `#[target_feature(enable = "avx2")]` functions).
-#[cfg(target_arch = "x86_64")]
-macro_rules! transpose {
-    ($a:expr, $b:expr, $c:expr, $d:expr) => {{
-        let (a, b, c, d) = ($a, $b, $c, $d);
-        let t0 = _mm256_unpacklo_pd(a, b);
-        let t1 = _mm256_unpackhi_pd(a, b);
-        let t2 = _mm256_unpacklo_pd(c, d);
-        let t3 = _mm256_unpackhi_pd(c, d);
-        [
-            _mm256_permute2f128_pd::<0x20>(t0, t2),
-            _mm256_permute2f128_pd::<0x20>(t1, t3),
-            _mm256_permute2f128_pd::<0x31>(t0, t2),
-            _mm256_permute2f128_pd::<0x31>(t1, t3),
-        ]
-    }};
-}
 
 /// What a pair gives its partner (the kernel computes it), flat: the contact force on the
 /// grain f (the partner receives minus it), its damping part f_d, its tangential part f_t, and
@@ -51,12 +32,12 @@ pub(crate) const SUB_BATCH: usize = 32;
 pub(crate) struct Batch {
     /// inputs: d = x_i - x_j (3), v_i - v_j (3), w_i (3), w_j (3), r_i, r_j, m_i, m_j,
     /// stored tangential displacement (3), 1 if grain i is above the bottom else 0
-    inp: Box<Inputs>,
+    pub(super) inp: Box<Inputs>,
     /// outputs, one array per quantity (so that the kernel stores whole vectors): force on i
     /// f = n f_n + f_t (3), damping force n f_d (3), f_t (3), the partner's lever x (n x f_t)
     /// (3), grain i's torque, minus its lever x (n x f_t) (3), new displacement (3), normal and
     /// tangential elastic energy, f_n times the centre distance
-    out: Box<Outputs>,
+    pub(super) out: Box<Outputs>,
     /// (grain i, grain j, pair index) of each contact
     pub(crate) who: Vec<(u32, u32, u32)>,
     /// contacts in the batch
@@ -129,85 +110,6 @@ impl Batch {
             return;
         }
         self.gather_here(part, grains, shear, k0, bottom);
-    }
-
-    /// [`Self::gather`] with AVX2 (see [`crate::soft_sphere::isa`]), four contacts at a time: each grain's row loaded whole, and four contacts' rows turned
-    /// into the quantities' arrays with 4 x 4 transposes instead of a store per value. The
-    /// same differences as [`Self::gather_here`]'s, so the same bits.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[inline(never)]
-    fn gather_avx2(
-        &mut self,
-        part: std::ops::Range<usize>,
-        (xr, vw): (&[[f64; 4]], &[[f64; 8]]),
-        shear: &[Vector3<f64>],
-        k0: usize,
-        bottom: f64,
-    ) {
-        use std::arch::x86_64::*;
-        let who = &self.who[part];
-        let n = who.len();
-        assert!(n <= SUB_BATCH, "{n} contacts in a sub-batch");
-        let inp = &mut *self.inp;
-        let (bottom4, one) = (_mm256_set1_pd(bottom), _mm256_set1_pd(1.0));
-        for c in (0..n).step_by(4) {
-            // the last group is filled up with its last contact (the lanes past n are not
-            // used)
-            let w: [(u32, u32, u32); 4] = std::array::from_fn(|t| who[(c + t).min(n - 1)]);
-            let (a, b) = (w.map(|e| &xr[e.0 as usize]), w.map(|e| &xr[e.1 as usize]));
-            let (u, v) = (w.map(|e| &vw[e.0 as usize]), w.map(|e| &vw[e.1 as usize]));
-            let s = w.map(|e| &shear[e.2 as usize - k0]);
-            // SAFETY: every pointer is into a row of the length read (4 of xr's, 4 + 4 of
-            // vw's, 2 + 1 of a displacement's), and c + 4 <= SUB_BATCH (a multiple of 4)
-            unsafe {
-                macro_rules! rows {
-                    ($g:expr, $off:expr) => {
-                        transpose!(
-                            _mm256_loadu_pd($g[0].as_ptr().add($off)),
-                            _mm256_loadu_pd($g[1].as_ptr().add($off)),
-                            _mm256_loadu_pd($g[2].as_ptr().add($off)),
-                            _mm256_loadu_pd($g[3].as_ptr().add($off))
-                        )
-                    };
-                }
-                macro_rules! put {
-                    ($q:expr, $v:expr) => {
-                        _mm256_storeu_pd(inp[$q].as_mut_ptr().add(c), $v)
-                    };
-                }
-                let (xi, xj) = (rows!(a, 0), rows!(b, 0));
-                for q in 0..3 {
-                    put!(q, _mm256_sub_pd(xi[q], xj[q]));
-                }
-                put!(12, xi[3]);
-                put!(13, xj[3]);
-                put!(
-                    19,
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(xi[2], bottom4), one)
-                );
-                let (vi, vj) = (rows!(u, 0), rows!(v, 0));
-                for q in 0..3 {
-                    put!(3 + q, _mm256_sub_pd(vi[q], vj[q]));
-                }
-                put!(14, vi[3]);
-                put!(15, vj[3]);
-                let (wi, wj) = (rows!(u, 4), rows!(v, 4));
-                for q in 0..3 {
-                    put!(6 + q, wi[q]);
-                    put!(9 + q, wj[q]);
-                }
-                let sh = s.map(|d| {
-                    let p = d.as_ptr();
-                    let xy = _mm256_castpd128_pd256(_mm_loadu_pd(p));
-                    _mm256_insertf128_pd::<1>(xy, _mm_load_sd(p.add(2)))
-                });
-                let sh = transpose!(sh[0], sh[1], sh[2], sh[3]);
-                for q in 0..3 {
-                    put!(16 + q, sh[q]);
-                }
-            }
-        }
     }
 
     #[inline(always)]
@@ -310,7 +212,7 @@ impl Batch {
 /// `who` at index `c`).
 pub(crate) struct Results<'a> {
     pub(crate) who: &'a [(u32, u32, u32)],
-    rows: &'a Outputs,
+    pub(super) rows: &'a Outputs,
 }
 
 impl Results<'_> {
@@ -324,64 +226,7 @@ impl Results<'_> {
             shear: Vector3::new(o(15), o(16), o(17)),
         }
     }
-
-    /// Contacts `c..c + 4` (`c` a multiple of 4; those past the sub-batch's contacts hold
-    /// nothing of use) as rows, with AVX2: what each gives its partner (f, f_d, f_t, the
-    /// partner's lever x (n x f_t): three vectors of four), what it gives grain i (the same
-    /// with grain i's torque in the third vector) and its new displacement (three of four
-    /// lanes). Five 4 x 4 transposes of (quantity, contact) blocks instead of a load per value.
-    ///
-    /// # Safety
-    /// The processor must support AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[inline]
-    pub(crate) fn rows4_avx2(&self, c: usize) -> Rows4 {
-        use std::arch::x86_64::*;
-        assert!(
-            c % 4 == 0 && c + 4 <= SUB_BATCH,
-            "contacts {c}..{} of a sub-batch",
-            c + 4
-        );
-        let rows = self.rows;
-        // quantity q of contacts c..c + 4
-        macro_rules! ld {
-            ($q:expr) => {
-                // SAFETY: c + 4 <= SUB_BATCH, checked above
-                unsafe { _mm256_loadu_pd(rows[$q].as_ptr().add(c)) }
-            };
-        }
-        let ft_z = ld!(8);
-        let sh_z = ld!(17);
-        Rows4 {
-            g1: transpose!(ld!(0), ld!(1), ld!(2), ld!(3)),
-            g2: transpose!(ld!(4), ld!(5), ld!(6), ld!(7)),
-            partner: transpose!(ft_z, ld!(9), ld!(10), ld!(11)),
-            own: transpose!(ft_z, ld!(12), ld!(13), ld!(14)),
-            shear: transpose!(ld!(15), ld!(16), sh_z, sh_z),
-        }
-    }
 }
-
-/// Four contacts' results as rows of four (see [`Results::rows4_avx2`]): `[t]` is contact t's.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct Rows4 {
-    /// f and f_d's first component
-    pub g1: [std::arch::x86_64::__m256d; 4],
-    /// f_d's last two components and f_t's first two
-    pub g2: [std::arch::x86_64::__m256d; 4],
-    /// f_t's last component and the partner's lever x (n x f_t)
-    pub partner: [std::arch::x86_64::__m256d; 4],
-    /// f_t's last component and grain i's torque
-    pub own: [std::arch::x86_64::__m256d; 4],
-    /// the new displacement (and a fourth value of no use)
-    pub shear: [std::arch::x86_64::__m256d; 4],
-}
-
-const _: () = assert!(
-    SUB_BATCH % 4 == 0,
-    "Results::rows4_avx2 reads four contacts at a time"
-);
 
 /// The contact law over the batch's slices, each a separate argument of
 /// [`contact_loop`], so that the compiler knows they do not overlap and vectorises.
