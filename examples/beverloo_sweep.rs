@@ -33,8 +33,7 @@ fn main() -> anyhow::Result<()> {
     let mut scenario = Scenario::silo_mini();
     scenario.name = "beverloo-sweep".into();
     scenario.dem.particle_file = Some(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("bench/silo-mini/init_particles.csv"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv"),
     );
     scenario.dem.settle_time = args.settle_time;
     scenario.dem.discharge_time = DISCHARGE;

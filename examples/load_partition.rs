@@ -134,9 +134,8 @@ fn main() -> Result<()> {
     }
     let mut base = Scenario::silo_mini();
     base.dem.time_step = args.time_step;
-    base.dem.particle_file = Some(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv"),
-    );
+    base.dem.particle_file =
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv"));
     let mut probe = base.clone();
     probe.silo.orifice_diameter = args.orifice;
     // the scenario's errors (an orifice wider than the silo, an unstable step) before any run

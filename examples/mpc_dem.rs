@@ -123,8 +123,7 @@ fn main() -> Result<()> {
     std::fs::create_dir_all(&args.out)?;
     let mut base = Scenario::silo_mini();
     base.dem.particle_file = Some(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("bench/silo-mini/init_particles.csv"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv"),
     );
     if !base.dem.particle_file.as_ref().is_some_and(|p| p.is_file()) {
         base.dem.particle_file = None; // seeded lattice

@@ -74,8 +74,7 @@ fn main() -> anyhow::Result<()> {
     silo_dem::isa::allow_avx2(!args.no_avx2);
     let mut scenario = Scenario::silo_mini();
     let particles = args.particles.unwrap_or_else(|| {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("bench/silo-mini/init_particles.csv")
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini/init_particles.csv")
     });
     scenario.dem.particle_file = Some(particles);
     scenario.dem.settle_time = args.settle_time;

@@ -66,13 +66,13 @@ enum Command {
     },
     /// Beverloo's rule: the flow rate for one orifice, or a fit of C and k to measured data.
     Beverloo {
-        /// orifice diameter D_o [m] (for a single prediction)
+        /// orifice diameter D_o \[m\] (for a single prediction)
         #[arg(long, allow_negative_numbers = true)]
         orifice_diameter: Option<f64>,
-        /// CSV file of measured points, columns `D_o [m]` and `Q [kg/s]` (header line first)
+        /// CSV file of measured points, columns `D_o \[m\]` and `Q [kg/s]` (header line first)
         #[arg(long, conflicts_with = "orifice_diameter")]
         fit: Option<PathBuf>,
-        /// grain diameter d [m]
+        /// grain diameter d \[m\]
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.001)]
         grain_diameter: f64,
         /// bulk density rho_b [kg/m^3]
@@ -159,7 +159,7 @@ enum Command {
         /// address to listen on, e.g. 127.0.0.1:7000 (port 0: any free port, printed)
         #[arg(long)]
         listen: String,
-        /// readings that stop for this long [s] lead to the safe action
+        /// readings that stop for this long \[s\] lead to the safe action
         #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
         timeout_s: f64,
     },
@@ -194,6 +194,21 @@ enum Command {
         /// docs/guide/scenario.md: `silo scenario --reference-markdown > docs/guide/scenario.md`)
         #[arg(long)]
         reference_markdown: bool,
+    },
+    /// Write the silo-mini start (`bench/silo-mini/`): the jittered lattice of grains as a
+    /// particle file (`init_particles.csv`: id,x,y,z,d \[m\]), the same grains as a LIGGGHTS
+    /// `read_data` file (`data.silo`) and the bottom plate as STL (`bottom_annulus.stl`). The
+    /// default seed and count give the shipped files byte for byte.
+    Pack {
+        /// seed of the lattice's Mersenne Twister (12345: the shipped start)
+        #[arg(long, default_value_t = 12345)]
+        seed: u32,
+        /// number of grains (the top layer is a random subset of its sites)
+        #[arg(long, default_value_t = 6000)]
+        grains: usize,
+        /// output folder (default: a fresh silo-out/pack-NNN)
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -391,7 +406,40 @@ fn run() -> Result<()> {
             }
             Ok(())
         }
+        Command::Pack { seed, grains, out } => pack(seed, grains, out.as_deref()),
     }
+}
+
+/// `silo pack`: the silo-mini lattice, its LIGGGHTS copy and the bottom plate into a fresh
+/// folder.
+fn pack(seed: u32, grains: usize, out: Option<&Path>) -> Result<()> {
+    use silo_dem::pack::Lattice;
+    let lattice = Lattice {
+        grains,
+        ..Lattice::silo_mini(seed)
+    };
+    let packing = lattice.build()?;
+    // LIGGGHTS' box: 1 mm beside the wall, the removal depth below, 5 cm above the top grain
+    // (at least silo-mini's 0.17 m), in whole micrometres
+    let um = |x: f64| (x * 1e6).round() / 1e6;
+    let side = um(lattice.silo_radius + 0.001);
+    let top = packing.top();
+    let box_top = if top + 0.05 > 0.17 {
+        um(top + 0.05)
+    } else {
+        0.17
+    };
+    let dir = job_dir(out, "pack")?;
+    std::fs::write(dir.join("init_particles.csv"), packing.particle_file())?;
+    let data = packing.liggghts_data(2000.0, [-side, -side, -0.01], [side, side, box_top]);
+    std::fs::write(dir.join("data.silo"), data)?;
+    let rings = [0.0075, 0.0095, 0.0115, 0.0135, 0.0155];
+    silo_dem::mesh::annulus(0.0, &rings, 96).write_stl(dir.join("bottom_annulus.stl"))?;
+    println!("grains = {}", packing.centres.len());
+    println!("seed = {seed}");
+    println!("top_centre_m = {top:.6}");
+    println!("output = {}", dir.display());
+    Ok(())
 }
 
 fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {

@@ -50,7 +50,7 @@ pub fn job_dir(explicit: Option<&Path>, name: &str) -> Result<PathBuf> {
     }
 }
 
-/// Writes a CSV time series: `header` names each column with its unit, e.g. `t [s]`.
+/// Writes a CSV time series: `header` names each column with its unit, e.g. `t \[s\]`.
 pub fn write_csv(path: &Path, header: &[&str], rows: &[Vec<f64>]) -> Result<()> {
     let mut w = csv::Writer::from_path(path)
         .with_context(|| format!("cannot create {}", path.display()))?;

@@ -4,30 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
-fn silo(args: &[&str], cwd: &Path) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_silo"))
-        .args(args)
-        .current_dir(cwd)
-        // error reports without backtraces, whatever the caller's shell asks for
-        .env_remove("RUST_BACKTRACE")
-        .env_remove("RUST_LIB_BACKTRACE")
-        .output()
-        .expect("silo runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn value(text: &str, name: &str) -> f64 {
-    text.lines()
-        .find_map(|l| l.strip_prefix(&format!("{name} = ")))
-        .unwrap_or_else(|| panic!("{name} missing in\n{text}"))
-        .trim()
-        .parse()
-        .unwrap()
-}
+mod common;
+use common::{number, silo};
 
 #[test]
 fn default_job_writes_trace_summary_and_plot_into_a_named_folder() {
@@ -58,9 +36,9 @@ fn default_job_writes_trace_summary_and_plot_into_a_named_folder() {
         "{header}"
     );
     // the quasi-static flow with the paper's law is Beverloo with C = pi sqrt2 / 8
-    let q_mid = value(&stdout, "quasi_static_Q_mid_kg_s");
-    let q_bev = value(&stdout, "Q_beverloo_kg_s");
-    assert!((q_mid / q_bev - value(&stdout, "C_energy") / 0.58).abs() < 1e-6);
+    let q_mid = number(&stdout, "quasi_static_Q_mid_kg_s");
+    let q_bev = number(&stdout, "Q_beverloo_kg_s");
+    assert!((q_mid / q_bev - number(&stdout, "C_energy") / 0.58).abs() < 1e-6);
     // a second run names a new folder: nothing is overwritten
     let (ok, stdout2, _) = silo(&[], tmp.path());
     assert!(ok);
@@ -108,7 +86,7 @@ fn beverloo_predicts_and_fits() {
     let tmp = tempfile::tempdir().unwrap();
     let (ok, out, err) = silo(&["beverloo", "--orifice-diameter", "0.015"], tmp.path());
     assert!(ok, "{err}");
-    let q = value(&out, "Q_beverloo_kg_s");
+    let q = number(&out, "Q_beverloo_kg_s");
     let expected = 0.58 * 1160.0 * 9.81f64.sqrt() * (0.015f64 - 0.0014).powf(2.5);
     assert!((q / expected - 1.0).abs() < 1e-6);
     // fit C and k back from points made by the rule
@@ -120,7 +98,7 @@ fn beverloo_predicts_and_fits() {
     std::fs::write(tmp.path().join("pts.csv"), csv).unwrap();
     let (ok, out, err) = silo(&["beverloo", "--fit", "pts.csv"], tmp.path());
     assert!(ok, "{err}");
-    assert!((value(&out, "C") - 0.6).abs() < 1e-6 && (value(&out, "k") - 1.5).abs() < 1e-5);
+    assert!((number(&out, "C") - 0.6).abs() < 1e-6 && (number(&out, "k") - 1.5).abs() < 1e-5);
     // bad input
     let (ok, _, err) = silo(&["beverloo", "--orifice-diameter", "0.001"], tmp.path());
     assert!(!ok && err.contains("0.001"), "{err}");
@@ -300,10 +278,10 @@ fn fit_calibrates_on_dem_runs_and_validates_on_the_others() {
         "{err}"
     );
     // rho_o / rho_b and k come out of two orifices, in physical ranges
-    let ratio = value(&out, "model.orifice_density_ratio");
+    let ratio = number(&out, "model.orifice_density_ratio");
     assert!(ratio > 0.2 && ratio < 1.0, "{out}");
-    assert!(value(&out, "validation_runs") == 1.0 && value(&out, "calibration_runs") == 2.0);
-    assert!(value(&out, "max_validation_rms_error").is_finite());
+    assert!(number(&out, "validation_runs") == 1.0 && number(&out, "calibration_runs") == 2.0);
+    assert!(number(&out, "max_validation_rms_error").is_finite());
     let fitted = dir.path().join("fitted");
     for f in ["calibrated_model.toml", "validation.csv", "summary.txt"] {
         assert!(fitted.join(f).is_file(), "{f} missing");
@@ -477,4 +455,33 @@ fn the_default_dem_run_writes_snapshots() {
     // the help says how a scenario file asks for them
     let (ok, help, _) = silo(&["dem", "--help"], dir.path());
     assert!(ok && help.contains("snapshot_interval = 0.05"), "{help}");
+}
+
+#[test]
+fn pack_writes_the_shipped_silo_mini_start_and_refuses_a_bad_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ok, stdout, stderr) = silo(&["pack", "--out", "start"], tmp.path());
+    assert!(ok, "{stderr}");
+    assert_eq!(number(&stdout, "grains"), 6000.0);
+    let bench = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/silo-mini");
+    for file in ["init_particles.csv", "data.silo"] {
+        let made = std::fs::read(tmp.path().join("start").join(file)).unwrap();
+        let shipped = std::fs::read(bench.join(file)).unwrap();
+        assert!(made == shipped, "{file} differs from the shipped one");
+    }
+    let stl = silo::silo_dem::mesh::TriMesh::read_stl(tmp.path().join("start/bottom_annulus.stl"))
+        .unwrap();
+    assert_eq!(stl.len(), 768);
+    // another seed: another packing of as many grains, read back as a particle file
+    let (ok, _, stderr) = silo(&["pack", "--seed", "7", "--out", "other"], tmp.path());
+    assert!(ok, "{stderr}");
+    let other =
+        silo::silo_dem::particles::read_particle_file(tmp.path().join("other/init_particles.csv"))
+            .unwrap();
+    assert_eq!(other.len(), 6000);
+    // no grain: refused by name, and nothing written
+    let (ok, _, stderr) = silo(&["pack", "--grains", "0", "--out", "none"], tmp.path());
+    assert!(!ok);
+    assert!(stderr.contains("`grains` = 0"), "{stderr}");
+    assert!(!tmp.path().join("none").exists());
 }

@@ -9,25 +9,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-fn silo(args: &[&str], cwd: &Path) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_silo"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("silo runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn value<'a>(text: &'a str, name: &str) -> &'a str {
-    text.lines()
-        .find_map(|l| l.strip_prefix(&format!("{name} = ")))
-        .unwrap_or_else(|| panic!("{name} missing in\n{text}"))
-        .trim()
-}
+mod common;
+use common::{silo, value};
 
 /// Kills the service when the test ends, however it ends.
 struct Child(std::process::Child);
