@@ -5,16 +5,25 @@
 //! analytic walls, a Verlet list over a cell grid, deterministic parallel forces (rayon), and
 //! measurements of every term of the paper's energy balance.
 //!
-//! * [`contact`] — the contact laws; [`walls`] — the wall shapes; [`mesh`] — walls of
-//!   triangles from STL files; [`timescale`] — Rayleigh time.
-//! * [`neighbours`] — cell list and Verlet list with pair history.
-//! * [`engine`] — the soft-sphere integrator and the force passes; [`team`] — its worker
-//!   threads.
-//! * [`backend`] — the [`Engine`] trait the driver runs; [`rapier_engine`] — the same silo on
-//!   rapier3d (rigid balls, mesh walls).
-//! * [`sim`] — a discharge run: fill, settle, discharge, measure.
-//! * [`pack`] — the silo-mini lattice start; [`particles`] — particle files.
-//! * [`checkpoint`], [`vtk`] — output; [`isa`] — the hot loops' instruction set.
+//! The crate is built in rooms, each using only the rooms before it in this list (checked by
+//! `tests/layout.rs`):
+//! * [`physics`] — what grains and walls are: the contact laws, the analytic wall shapes, walls
+//!   of triangles, the Rayleigh time.
+//! * [`error`] — [`DemError`], and the particle file's error it wraps.
+//! * [`backend`] — the interface between the driver and the engines: the [`Engine`] trait, the
+//!   state every engine keeps ([`backend::State`]) and its parameters, the walls' order
+//!   ([`backend::WallId`]), what an engine cannot measure ([`Caveat`], [`Quality`]).
+//! * [`io`] — files: checkpoints, VTK output, particle files, the silo-mini lattice, STL.
+//! * [`soft_sphere`] — the soft-sphere engine: its force pass, pair kernel and AVX2 paths,
+//!   integration, mesh contacts, list rebuild, cell and Verlet lists, worker threads.
+//! * [`rapier`] — the same silo on rapier3d (rigid balls, mesh walls).
+//! * [`run`] — a discharge run ([`Simulation`]): set-up, fill, settle, discharge, drives,
+//!   measurements and the energy budget, checkpoints.
+//!
+//! The paths from before the rooms stay, as re-exports: [`sim`] (the driver, with the wall
+//! indices), [`engine`] (the soft-sphere engine and the state types), [`mesh`] (meshes with
+//! the STL reader), [`rapier_engine`], [`contact`], [`walls`], [`timescale`], [`neighbours`],
+//! [`team`], [`isa`], [`fill`], [`pack`], [`particles`], [`checkpoint`], [`vtk`].
 //!
 //! A small discharge: 150 grains of 2 mm on the seeded lattice in a silo of radius 6 mm with a
 //! 10 mm orifice, settled for 0.05 s and discharged for 0.05 s. Every grain is accounted for,
@@ -62,7 +71,7 @@ pub mod rapier;
 pub mod run;
 pub mod soft_sphere;
 
-// The paths from before the rooms, which the workspace's callers use.
+// The paths from before the rooms, which the workspace's callers use (see the crate's docs).
 pub use io::{checkpoint, pack, particles, vtk};
 pub use physics::{contact, timescale, walls};
 pub use rapier as rapier_engine;

@@ -26,7 +26,7 @@ pub struct NeighbourList {
     pub ref_pos: Vec<Vector3<f64>>,
     /// the skin the list was built with \[m\]
     pub skin: f64,
-    /// the longest row [-]
+    /// the longest row \[-\]
     pub max_row: usize,
 }
 

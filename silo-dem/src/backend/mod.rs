@@ -69,7 +69,7 @@ pub struct Caveat {
 pub trait Engine: Send + Sync {
     /// Which engine this is.
     fn kind(&self) -> EngineKind;
-    /// The grains (centres \[m\], velocities [m/s], angular velocities [rad/s], radii \[m\],
+    /// The grains (centres \[m\], velocities \[m/s\], angular velocities \[rad/s\], radii \[m\],
     /// masses \[kg\], ids, alive), the walls' switches and motions, the step count and time, the
     /// running accounts and what the last contact pass measured.
     fn state(&self) -> &State;
@@ -101,8 +101,8 @@ pub trait Engine: Send + Sync {
     fn revive(&mut self, i: usize, x: Vector3<f64>);
     /// Switches wall `w` on or off (the shutter is switched off to open the orifice).
     fn set_wall(&mut self, w: WallId, on: bool);
-    /// Moves wall `w` to `offset` \[m\] from its rest shape with velocity `velocity` [m/s] and
-    /// radial rate `radial_rate` [m/s], for the step about to be taken.
+    /// Moves wall `w` to `offset` \[m\] from its rest shape with velocity `velocity` \[m/s\] and
+    /// radial rate `radial_rate` \[m/s\], for the step about to be taken.
     fn move_wall(
         &mut self,
         w: WallId,

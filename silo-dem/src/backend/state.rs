@@ -22,9 +22,9 @@ pub const MAX_WALLS: usize = 8;
 pub struct WallMotion {
     /// displacement of the wall from its rest shape \[m\]
     pub offset: Vector3<f64>,
-    /// velocity of the wall [m/s]
+    /// velocity of the wall \[m/s\]
     pub velocity: Vector3<f64>,
-    /// radial velocity of the wall's material away from the axis through `offset` [m/s] (an
+    /// radial velocity of the wall's material away from the axis through `offset` \[m/s\] (an
     /// iris closing has a negative one)
     pub radial_rate: f64,
     /// how far the wall has moved since the last list rebuild \[m\]
@@ -32,7 +32,7 @@ pub struct WallMotion {
 }
 
 impl WallMotion {
-    /// The wall's velocity at its point `p` [m/s].
+    /// The wall's velocity at its point `p` \[m/s\].
     #[inline]
     pub fn surface_velocity(&self, p: &Vector3<f64>) -> Vector3<f64> {
         if self.radial_rate == 0.0 {
@@ -74,14 +74,14 @@ pub struct Accounts {
     pub removed_kinetic: f64,
     /// mass of the removed grains \[kg\]
     pub removed_mass: f64,
-    /// grains removed [-]
+    /// grains removed \[-\]
     pub removed: u64,
     /// kinetic energy carried down through the orifice plane z = 0 (net of any grain that comes
     /// back up) \[J\]
     pub orifice_kinetic: f64,
     /// mass carried down through the orifice plane (net) \[kg\]
     pub orifice_mass: f64,
-    /// grains re-inserted at the top [-]
+    /// grains re-inserted at the top \[-\]
     pub reinserted: u64,
     /// work done on the grains by each wall, `sum F . u dt` with u the wall's velocity at the
     /// contact point \[J\] (zero for a wall at rest)
@@ -124,7 +124,7 @@ pub struct ContactState {
     /// sum of f_n |branch| over the contacts of grains above the bottom (pair: centre to
     /// centre; wall: centre to contact point) \[J\]; Tr(sigma) V of the contact stress
     pub virial_silo: f64,
-    /// number of contacts [-]
+    /// number of contacts \[-\]
     pub contacts: u64,
     /// forces and powers of the walls
     pub walls: WallSums,
@@ -135,13 +135,13 @@ pub struct ContactState {
 pub struct State {
     /// centres \[m\]
     pub pos: Vec<Vector3<f64>>,
-    /// velocities [m/s]
+    /// velocities \[m/s\]
     pub vel: Vec<Vector3<f64>>,
-    /// angular velocities [rad/s]
+    /// angular velocities \[rad/s\]
     pub omega: Vec<Vector3<f64>>,
     /// contact force of the last step \[N\]
     pub force: Vec<Vector3<f64>>,
-    /// contact torque of the last step [N m]
+    /// contact torque of the last step \[N m\]
     pub torque: Vec<Vector3<f64>>,
     /// radii \[m\]
     pub radius: Vec<f64>,
@@ -170,7 +170,7 @@ pub struct State {
     pub list: NeighbourList,
     /// the list must be rebuilt before the next force pass
     pub dirty: bool,
-    /// steps taken [-]
+    /// steps taken \[-\]
     pub step: u64,
     /// simulated time \[s\]
     pub time: f64,
@@ -178,7 +178,7 @@ pub struct State {
     pub accounts: Accounts,
     /// what the last contact pass measured
     pub contact: ContactState,
-    /// list rebuilds so far [-]
+    /// list rebuilds so far \[-\]
     pub rebuilds: u64,
 }
 
@@ -187,7 +187,7 @@ pub struct State {
 pub struct Setup {
     /// time step \[s\]
     pub dt: f64,
-    /// gravity vector [m/s^2]
+    /// gravity vector \[m/s^2\]
     pub gravity: Vector3<f64>,
     /// the contact law (grain-grain and grain-wall)
     pub law: Law,

@@ -56,9 +56,9 @@ pub struct Lattice {
     pub jitter: f64,
     /// clearance between a grain and the wall, and between the first layer and the bottom \[m\]
     pub wall_gap: f64,
-    /// number of grains [-]
+    /// number of grains \[-\]
     pub grains: usize,
-    /// seed of the MT19937 generator [-]
+    /// seed of the MT19937 generator \[-\]
     pub seed: u32,
 }
 

@@ -67,7 +67,7 @@ pub fn polydata(state: &State) -> String {
 }
 
 /// The `.vtp` text of a wall mesh displaced by `offset` \[m\], with per triangle (cell data) the
-/// force of the grains on it `force` \[N\], its area [m^2], the pressure (normal stress pushing
+/// force of the grains on it `force` \[N\], its area \[m^2\], the pressure (normal stress pushing
 /// the face along minus its normal) \[Pa\] and the magnitude of the shear stress \[Pa\].
 pub fn mesh_polydata(mesh: &TriMesh, offset: &Vector3<f64>, force: &[Vector3<f64>]) -> String {
     let (nv, nt) = (mesh.vertices.len(), mesh.len());

@@ -26,11 +26,11 @@ pub struct ContactError {
 pub struct Material {
     /// Young's modulus E \[Pa\]
     pub youngs_modulus: f64,
-    /// Poisson's ratio nu [-]
+    /// Poisson's ratio nu \[-\]
     pub poisson_ratio: f64,
-    /// normal coefficient of restitution e [-]
+    /// normal coefficient of restitution e \[-\]
     pub restitution: f64,
-    /// Coulomb sliding friction mu [-]
+    /// Coulomb sliding friction mu \[-\]
     pub friction: f64,
 }
 
@@ -150,11 +150,11 @@ pub struct HertzMindlin {
     pub y_star: f64,
     /// effective shear modulus G* \[Pa\]
     pub g_star: f64,
-    /// 2 sqrt(5/6) |beta| [-]
+    /// 2 sqrt(5/6) |beta| \[-\]
     pub damping: f64,
-    /// Coulomb friction mu [-]
+    /// Coulomb friction mu \[-\]
     pub friction: f64,
-    /// gamma_t / gamma_n = sqrt(S_t / S_n) = sqrt(4 G* / Y*), the same for every contact [-]
+    /// gamma_t / gamma_n = sqrt(S_t / S_n) = sqrt(4 G* / Y*), the same for every contact \[-\]
     pub tangential_damping_ratio: f64,
 }
 
@@ -179,7 +179,7 @@ impl HertzMindlin {
     /// the tangential displacement `shear` \[m\] (kept in the tangent plane).
     ///
     /// * `r_eff` — R* \[m\]; `m_eff` — m* \[kg\]; `overlap` — delta > 0 \[m\];
-    ///   `n` — unit normal; `v_n` — approach speed [m/s]; `v_t` — tangential velocity [m/s];
+    ///   `n` — unit normal; `v_n` — approach speed \[m/s\]; `v_t` — tangential velocity \[m/s\];
     ///   `dt` — time step \[s\]
     #[inline]
     #[allow(clippy::too_many_arguments)]
@@ -250,13 +250,13 @@ impl ContactLaw for HertzMindlin {
 /// same Coulomb rule and damping `gamma_t = 2 |beta| sqrt(k_t m*)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinearSpringDashpot {
-    /// normal stiffness [N/m]
+    /// normal stiffness \[N/m\]
     pub k_n: f64,
-    /// tangential stiffness [N/m]
+    /// tangential stiffness \[N/m\]
     pub k_t: f64,
-    /// |beta| [-]
+    /// |beta| \[-\]
     pub beta: f64,
-    /// Coulomb friction [-]
+    /// Coulomb friction \[-\]
     pub friction: f64,
 }
 

@@ -95,7 +95,7 @@ struct TriGeom {
     n: Vector3<f64>,
     /// in-plane unit normal of each edge k (v_k to v_k+1), pointing into the triangle
     m: [Vector3<f64>; 3],
-    /// area [m^2]
+    /// area \[m^2\]
     area: f64,
 }
 
@@ -436,12 +436,12 @@ impl TriMesh {
         self.triangles[t].map(|i| self.vertices[i as usize])
     }
 
-    /// Unit normal of triangle `t` (counter-clockwise vertices) [-].
+    /// Unit normal of triangle `t` (counter-clockwise vertices) \[-\].
     pub fn normal(&self, t: usize) -> Vector3<f64> {
         self.geom[t].n
     }
 
-    /// Area of triangle `t` [m^2].
+    /// Area of triangle `t` \[m^2\].
     pub fn area(&self, t: usize) -> f64 {
         self.geom[t].area
     }
@@ -695,7 +695,7 @@ pub struct MeshWall {
     /// the triangles
     pub mesh: TriMesh,
     /// cosine of the coplanar angle: contacts of one grain whose normals' dot product exceeds it
-    /// are merged into the deepest [-]
+    /// are merged into the deepest \[-\]
     pub coplanar_cos: f64,
 }
 

@@ -4,8 +4,8 @@
 /// `G = E / (2 (1 + nu))` (the usual DEM estimate, e.g. LIGGGHTS and Thornton, "Granular
 /// Dynamics, Contact Mechanics and Particle System Simulations", 2015).
 ///
-/// * `radius` — sphere radius r \[m\]; `density` — rho [kg/m^3]; `youngs_modulus` — E \[Pa\];
-///   `poisson_ratio` — nu [-]
+/// * `radius` — sphere radius r \[m\]; `density` — rho \[kg/m^3\]; `youngs_modulus` — E \[Pa\];
+///   `poisson_ratio` — nu \[-\]
 pub fn rayleigh_time(radius: f64, density: f64, youngs_modulus: f64, poisson_ratio: f64) -> f64 {
     let shear_modulus = youngs_modulus / (2.0 * (1.0 + poisson_ratio));
     std::f64::consts::PI * radius * (density / shear_modulus).sqrt()

@@ -22,9 +22,9 @@ pub(super) const SILO_WALLS: [WallId; 3] = [WALL_CYLINDER, WALL_BOTTOM, WALL_SHU
 pub struct PistonBody {
     /// height of its face \[m\] (lab frame)
     pub z: f64,
-    /// its velocity [m/s]
+    /// its velocity \[m/s\]
     pub v: f64,
-    /// its acceleration in the last step [m/s^2]
+    /// its acceleration in the last step \[m/s^2\]
     pub a: f64,
     /// height relative to the silo (a velocity-controlled piston moves in the silo's frame) \[m\]
     pub z_rel: f64,

@@ -66,9 +66,9 @@ impl Phase {
 pub struct Driver {
     /// current phase
     pub phase: Phase,
-    /// step at which the current phase began [-]
+    /// step at which the current phase began \[-\]
     pub phase_start: u64,
-    /// grains at the start [-]
+    /// grains at the start \[-\]
     pub total: usize,
     /// kinetic + elastic energy and running totals at the start of the phase
     pub reference: Reference,

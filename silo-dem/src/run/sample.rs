@@ -68,23 +68,23 @@ pub struct DemSample {
     pub t: f64,
     /// phase
     pub phase: Phase,
-    /// grains in the silo (centre at or above the bottom) [-]
+    /// grains in the silo (centre at or above the bottom) \[-\]
     pub in_silo: usize,
-    /// grains below the bottom, still falling [-]
+    /// grains below the bottom, still falling \[-\]
     pub falling: usize,
-    /// grains removed below the outlet [-]
+    /// grains removed below the outlet \[-\]
     pub removed: u64,
-    /// grains re-inserted at the top [-]
+    /// grains re-inserted at the top \[-\]
     pub reinserted: u64,
     /// mass in the silo M \[kg\]
     pub mass_silo: f64,
     /// mass removed since the discharge began \[kg\]
     pub mass_out: f64,
-    /// flow rate: removed mass over the last flow window [kg/s]
+    /// flow rate: removed mass over the last flow window \[kg/s\]
     pub flow_rate: f64,
     /// column height 2 \<z\> of the grains in the silo (exact for a uniform column) \[m\]
     pub height: f64,
-    /// vertical velocity of the centre of mass of the grains in the silo [m/s]
+    /// vertical velocity of the centre of mass of the grains in the silo \[m/s\]
     pub v_cm: f64,
     /// kinetic energy of the centre-of-mass motion of the grains in the silo \[J\]
     pub kinetic_cm: f64,
@@ -95,7 +95,7 @@ pub struct DemSample {
     /// mean pressure Tr(sigma)/3 over the column volume pi R_s^2 h, contact and kinetic parts
     /// \[Pa\]
     pub pressure: f64,
-    /// inertial number I = (|v_cm| / R_s) d / sqrt(P / rho), the paper's definition [-]
+    /// inertial number I = (|v_cm| / R_s) d / sqrt(P / rho), the paper's definition \[-\]
     pub inertial_number: f64,
     /// cumulative energy budget of the phase
     pub budget: Budget,
@@ -106,11 +106,11 @@ pub struct DemSample {
     pub powers: [f64; 7],
     /// kinetic energy carried down through the orifice plane since the discharge began \[J\]
     pub orifice_kinetic: f64,
-    /// contacts (pairs and walls) [-]
+    /// contacts (pairs and walls) \[-\]
     pub contacts: u64,
     /// the silo's displacement along its vibration \[m\]
     pub silo_offset: f64,
-    /// the silo's velocity along its vibration [m/s]
+    /// the silo's velocity along its vibration \[m/s\]
     pub silo_velocity: f64,
     /// the orifice diameter (the gate's) \[m\]
     pub orifice_diameter: f64,
@@ -388,7 +388,7 @@ impl Simulation {
         }
     }
 
-    /// Removed mass over the last flow window, from the sample history [kg/s].
+    /// Removed mass over the last flow window, from the sample history \[kg/s\].
     fn flow_rate(&self, t: f64, mass_out: f64) -> f64 {
         if self.driver.phase.before_discharge() {
             return 0.0;
@@ -407,7 +407,7 @@ impl Simulation {
         }
     }
 
-    /// Least-squares slope of the removed mass over the samples with `t0 <= t <= t1` [kg/s]
+    /// Least-squares slope of the removed mass over the samples with `t0 <= t <= t1` \[kg/s\]
     /// (SPEC's Q over [0.1, 0.5] s).
     pub fn flow_rate_between(&self, t0: f64, t1: f64) -> Option<f64> {
         let pts: Vec<(f64, f64)> = self
@@ -428,7 +428,7 @@ impl Simulation {
         Some(sxy / sxx)
     }
 
-    /// Bulk density of the settled packing M / (pi R_s^2 2 \<z\>) [kg/m^3] (SPEC's
+    /// Bulk density of the settled packing M / (pi R_s^2 2 \<z\>) \[kg/m^3\] (SPEC's
     /// N m_p / (pi R_s^2 H_fill), with the grains' own masses), once settling is done (under a
     /// piston: as loaded, when the shutter opened).
     pub fn settled_bulk_density(&self) -> Option<f64> {

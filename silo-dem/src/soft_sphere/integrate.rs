@@ -70,7 +70,7 @@ pub(super) fn finish(
 
 /// What the first half kick and the drift of a chunk's grains add up: the gravity work \[J\],
 /// the kinetic energy \[J\] and the mass \[kg\] that crossed the bottom downwards (net), the
-/// largest squared displacement since the last rebuild [m^2], and the grains drifted [-].
+/// largest squared displacement since the last rebuild \[m^2\], and the grains drifted \[-\].
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct DriftSums {
     gravity_work: f64,

@@ -43,7 +43,7 @@ pub(super) struct MeshHit {
 pub struct MeshLoads {
     /// force of the grains on each triangle in the last force pass \[N\]
     pub force: Vec<Vector3<f64>>,
-    /// sum of `force * dt` over the steps since the last [`SoftSphere::reset_mesh_loads`] [N s]
+    /// sum of `force * dt` over the steps since the last [`SoftSphere::reset_mesh_loads`] \[N s\]
     pub impulse: Vec<Vector3<f64>>,
     /// time over which `impulse` was summed \[s\]
     pub time: f64,

@@ -69,7 +69,7 @@ pub struct SoftSphere {
     pub state: State,
     /// what each pair leaves for its partner in the force pass
     pair_out: Vec<PairOut>,
-    /// per grain (1 / m, 1 / I) [1/kg], [1/(kg m^2)], derived from the state
+    /// per grain (1 / m, 1 / I) \[1/kg\], \[1/(kg m^2)\], derived from the state
     inverse: Vec<(f64, f64)>,
     /// contact batch of the single-thread pass, and one per chunk for the parallel one
     batch: Batch,
@@ -95,7 +95,7 @@ pub struct SoftSphere {
     /// the mesh contacts' forces of the last pass, per chunk (one list on one thread)
     mesh_hits: Vec<Vec<MeshHit>>,
     /// the last step ([`SoftSphere::step_ahead`]) has also made the next step's first half
-    /// kick and drift; the largest squared displacement since the last rebuild it left [m^2]
+    /// kick and drift; the largest squared displacement since the last rebuild it left \[m^2\]
     ahead: Option<f64>,
     /// per mesh, the loads on its triangles
     mesh_loads: Vec<MeshLoads>,

@@ -13,7 +13,7 @@ use crate::soft_sphere::team::Workers;
 
 /// About how many rows make a work unit of every parallel loop (a chunk): large enough that most
 /// partners of a grain lie in its own chunk (the engine numbers the grains in layers:
-/// `engine::spatial_order`). See [`chunk_len`].
+/// [`spatial_order`](crate::soft_sphere::spatial_order)). See [`chunk_len`].
 pub const CHUNK: usize = 512;
 
 /// Rows per chunk in a system of `n` grains: `n` cut into 4k chunks of about [`CHUNK`] rows,
@@ -256,7 +256,7 @@ impl NeighbourList {
     }
 
     /// Whether a grain has moved more than half the skin since the list was built, given the
-    /// largest squared displacement `max_disp2` [m^2].
+    /// largest squared displacement `max_disp2` \[m^2\].
     pub fn needs_rebuild(&self, max_disp2: f64) -> bool {
         4.0 * max_disp2 > self.skin * self.skin
     }
