@@ -343,7 +343,8 @@ fn run_one(spec: &Spec, settled: &Path, rho_b: f64, t_max: f64) -> Result<(Trace
     let meta = spec.meta();
     // the packing that discharges: under a piston, as its load left it
     let rho_b = sim.settled_bulk_density().unwrap_or(rho_b);
-    let trace = Trace::from_samples(&spec.name, meta, &sim.scenario, rho_b, &keep.samples)?;
+    let trace =
+        calibrate::trace_from_samples(&spec.name, meta, &sim.scenario, rho_b, &keep.samples)?;
     Ok((trace, keep.samples))
 }
 
@@ -432,7 +433,7 @@ fn main() -> Result<()> {
                         let (path, rho_b) = &settled[spec.realisation];
                         let (trace, samples) = run_one(spec, path, *rho_b, args.t_max)?;
                         let dir = args.out.join(&spec.name);
-                        trace.write(&dir, &samples)?;
+                        calibrate::write_dem_run(&trace, &dir, &samples)?;
                         bar.set_message(spec.name.clone());
                         bar.inc(1);
                         // analysed as written (the CSV's digits), so that a --reuse of this

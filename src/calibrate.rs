@@ -1,17 +1,9 @@
 //! Calibration of the model's drive terms against DEM traces, and validation of the calibrated
 //! model on runs it was not fitted to (`silo fit`, and the `drive_sweep` example).
 //!
-//! A [`Trace`] is one DEM discharge: its scenario (drives included, the fill set to what the DEM
-//! measured: the settled bulk density and the mass in the silo when the orifice opened), and the
-//! mass in the silo and the column pressure at every sample. The ODE is solved for the same
-//! scenario and compared with it through the **windowed flow rate** `Q(t) = (M(t - w) - M(t)) / w`,
-//! computed the same way from both (w = 0.1 s, five periods of a 50 Hz vibration, so both see the
-//! cycle-averaged flow).
-//!
-//! The comparison runs over the discharge proper: from 0.1 s (after the start-up transient the
-//! quasi-static ODE does not model) until 20% of the initial mass is left (below it the free
-//! surface is a crater down to the orifice and the DEM's flow dies away). "Early" is while 90%
-//! to 70% of the mass is left, "late" while 40% to 20% is.
+//! A [`Trace`] is one discharge as the calibration sees it; the type, its run folder and the
+//! windowed flow rate it is compared by live in [`silo_model::fit::trace`] (re-exported here).
+//! This module turns a DEM run's samples into one ([`trace_from_samples`], [`write_dem_run`]).
 //!
 //! A drive's **effect** is Q early or late over the undriven flow of the same start
 //! ([`reference_flow`]): the mean of its reference run and of the other undriven runs from that
@@ -60,323 +52,53 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use serde::{Deserialize, Serialize};
-use silo_dem::{DemSample, Phase};
+use silo_dem::DemSample;
+use silo_model::fit::FitError;
 use silo_model::fit::{fit_paper_alpha, levenberg_marquardt_with_step};
 use silo_model::{Direction, FlowModel, ModelParams, Piston, PressureLaw, Scenario};
 
-/// Window of the flow rate \[s\] (0.1 s: five periods of a 50 Hz vibration, and about 350 grains
-/// of silo-mini, so that the DEM's own fluctuations stay near 2-3%).
-pub const FLOW_WINDOW: f64 = 0.1;
-/// The comparison starts here \[s\].
-pub const COMPARE_FROM: f64 = 0.1;
-/// ... and ends when this share of the initial mass is left [-] (below it the free surface
-/// is a crater reaching the orifice and the flow dies away in the DEM: no column is left for
-/// the balance to describe).
-pub const COMPARE_DOWN_TO: f64 = 0.2;
-/// Mass shares that bound the early window [-].
-pub const EARLY: (f64, f64) = (0.7, 0.9);
-/// Mass shares that bound the late window [-] (the column then shorter than the silo's
-/// diameter).
-pub const LATE: (f64, f64) = (0.2, 0.4);
+pub use silo_model::fit::trace::{
+    COMPARE_DOWN_TO, COMPARE_FROM, EARLY, FLOW_WINDOW, LATE, Role, RunMeta, Table, Trace,
+    fill_from_dem, windowed_flow,
+};
 
-/// What a run is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Role {
-    /// fitted to
-    Calibrate,
-    /// predicted, never fitted to
-    Validate,
-}
-
-/// The run's metadata, `run.toml` beside its `trace.csv` and `scenario.toml`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RunMeta {
-    /// calibrate or validate
-    pub role: Role,
-    /// name of the undriven run from the same start, for the drive's effect
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reference: Option<String>,
-    /// how long the settled packing rested with the orifice shut before it opened, a piston's
-    /// preload included \[s\]: undriven runs are pooled into a drive's reference flow only with
-    /// the reference's rest ([`reference_flow`])
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub rest: f64,
-}
-
-fn is_zero(x: &f64) -> bool {
-    *x == 0.0
-}
-
-/// One DEM discharge, as the calibration sees it.
-#[derive(Debug, Clone)]
-pub struct Trace {
-    /// the run's name (its folder's)
-    pub name: String,
-    /// its metadata
-    pub meta: RunMeta,
-    /// the scenario, its fill set to the DEM's packing
-    pub scenario: Scenario,
-    /// sample times since the orifice opened \[s\]
-    pub t: Vec<f64>,
-    /// mass in the silo \[kg\]
-    pub mass: Vec<f64>,
-    /// column pressure Tr(sigma)/3 \[Pa\]
-    pub pressure: Vec<f64>,
-}
-
-/// Sets the scenario's fill to the DEM's packing: bulk density `rho_b`, initial mass `m0`.
-pub fn fill_from_dem(scenario: &mut Scenario, rho_b: f64, m0: f64) {
-    scenario.fill.bulk_density = rho_b;
-    scenario.fill.height = m0 / (rho_b * scenario.silo.section_area());
-}
-
-impl Trace {
-    /// A trace from the samples of a DEM run (the discharge's only), with the packing's bulk
-    /// density `rho_b` [kg/m^3].
-    pub fn from_samples(
-        name: &str,
-        meta: RunMeta,
-        scenario: &Scenario,
-        rho_b: f64,
-        samples: &[DemSample],
-    ) -> Result<Trace> {
-        let dis: Vec<&DemSample> = samples
+/// A DEM run's samples as its `trace.csv` holds them: the columns of [`DemSample::CSV_HEADER`],
+/// one record per sample.
+pub fn dem_table(samples: &[DemSample]) -> Table {
+    Table {
+        header: DemSample::CSV_HEADER
             .iter()
-            .filter(|s| !s.phase.before_discharge() && s.t >= -1e-12)
-            .collect();
-        let (t, mass, pressure) = (
-            dis.iter().map(|s| s.t.max(0.0)).collect(),
-            dis.iter().map(|s| s.mass_silo).collect(),
-            dis.iter().map(|s| s.pressure).collect(),
-        );
-        Self::from_series(name, meta, scenario, rho_b, t, mass, pressure)
-    }
-
-    /// A trace from series sampled at equal intervals from t = 0 (the orifice's opening): times
-    /// \[s\], mass in the silo \[kg\], column pressure \[Pa\].
-    pub fn from_series(
-        name: &str,
-        meta: RunMeta,
-        scenario: &Scenario,
-        rho_b: f64,
-        t: Vec<f64>,
-        mass: Vec<f64>,
-        pressure: Vec<f64>,
-    ) -> Result<Trace> {
-        if t.len() < 10 {
-            bail!("run `{name}`: {} discharge samples are too few", t.len());
-        }
-        let mut scenario = scenario.clone();
-        fill_from_dem(&mut scenario, rho_b, mass[0]);
-        scenario.validate()?;
-        Ok(Trace {
-            name: name.to_string(),
-            meta,
-            scenario,
-            t,
-            mass,
-            pressure,
-        })
-    }
-
-    /// Writes `trace.csv` (the DEM samples), `scenario.toml` (the fill as measured) and
-    /// `run.toml` into `dir`.
-    pub fn write(&self, dir: &Path, samples: &[DemSample]) -> Result<()> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let mut w = csv::Writer::from_path(dir.join("trace.csv"))?;
-        w.write_record(DemSample::CSV_HEADER)?;
-        for s in samples {
-            w.write_record(s.csv_record())?;
-        }
-        w.flush()?;
-        std::fs::write(dir.join("scenario.toml"), self.scenario.to_toml_string())?;
-        self.write_meta(dir)
-    }
-
-    /// Writes `run.toml` (role and reference) into `dir`, leaving the trace as it is.
-    pub fn write_meta(&self, dir: &Path) -> Result<()> {
-        std::fs::write(dir.join("run.toml"), toml::to_string(&self.meta)?)
-            .with_context(|| format!("cannot write {}/run.toml", dir.display()))
-    }
-
-    /// Reads a run folder: `trace.csv` as `silo dem` writes it, `scenario.toml`, and `run.toml`
-    /// (optional: without it the run calibrates). The bulk density is the one in `summary.txt`
-    /// (`rho_b_kg_m3`) when present, else the scenario's.
-    pub fn read(dir: &Path) -> Result<Trace> {
-        let name = dir
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        let scenario = Scenario::from_file(dir.join("scenario.toml"))
-            .with_context(|| format!("run `{name}`"))?;
-        let meta = match std::fs::read_to_string(dir.join("run.toml")) {
-            Ok(text) => {
-                toml::from_str(&text).with_context(|| format!("{}/run.toml", dir.display()))?
-            }
-            Err(_) => RunMeta {
-                role: Role::Calibrate,
-                reference: None,
-                rest: 0.0,
-            },
-        };
-        if !(meta.rest.is_finite() && meta.rest >= 0.0) {
-            bail!(
-                "{}/run.toml: invalid `rest` = {}: must be a finite time >= 0 [s]",
-                dir.display(),
-                meta.rest
-            );
-        }
-        let rho_b = std::fs::read_to_string(dir.join("summary.txt"))
-            .ok()
-            .and_then(|s| {
-                s.lines().find_map(|l| {
-                    let (k, v) = l.split_once('=')?;
-                    (k.trim() == "rho_b_kg_m3").then(|| v.trim().parse::<f64>().ok())?
-                })
-            })
-            .unwrap_or(scenario.fill.bulk_density);
-        let path = dir.join("trace.csv");
-        let mut r = csv::Reader::from_path(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let header = r.headers()?.clone();
-        let col = |n: &str| {
-            header
-                .iter()
-                .position(|h| h == n)
-                .with_context(|| format!("{}: no column `{n}`", path.display()))
-        };
-        let (ct, cp, cm, cpr) = (
-            col("t [s]")?,
-            col("phase")?,
-            col("mass_silo [kg]")?,
-            col("P [Pa]")?,
-        );
-        let (mut t, mut mass, mut pressure) = (Vec::new(), Vec::new(), Vec::new());
-        for (line, rec) in r.records().enumerate() {
-            let rec = rec.with_context(|| format!("{}: record {}", path.display(), line + 2))?;
-            let num = |c: usize| -> Result<f64> {
-                let v = rec.get(c).unwrap_or("");
-                v.trim().parse::<f64>().with_context(|| {
-                    format!(
-                        "{}: line {}: `{v}` is not a number",
-                        path.display(),
-                        line + 2
-                    )
-                })
-            };
-            let phase = rec.get(cp).unwrap_or("");
-            let time = num(ct)?;
-            if (phase == Phase::Discharging.name() || phase == Phase::Done.name()) && time >= -1e-12
-            {
-                t.push(time.max(0.0));
-                mass.push(num(cm)?);
-                pressure.push(num(cpr)?);
-            }
-        }
-        Self::from_series(&name, meta, &scenario, rho_b, t, mass, pressure)
-    }
-
-    /// Indices of the samples compared: t >= 0.1 s and at least 10% of the mass left.
-    pub fn compared(&self) -> Vec<usize> {
-        let m0 = self.mass[0];
-        let lag = flow_lag(&self.t);
-        (lag..self.t.len())
-            .filter(|&k| self.t[k] >= COMPARE_FROM - 1e-9 && self.mass[k] >= COMPARE_DOWN_TO * m0)
-            .collect()
-    }
-
-    /// Mean of `q` over the compared samples [kg/s].
-    pub fn mean_flow(&self, q: &[f64]) -> f64 {
-        let idx = self.compared();
-        idx.iter().map(|&k| q[k]).sum::<f64>() / idx.len().max(1) as f64
-    }
-
-    /// The model's relative error of Q(t) at each compared sample ([`Trace::compared`]):
-    /// `(q_ode - q_dem) / <q_dem>`, over the run's mean DEM flow (a window in which a narrow
-    /// orifice clogged for a moment does not divide by zero) [-].
-    pub fn relative_errors(&self, q_dem: &[f64], q_ode: &[f64]) -> Vec<f64> {
-        let scale = self.mean_flow(q_dem);
-        self.compared()
-            .iter()
-            .map(|&k| (q_ode[k] - q_dem[k]) / scale)
-            .collect()
-    }
-
-    /// The DEM's windowed flow rate at each sample (NaN before one window has passed) [kg/s].
-    pub fn flow(&self) -> Vec<f64> {
-        windowed_flow(&self.t, &self.mass)
-    }
-
-    /// The ODE's mass in the silo at this trace's sample times, for model parameters `model`
-    /// (in its form: the inertial form starts from rest, as the DEM does, and filters a
-    /// vibration faster than the column's response time).
-    pub fn predict_mass(&self, model: &ModelParams) -> Result<Vec<f64>> {
-        let mut s = self.scenario.clone();
-        s.model = model.clone();
-        let dt = self.t[1] - self.t[0];
-        s.solver.output_interval = dt;
-        s.solver.t_end = self.t[self.t.len() - 1] + dt;
-        let sol = FlowModel::new(&s)?.solve(s.model.form, &s.solver)?;
-        let last = sol.samples.last().map_or(0.0, |x| x.mass);
-        Ok(self
-            .t
-            .iter()
-            .map(|&t| {
-                let k = (t / dt).round() as usize;
-                sol.samples.get(k).map_or(last, |x| x.mass)
-            })
-            .collect())
-    }
-
-    /// The ODE's windowed flow rate at the sample times [kg/s].
-    pub fn predict_flow(&self, model: &ModelParams) -> Result<Vec<f64>> {
-        Ok(windowed_flow(&self.t, &self.predict_mass(model)?))
-    }
-
-    /// Mean of `q` over the samples whose DEM mass share lies in `window`.
-    pub fn window_mean(&self, q: &[f64], window: (f64, f64)) -> f64 {
-        let m0 = self.mass[0];
-        let v: Vec<f64> = (0..self.t.len())
-            .filter(|&k| {
-                let share = self.mass[k] / m0;
-                share >= window.0 && share <= window.1 && q[k].is_finite()
-            })
-            .map(|k| q[k])
-            .collect();
-        if v.is_empty() {
-            f64::NAN
-        } else {
-            v.iter().sum::<f64>() / v.len() as f64
-        }
+            .map(|h| h.to_string())
+            .collect(),
+        records: samples.iter().map(DemSample::csv_record).collect(),
     }
 }
 
-/// The flow window in samples.
-fn flow_lag(t: &[f64]) -> usize {
-    if t.len() < 2 {
-        return 1;
-    }
-    ((FLOW_WINDOW / (t[1] - t[0])).round() as usize).max(1)
+/// A trace from the samples of a DEM run (the discharge's only: the samples after the shutter
+/// opened, from t = 0), with the packing's bulk density `rho_b` \[kg/m^3\].
+pub fn trace_from_samples(
+    name: &str,
+    meta: RunMeta,
+    scenario: &Scenario,
+    rho_b: f64,
+    samples: &[DemSample],
+) -> Result<Trace, FitError> {
+    let dis: Vec<&DemSample> = samples
+        .iter()
+        .filter(|s| !s.phase.before_discharge() && s.t >= -1e-12)
+        .collect();
+    let (t, mass, pressure) = (
+        dis.iter().map(|s| s.t.max(0.0)).collect(),
+        dis.iter().map(|s| s.mass_silo).collect(),
+        dis.iter().map(|s| s.pressure).collect(),
+    );
+    Trace::from_series(name, meta, scenario, rho_b, t, mass, pressure)
 }
 
-/// `(M(t - w) - M(t)) / w` at each sample, NaN before a window has passed [kg/s].
-pub fn windowed_flow(t: &[f64], mass: &[f64]) -> Vec<f64> {
-    if t.len() < 2 {
-        return vec![f64::NAN; t.len()];
-    }
-    let lag = flow_lag(t);
-    (0..t.len())
-        .map(|k| {
-            if k < lag {
-                f64::NAN
-            } else {
-                (mass[k - lag] - mass[k]) / (t[k] - t[k - lag])
-            }
-        })
-        .collect()
+/// Writes a DEM run's folder: its samples as `trace.csv` ([`dem_table`]), and the trace's
+/// `scenario.toml` and `run.toml` ([`Trace::write`]).
+pub fn write_dem_run(trace: &Trace, dir: &Path, samples: &[DemSample]) -> Result<(), FitError> {
+    trace.write(dir, &dem_table(samples))
 }
 
 /// How many different values `values` holds.

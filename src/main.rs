@@ -459,7 +459,7 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
         .runs
         .iter()
         .map(|d| Trace::read(d))
-        .collect::<Result<_>>()?;
+        .collect::<Result<_, _>>()?;
     let start = traces[0].scenario.model.clone();
     let cal = calibrate::calibrate(&traces, &start)?;
     let rows = calibrate::validate(&traces, &cal.model)?;

@@ -264,7 +264,7 @@ fn traces_round_trip_through_their_folder() {
     let tr = trace("base", Role::Validate, Drives::default());
     // write the series as a DEM trace would hold them
     let samples: Vec<silo::silo_dem::DemSample> = Vec::new();
-    tr.write(&dir.path().join("base"), &samples).unwrap();
+    calibrate::write_dem_run(&tr, &dir.path().join("base"), &samples).unwrap();
     // an empty trace is refused with its name
     let e = Trace::read(&dir.path().join("base"))
         .unwrap_err()
@@ -551,4 +551,20 @@ fn the_null_runs_give_the_scatter_of_an_effect() {
     for s in [n.early, n.late] {
         assert!((s / rms - 1.0).abs() < 1e-9, "{n:?} against {rms}");
     }
+}
+
+/// silo-model reads a DEM trace by the names of its columns and of its phases: they are
+/// silo-dem's, and its header begins with the two columns a DEM run folder is recognised by.
+#[test]
+fn the_trace_columns_and_phases_are_the_dem_ones() {
+    use silo::silo_dem::{DemSample, Phase};
+    use silo::silo_model::fit::trace;
+    for c in [trace::TIME, trace::PHASE, trace::MASS, trace::PRESSURE] {
+        assert!(DemSample::CSV_HEADER.contains(&c), "{c}");
+    }
+    assert_eq!(&DemSample::CSV_HEADER[..2], [trace::TIME, trace::PHASE]);
+    assert_eq!(
+        trace::DISCHARGE_PHASES,
+        [Phase::Discharging.name(), Phase::Done.name()]
+    );
 }

@@ -10,7 +10,8 @@
 //! * [`pressure`] — closures for the mean column pressure P(M).
 //! * [`energy`] — each power term of the balance.
 //! * [`ode`] — the flow-rate ODE (quasi-static and inertial), solved with Dopri5.
-//! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k).
+//! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k), and
+//!   the model calibrated and validated on traces of runs ([`fit::trace`]).
 //! * [`drive`] — what acts on the silo: piston, vibration, orifice gate, as schedules over time.
 //! * [`validate`] — the range checks every crate's settings use.
 //! * [`reference`](mod@reference) — every scenario key's unit, range and meaning; the commented
@@ -58,6 +59,7 @@ pub mod validate;
 pub use dem_settings::{ContactModel, DemSettings, EngineKind, MeshWalls, RapierSettings};
 pub use drive::{Direction, Drives, Gate, Piston, Schedule, Vibration};
 pub use error::{ModelError, Result};
+pub use fit::FitError;
 pub use ode::{FlowModel, Sample, Solution, StopReason};
 pub use pressure::PressureLaw;
 pub use rheology::Rheology;

@@ -1,14 +1,31 @@
-//! Least-squares calibration: a small Levenberg-Marquardt solver for models with a handful of
-//! parameters, the fit of alpha in the paper's pressure law, and (through [`crate::beverloo`]) the
-//! fit of Beverloo's C and k.
+//! Calibration: least squares, and the model calibrated and validated on traces of runs.
 //!
-//! Written here rather than taken from a crate: the problems have one to a few parameters, the
-//! solver is forty lines on nalgebra, and the standard errors must come out with it.
+//! This module holds the least-squares tools: a small Levenberg-Marquardt solver for models
+//! with a handful of parameters ([`levenberg_marquardt`]), a straight line
+//! ([`linear_regression`]), the fit of alpha in the paper's pressure law ([`fit_paper_alpha`];
+//! Madrid, Darias & Pugnaloni 2017) and (through [`crate::beverloo`]) the fit of Beverloo's C
+//! and k. Written here rather than taken from a crate: the problems have one to a few
+//! parameters, the solver is forty lines on nalgebra, and the standard errors must come out
+//! with it.
+//!
+//! Its submodules calibrate the model against runs (the DEM's, or any measured discharge):
+//!
+//! * [`trace`] — one run as the calibration sees it ([`trace::Trace`]: mass and column
+//!   pressure against time, the scenario, what the run is for), read from and written to a run
+//!   folder (`trace.csv`, `scenario.toml`, `run.toml`), and the windowed flow rate it is
+//!   compared by.
+//!
+//! Their errors are [`FitError`]s, each naming the file, the run or the field.
 
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{ModelError, Result};
 use crate::pressure::{PressureContext, paper_pressure};
+
+mod error;
+pub mod trace;
+
+pub use error::FitError;
 
 /// The result of a least-squares fit.
 #[derive(Debug, Clone, PartialEq)]
