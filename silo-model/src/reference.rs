@@ -648,6 +648,24 @@ impl Reference {
 }
 
 impl Reference {
+    /// What [`Self::problems`] finds beyond the `known` ones, and each known one it no longer
+    /// finds (mended: to be taken off the list); empty when the reference is as expected.
+    pub fn unexpected_problems(&self, known: &[&str]) -> Vec<String> {
+        let found = self.problems();
+        let mut out: Vec<String> = found
+            .iter()
+            .filter(|p| !known.contains(&p.as_str()))
+            .map(|p| format!("new: {p}"))
+            .collect();
+        out.extend(
+            known
+                .iter()
+                .filter(|k| !found.iter().any(|p| p == *k))
+                .map(|k| format!("mended, take it off the known list: {k}")),
+        );
+        out
+    }
+
     /// Every way the reference disagrees with its schema, as sentences (empty: none). It checks
     /// that each key sits in its section's table; that every section's examples are accepted
     /// by the full validation; that every documented key is in an example document of each of

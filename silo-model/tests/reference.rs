@@ -20,27 +20,6 @@ const KNOWN_SCHEMA_PROBLEMS: &[&str] = &[
     "[dem.contact] (law = \"hertz-mindlin\") accepts an unknown key: its documented keys are not checked against the schema",
 ];
 
-fn assert_no_new_problems(problems: &[String]) {
-    let new: Vec<&String> = problems
-        .iter()
-        .filter(|p| !KNOWN_SCHEMA_PROBLEMS.contains(&p.as_str()))
-        .collect();
-    assert!(
-        new.is_empty(),
-        "the reference disagrees with the schema:\n{}",
-        new.iter()
-            .map(|s| s.as_str())
-            .collect::<Vec<_>>()
-            .join("\n")
-    );
-    for known in KNOWN_SCHEMA_PROBLEMS {
-        assert!(
-            problems.iter().any(|p| p == known),
-            "fixed, remove it from KNOWN_SCHEMA_PROBLEMS: {known}"
-        );
-    }
-}
-
 /// The dotted paths of every non-table value in `t` (arrays are values).
 fn leaves(t: &Table, prefix: &str, out: &mut Vec<String>) {
     for (k, v) in t {
@@ -245,7 +224,8 @@ fn every_commented_out_block_of_the_template_reads_and_validates_when_uncommente
 #[test]
 fn the_reference_agrees_with_the_schema() {
     let r = Reference::scenario();
-    assert_no_new_problems(&r.problems());
+    let unexpected = r.unexpected_problems(KNOWN_SCHEMA_PROBLEMS);
+    assert!(unexpected.is_empty(), "{}", unexpected.join("\n"));
     // the optional sections a default scenario leaves out are documented, with each variant
     for (path, variants) in [
         ("silo.hopper", vec![]),
