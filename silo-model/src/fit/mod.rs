@@ -14,6 +14,13 @@
 //!   pressure against time, the scenario, what the run is for), read from and written to a run
 //!   folder (`trace.csv`, `scenario.toml`, `run.toml`), and the windowed flow rate it is
 //!   compared by.
+//! * [`calibrate`] — the fit steps: alpha, rho_o / rho_b and Beverloo's k on the undriven runs,
+//!   then each drive's coefficients on the runs that carry it, against each run's own undriven
+//!   reference ([`calibrate::calibrate`], giving a [`calibrate::Calibration`]).
+//! * [`validate`] — the calibrated model against every run: validation rows, ensembles of
+//!   realisations, each drive's effect against its reference flow, the DEM's scatter of an
+//!   effect from its null runs and each validation effect checked against it; their tables and
+//!   CSV files.
 //!
 //! Their errors are [`FitError`]s, each naming the file, the run or the field.
 
@@ -22,8 +29,10 @@ use nalgebra::{DMatrix, DVector};
 use crate::error::{ModelError, Result};
 use crate::pressure::{PressureContext, paper_pressure};
 
+pub mod calibrate;
 mod error;
 pub mod trace;
+pub mod validate;
 
 pub use error::FitError;
 
