@@ -1,7 +1,7 @@
 //! Validation of the driven model against the DEM: silo-mini discharged from one settled
 //! packing under each drive (surcharge, vertical and horizontal vibration, a gate opened and
 //! closed in steps, and surcharged discharges through other orifices), the model calibrated on
-//! part of the runs (`silo::calibrate`) and checked on the others.
+//! part of the runs and checked on the others (`silo_model::fit::pipeline`, as `silo fit` does).
 //!
 //! ```text
 //! cargo run --release --example drive_sweep -- --jobs 2
@@ -456,27 +456,20 @@ fn main() -> Result<()> {
         },
         ..ModelParams::default()
     };
-    let cal = calibrate::calibrate(&traces, &start)?;
-    println!(
-        "calibrated on {} runs:",
-        traces
-            .iter()
-            .filter(|t| t.meta.role == Role::Calibrate)
-            .count()
-    );
-    for f in &cal.fitted {
+    // calibrated, validated, realisations of one run compared as ensemble means, each
+    // validation effect against the DEM's scatter of it (from the null runs)
+    let report = silo::silo_model::fit::pipeline(&traces, &start)?;
+    println!("calibrated on {} runs:", report.calibration_runs());
+    for f in &report.calibration.fitted {
         println!(
             "  {:<36} = {:>10.4} +- {:.4}  ({} runs, rms {:.3e})",
             f.name, f.value, f.stderr, f.runs, f.rms
         );
     }
-    let rows = calibrate::validate(&traces, &cal.model)?;
+    let rows = &report.rows;
     println!();
-    print!("{}", calibrate::table(&rows, &traces));
-    std::fs::write(
-        args.out.join("calibrated_model.toml"),
-        toml::to_string_pretty(&cal.model)?,
-    )?;
+    print!("{}", report.table(&traces));
+    report.write_model(&args.out.join("calibrated_model.toml"))?;
 
     // exponents of the late flow rate against surcharge and orifice diameter
     let row = |n: &str| rows.iter().find(|r| r.name == n);
@@ -526,14 +519,13 @@ fn main() -> Result<()> {
     println!("late flow rate under a surcharge of 2 rho_b g D_s against the orifice: Q ~ D_o^m");
     println!("  DEM m = {ed_dem:.3}   ODE m = {ed_ode:.3}   (points of {d_n:?} realisations)");
     // realisations of one run compared as ensemble means
-    let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
-    if !ens.is_empty() {
+    if !report.ensembles.is_empty() {
         println!();
-        print!("{}", calibrate::ensemble_table(&ens));
+        print!("{}", calibrate::ensemble_table(&report.ensembles));
     }
     // the null runs: an undriven rest against its reference run, realisation by realisation:
     // the difference of two undriven runs, whose RMS is sqrt 2 times one run's spread
-    let (null, checks) = calibrate::checks_against_null_runs(&rows, &traces, &ens);
+    let (null, checks) = (report.null, &report.checks);
     let (null_early, null_late) = null.map_or((f64::NAN, f64::NAN), |n| (n.early, n.late));
     // an effect of one realisation has twice the run's variance (its reference is one
     // undriven run: the null runs rest, the other undriven runs are the references), an
@@ -576,22 +568,17 @@ fn main() -> Result<()> {
             100.0 * null_early,
             100.0 * null_late
         );
-        print!("{}", calibrate::effect_table(&checks));
-        calibrate::write_effects(&checks, &args.out.join("effects.csv"))?;
+        print!("{}", calibrate::effect_table(checks));
+        calibrate::write_effects(checks, &args.out.join("effects.csv"))?;
     }
     // the validation runs: an ensemble counts once, by its mean; a single run by itself
-    let single_worst = rows
-        .iter()
-        .filter(|r| r.role == Role::Validate && !r.drive.starts_with("none"))
-        .map(|r| r.rms_error)
-        .fold(0.0, f64::max);
-    let val = calibrate::validation_errors(&rows, &ens);
-    let worst = val.iter().map(|v| v.1).fold(0.0, f64::max);
+    let single_worst = report.max_validation_rms_error_single_runs();
+    let worst = report.max_validation_rms_error();
     println!();
     println!("wall_s = {:.1}", started.elapsed().as_secs_f64());
     println!("dem_wall_s = {dem_wall:.1}");
     println!("max_validation_rms_error = {worst:.4}");
-    println!("validation_runs = {}", val.len());
+    println!("validation_runs = {}", report.validation_errors.len());
     println!("max_validation_rms_error_single_runs = {single_worst:.4}");
     println!("exponent_P_dem = {ep_dem:.4}");
     println!("exponent_P_ode = {ep_ode:.4}");
@@ -600,7 +587,7 @@ fn main() -> Result<()> {
     println!("null_effect_rms_early = {null_early:.4}");
     println!("null_effect_rms_late = {null_late:.4}");
     if !checks.is_empty() {
-        let e = calibrate::EffectSummary::of(&checks);
+        let e = report.effects;
         println!("effects_checked = {}", e.checked);
         println!("effects_beyond_twice_scatter = {}", e.beyond_twice);
         println!("effects_wrong_direction = {}", e.wrong_direction);

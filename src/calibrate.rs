@@ -1,7 +1,7 @@
 //! Calibration as the command line and the examples use it. The traces, the fit steps and the
-//! validation live in [`silo_model::fit`] (its `trace`, `calibrate` and `validate` modules);
-//! they are re-exported here, so that `silo::calibrate::Trace`, `calibrate::calibrate`,
-//! `calibrate::validate`, ... keep their paths.
+//! validation live in [`silo_model::fit`] (its `trace`, `calibrate` and `validate` modules, and
+//! the whole of it in one call, [`pipeline`]); they are re-exported here, so that
+//! `silo::calibrate::Trace`, `calibrate::calibrate`, `calibrate::validate`, ... keep their paths.
 //!
 //! What stays here needs the DEM or the command line's folders: a DEM run's samples as a trace
 //! ([`trace_from_samples`]) and its folder written ([`dem_table`], [`write_dem_run`]), and the
@@ -14,7 +14,6 @@ use anyhow::{Context, Result, bail};
 use silo_dem::DemSample;
 use silo_model::Scenario;
 
-pub use silo_model::fit::FitError;
 pub use silo_model::fit::calibrate::{Calibration, DriveKind, Fitted, calibrate, drive_kind};
 pub use silo_model::fit::trace::{
     COMPARE_DOWN_TO, COMPARE_FROM, EARLY, FLOW_WINDOW, LATE, Role, RunMeta, Table, Trace,
@@ -26,6 +25,7 @@ pub use silo_model::fit::validate::{
     ensembles, null_scatter, reference_flow, table, validate, validation_errors, write_effects,
     write_validation,
 };
+pub use silo_model::fit::{FitError, Report, pipeline};
 
 /// A DEM run's samples as its `trace.csv` holds them: the columns of [`DemSample::CSV_HEADER`],
 /// one record per sample.

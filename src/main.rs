@@ -443,7 +443,7 @@ fn pack(seed: u32, grains: usize, out: Option<&Path>) -> Result<()> {
 }
 
 fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
-    use silo::calibrate::{self, Role, Trace};
+    use silo::calibrate::{self, Trace};
     let scan = calibrate::scan_runs(traces_dir)?;
     // a folder of runs (silo-out by default) holds other jobs' folders too: each is named once
     for (dir, why) in &scan.skipped {
@@ -461,42 +461,32 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
         .map(|d| Trace::read(d))
         .collect::<Result<_, _>>()?;
     let start = traces[0].scenario.model.clone();
-    let cal = calibrate::calibrate(&traces, &start)?;
-    let rows = calibrate::validate(&traces, &cal.model)?;
+    // calibrated, validated, realisations of one run (drive_sweep's `s<N>-` tags) judged by
+    // their ensemble mean, each validation effect against the DEM's scatter of it where null
+    // runs measure that
+    let report = silo_model::fit::pipeline(&traces, &start)?;
     let dir = job_dir(out, "fit")?;
     let mut summary = Summary::default();
-    for f in &cal.fitted {
+    for f in &report.calibration.fitted {
         summary
             .num(f.name, f.value)
             .num(&format!("{}_stderr", f.name), f.stderr)
             .text(&format!("{}_runs", f.name), f.runs);
     }
-    // realisations of one run (drive_sweep's `s<N>-` tags) are judged by their ensemble mean
-    let ens = calibrate::ensembles(&traces, &rows, &cal.model)?;
-    let val = calibrate::validation_errors(&rows, &ens);
-    let single: Vec<_> = rows
-        .iter()
-        .filter(|r| r.role == Role::Validate && !r.drive.starts_with("none"))
-        .collect();
     summary
-        .text(
-            "calibration_runs",
-            rows.iter().filter(|r| r.role == Role::Calibrate).count(),
-        )
-        .text("validation_runs", val.len())
+        .text("calibration_runs", report.calibration_runs())
+        .text("validation_runs", report.validation_errors.len())
         .num(
             "max_validation_rms_error",
-            val.iter().map(|v| v.1).fold(0.0, f64::max),
+            report.max_validation_rms_error(),
         )
         .num(
             "max_validation_rms_error_single_runs",
-            single.iter().map(|r| r.rms_error).fold(0.0, f64::max),
+            report.max_validation_rms_error_single_runs(),
         );
-    // each validation effect against the DEM's scatter of it, where null runs measure that
-    let (null, checks) = calibrate::checks_against_null_runs(&rows, &traces, &ens);
-    if let Some(n) = null {
-        calibrate::write_effects(&checks, &dir.join("effects.csv"))?;
-        let e = calibrate::EffectSummary::of(&checks);
+    if let Some(n) = report.null {
+        calibrate::write_effects(&report.checks, &dir.join("effects.csv"))?;
+        let e = report.effects;
         summary
             .num("null_effect_rms_early", n.early)
             .num("null_effect_rms_late", n.late)
@@ -505,56 +495,21 @@ fn fit(traces_dir: &Path, out: Option<&Path>) -> Result<()> {
             .text("effects_wrong_direction", e.wrong_direction)
             .num("max_effect_miss_in_scatters", e.max_miss);
     }
-    std::fs::write(
-        dir.join("calibrated_model.toml"),
-        toml::to_string_pretty(&cal.model)?,
-    )?;
-    let csv_rows: Vec<Vec<f64>> = rows
-        .iter()
-        .map(|r| {
-            vec![
-                if r.role == Role::Validate { 1.0 } else { 0.0 },
-                r.q_dem,
-                r.q_ode,
-                r.rms_error,
-                r.early_dem,
-                r.early_ode,
-                r.late_dem,
-                r.late_ode,
-            ]
-        })
-        .collect();
-    let mut w = csv::Writer::from_path(dir.join("validation.csv"))?;
-    w.write_record([
-        "run",
-        "validation [-]",
-        "Q_dem [kg/s]",
-        "Q_ode [kg/s]",
-        "rms_rel_error [-]",
-        "Q_early_dem [kg/s]",
-        "Q_early_ode [kg/s]",
-        "Q_late_dem [kg/s]",
-        "Q_late_ode [kg/s]",
-    ])?;
-    for (r, v) in rows.iter().zip(&csv_rows) {
-        let mut rec = vec![r.name.clone()];
-        rec.extend(v.iter().map(|x| format!("{x:.9e}")));
-        w.write_record(rec)?;
-    }
-    w.flush()?;
+    report.write_model(&dir.join("calibrated_model.toml"))?;
+    calibrate::write_validation(&report.rows, &dir.join("validation.csv"))?;
     summary.write(&dir.join("summary.txt"))?;
-    print!("{}", calibrate::table(&rows, &traces));
-    if !ens.is_empty() {
+    print!("{}", report.table(&traces));
+    if !report.ensembles.is_empty() {
         println!();
-        print!("{}", calibrate::ensemble_table(&ens));
+        print!("{}", calibrate::ensemble_table(&report.ensembles));
     }
-    if !checks.is_empty() {
+    if !report.checks.is_empty() {
         println!();
         println!(
             "validation effects against the DEM's scatter (from the null runs; ! beyond twice it, \
              dir: the model's sign is wrong):"
         );
-        print!("{}", calibrate::effect_table(&checks));
+        print!("{}", calibrate::effect_table(&report.checks));
     }
     print!("{}", summary.render());
     println!("output = {}", dir.display());

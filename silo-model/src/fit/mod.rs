@@ -22,6 +22,11 @@
 //!   effect from its null runs and each validation effect checked against it; their tables and
 //!   CSV files.
 //!
+//! [`pipeline`] runs them all on a set of traces and gives a [`Report`]: the calibrated model,
+//! the fitted parameters with their standard errors, the validation rows, the ensembles, the
+//! null runs' scatter and the effect checks with their summary. `silo fit` and the drive_sweep
+//! example both call it.
+//!
 //! Their errors are [`FitError`]s, each naming the file, the run or the field.
 
 use nalgebra::{DMatrix, DVector};
@@ -31,10 +36,12 @@ use crate::pressure::{PressureContext, paper_pressure};
 
 pub mod calibrate;
 mod error;
+mod report;
 pub mod trace;
 pub mod validate;
 
 pub use error::FitError;
+pub use report::{Report, pipeline};
 
 /// The result of a least-squares fit.
 #[derive(Debug, Clone, PartialEq)]
