@@ -184,12 +184,16 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Print the built-in default scenario as TOML (a template to edit).
+    /// Print the built-in default scenario as a TOML template to edit: every key with its
+    /// meaning, SI unit, default and valid range as comments, the optional keys and sections
+    /// commented out (it reads back to the same scenario).
     Scenario {
-        /// every key with its meaning, SI unit, default and valid range as comments; optional
-        /// keys and sections commented out (reads back to the same scenario)
-        #[arg(long, conflicts_with = "reference_markdown")]
+        /// the template with its comments (the default; kept for scripts that name it)
+        #[arg(long, conflicts_with_all = ["reference_markdown", "bare"])]
         commented: bool,
+        /// the bare TOML of the default scenario, without comments
+        #[arg(long, conflicts_with = "reference_markdown")]
+        bare: bool,
         /// print the Markdown reference of every key instead (regenerates
         /// docs/guide/scenario.md: `silo scenario --reference-markdown > docs/guide/scenario.md`)
         #[arg(long)]
@@ -393,16 +397,17 @@ fn run() -> Result<()> {
             control_job::rig(&file, &options, &listen, connections, &dir)
         }
         Command::Scenario {
-            commented,
+            commented: _,
+            bare,
             reference_markdown,
         } => {
             if reference_markdown {
                 // the scenario file's keys, then [control]'s
                 print!("{}", silo::silo_control::reference::guide_markdown());
-            } else if commented {
-                print!("{}", silo_model::reference::commented_scenario());
-            } else {
+            } else if bare {
                 print!("{}", Scenario::paper().to_toml_string());
+            } else {
+                print!("{}", silo_model::reference::commented_scenario());
             }
             Ok(())
         }

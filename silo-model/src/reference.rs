@@ -1065,9 +1065,9 @@ generates; `SILO_BLESS=1 cargo test --test scenario_reference` rewrites it. -->
 
 Every key of a scenario file (`silo run`, `silo model`, `silo dem`), and of the `[control]`
 section a control scenario adds (`silo control`, `silo rig`; `silo serve` receives them, less
-the plant's, in a client's `configure` message). `silo scenario --commented` prints the default
-scenario with these notes as comments; `silo scenario` prints it bare. Unknown keys are refused,
-naming the key.
+the plant's, in a client's `configure` message). `silo scenario` prints the default scenario
+with these notes as comments; `silo scenario --bare` prints it without. Unknown keys are
+refused, naming the key.
 
 - **unit**: SI; `-` for a dimensionless number, a name, a switch or a path.
 - **default**: the default scenario's value (what `silo scenario` prints), and what the schema
