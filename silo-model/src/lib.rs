@@ -11,7 +11,8 @@
 //! * [`energy`] — each power term of the balance.
 //! * [`ode`] — the flow-rate ODE (quasi-static and inertial), solved with Dopri5.
 //! * [`fit`] — least-squares calibration (alpha of the pressure law, Beverloo's C and k), and
-//!   the model calibrated and validated on traces of runs ([`fit::trace`]).
+//!   the model calibrated and validated on traces of runs: [`fit::trace`], [`fit::calibrate`],
+//!   [`fit::validate`], all at once by [`fit::pipeline`].
 //! * [`drive`] — what acts on the silo: piston, vibration, orifice gate, as schedules over time.
 //! * [`validate`] — the range checks every crate's settings use.
 //! * [`reference`](mod@reference) — every scenario key's unit, range and meaning; the commented
