@@ -61,6 +61,41 @@ impl Phase {
     }
 }
 
+/// Where a run stands when [`Simulation::run_until`] returns (or at any time,
+/// [`Simulation::status`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RunStatus {
+    /// the run is over: no grain is left in the simulation (phase [`Phase::Done`])
+    Empty,
+    /// the run goes on, but its flow is arrested: the shutter is open, the orifice is open (a
+    /// diameter > 0 \[m\]), grains are left in the simulation, and none has been removed over
+    /// at least the last flow window (`dem.flow_window`) \[s\]. `since` is the time of the last
+    /// removal (or of the opening if none; after a resume, of the resume if none since), in
+    /// the time of [`Simulation::time`] \[s\]. An arrest is not an end: a gate may open wider, a
+    /// load or a vibration grow, and the run steps on to its discharge time.
+    Arrested {
+        /// the time since which no grain has been removed \[s\]
+        since: f64,
+    },
+    /// the run is over: the scenario's discharge time (`dem.discharge_time`) is reached with
+    /// grains left (phase [`Phase::Done`])
+    TimeUp,
+    /// the run stopped where it was asked to (the requested time, or a number of steps) and
+    /// can go on
+    Stopped,
+}
+
+/// Where a loop of steps stops.
+#[derive(Debug, Clone, Copy)]
+enum Stop {
+    /// at the end of the run
+    Never,
+    /// after this many steps
+    Steps(u64),
+    /// at the step nearest this time of [`Simulation::time`] \[s\]
+    Time(f64),
+}
+
 /// What the driver keeps besides the engine state (part of a checkpoint).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Driver {
@@ -106,6 +141,9 @@ pub struct Simulation {
     /// the driver's state
     pub driver: Driver,
     steps: Steps,
+    /// the grains removed so far and the step at which that count last grew (for
+    /// [`RunStatus::Arrested`]; not part of a checkpoint)
+    outflow: (u64, u64),
 }
 
 /// Phase lengths and intervals in steps.
@@ -207,11 +245,16 @@ impl Simulation {
             settled_mass: None,
             piston: None,
         });
+        let outflow = (
+            engine.state().accounts.removed,
+            engine.state().step.max(driver.phase_start),
+        );
         Ok(Simulation {
             scenario,
             engine,
             driver,
             steps,
+            outflow,
         })
     }
 
@@ -244,25 +287,97 @@ impl Simulation {
 
     /// Runs from where the run stands (a fresh one, or one resumed from a checkpoint) to the end
     /// of the discharge; `stop_after` ends early after that many steps (a checkpoint test, a
-    /// control plant's sample interval).
+    /// control plant's sample interval). Why the run ended: [`Self::status`].
     pub fn run(
         &mut self,
         observer: &mut dyn Observer,
         stop_after: Option<u64>,
     ) -> Result<(), DemError> {
+        self.run_to(observer, stop_after.map_or(Stop::Never, Stop::Steps))
+    }
+
+    /// Runs from where the run stands to the time `t` of [`Self::time`] \[s\] (the step whose
+    /// time is nearest `t`; none if `t` is less than half a step ahead), or to the end of the
+    /// run if that comes first, and says where it stands then ([`Self::status`]):
+    /// [`RunStatus::Empty`] or [`RunStatus::TimeUp`] if the run is over,
+    /// [`RunStatus::Arrested`] if it reached `t` with its flow arrested, else
+    /// [`RunStatus::Stopped`]. The steps are those of [`Self::run`] (a run stopped and resumed
+    /// any number of times gives the bits of one run), fused where nothing looks in between;
+    /// the last one leaves the engine whole. `t` = infinity runs to the end.
+    pub fn run_until(&mut self, t: f64) -> Result<RunStatus, DemError> {
+        self.run_until_with(&mut (), t)
+    }
+
+    /// [`Self::run_until`] with an observer.
+    pub fn run_until_with(
+        &mut self,
+        observer: &mut dyn Observer,
+        t: f64,
+    ) -> Result<RunStatus, DemError> {
+        if t.is_nan() {
+            return Err(DemError::Scenario(silo_model::ModelError::Invalid {
+                field: "run_until time".into(),
+                value: t,
+                reason: "must be a time in seconds, not NaN".into(),
+            }));
+        }
+        self.run_to(observer, Stop::Time(t))?;
+        Ok(self.status())
+    }
+
+    /// Where the run stands (see [`RunStatus`]): over ([`RunStatus::Empty`],
+    /// [`RunStatus::TimeUp`]), arrested ([`RunStatus::Arrested`]), or able to go on
+    /// ([`RunStatus::Stopped`], also before the discharge).
+    pub fn status(&self) -> RunStatus {
+        if self.driver.phase == Phase::Done {
+            return if self.grains_in_simulation() == 0 {
+                RunStatus::Empty
+            } else {
+                RunStatus::TimeUp
+            };
+        }
+        if self.driver.phase != Phase::Discharging
+            || self.grains_in_simulation() == 0
+            || self.orifice_diameter() <= 0.0
+        {
+            return RunStatus::Stopped;
+        }
+        let start = self.driver.phase_start;
+        let since = (self.outflow.1.max(start) - start) as f64 * self.engine.dt();
+        if self.time() - since >= self.scenario.dem.flow_window {
+            RunStatus::Arrested { since }
+        } else {
+            RunStatus::Stopped
+        }
+    }
+
+    /// Steps until `stop` or the end of the run, on the workers. Each step is told whether
+    /// another follows at once, so that only the last one must leave the engine whole.
+    fn run_to(&mut self, observer: &mut dyn Observer, stop: Stop) -> Result<(), DemError> {
         self.on_workers(|sim| {
             let mut taken = 0u64;
             while sim.driver.phase != Phase::Done {
-                if stop_after.is_some_and(|s| taken >= s) {
+                let left = match stop {
+                    Stop::Never => u64::MAX,
+                    Stop::Steps(s) => s.saturating_sub(taken),
+                    Stop::Time(t) => sim.steps_to(t),
+                };
+                if left == 0 {
                     return Ok(());
                 }
                 // the last step before a stop leaves the engine where the caller can see it
-                let more = stop_after.is_none_or(|s| taken + 1 < s);
-                sim.step_with(observer, more)?;
+                sim.step_with(observer, left > 1)?;
                 taken += 1;
             }
             Ok(())
         })
+    }
+
+    /// Steps from now to the step whose time ([`Self::time`]) is nearest `t` \[s\] (0 if `t` is
+    /// less than half a step ahead), counted in the present phase's time line.
+    fn steps_to(&self, t: f64) -> u64 {
+        let n = ((t - self.time()) / self.engine.dt()).round();
+        if n >= 1.0 { n as u64 } else { 0 }
     }
 
     /// One step with the phase logic and the measurements.
@@ -298,6 +413,10 @@ impl Simulation {
             self.engine.step()
         };
         self.drive_after_step();
+        let out = self.engine.state().accounts.removed;
+        if out != self.outflow.0 {
+            self.outflow = (out, self.engine.state().step);
+        }
         if self.scenario.dem.reinsert && !removed.is_empty() {
             self.reinsert(&removed);
         }
@@ -530,6 +649,10 @@ impl Simulation {
         self.driver.history.clear();
         self.driver.history.push((0.0, 0.0));
         self.driver.previous = None;
+        self.outflow = (
+            self.engine.state().accounts.removed,
+            self.driver.phase_start,
+        );
     }
 
     /// The measurements the engine cannot make exactly (none on the soft-sphere engine): the

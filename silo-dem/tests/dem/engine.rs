@@ -5,7 +5,7 @@
 use crate::common::{self, Keep, fingerprint};
 
 use silo_dem::sim::Phase;
-use silo_dem::{DemError, Simulation};
+use silo_dem::{DemError, RunStatus, Simulation};
 use silo_model::Scenario;
 
 /// Runs a discharge, checking at every sample that grains in the silo + falling + removed
@@ -462,4 +462,50 @@ fn a_renumbered_run_resumes_bitwise() {
         second.engine.state().accounts,
         straight.engine.state().accounts
     );
+}
+
+#[test]
+fn run_until_in_pieces_gives_the_bits_of_one_run() {
+    // stops before, at and after the opening, mid-sample, then to the end; on two threads
+    // (each stop leaves the engine whole after fused steps)
+    let s = common::small(1300, 0.02, 0.05);
+    let mut whole = Simulation::new(s.clone(), 2).unwrap();
+    whole.run(&mut (), None).unwrap();
+    let mut pieces = Simulation::new(s, 2).unwrap();
+    let dt = pieces.engine.dt();
+    for t in [-0.01, 0.0, 0.0123, 0.03] {
+        assert_eq!(pieces.run_until(t).unwrap(), RunStatus::Stopped);
+        assert!(
+            (pieces.time() - t).abs() <= 0.5 * dt,
+            "{} vs {t}",
+            pieces.time()
+        );
+    }
+    // asking for a time already reached takes no step
+    let step = pieces.engine.state().step;
+    assert_eq!(pieces.run_until(0.0).unwrap(), RunStatus::Stopped);
+    assert_eq!(pieces.engine.state().step, step);
+    let end = pieces.run_until(f64::INFINITY).unwrap();
+    assert_eq!(fingerprint(&whole), fingerprint(&pieces));
+    assert_eq!(end, whole.status());
+    assert_eq!(end, RunStatus::TimeUp);
+    assert!(pieces.run_until(f64::NAN).is_err());
+}
+
+#[test]
+fn an_orifice_hardly_wider_than_a_grain_arrests_the_flow() {
+    // an orifice hardly wider than a grain: an arch forms at once
+    let mut s = common::small(300, 0.02, 0.1);
+    s.silo.orifice_diameter = 0.0021;
+    // (the ODE's Beverloo constant, which must leave it an effective width)
+    s.model.beverloo_k = 1.0;
+    let mut sim = Simulation::new(s, 1).unwrap();
+    assert_eq!(sim.run_until(0.01).unwrap(), RunStatus::Stopped);
+    let window = sim.scenario.dem.flow_window;
+    assert_eq!(
+        sim.run_until(window + 0.01).unwrap(),
+        RunStatus::Arrested { since: 0.0 }
+    );
+    assert_eq!(sim.run_until(f64::INFINITY).unwrap(), RunStatus::TimeUp);
+    assert_eq!(sim.status(), RunStatus::TimeUp);
 }
