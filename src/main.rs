@@ -117,8 +117,9 @@ enum Command {
     /// on the others: every DEM run folder under DIR (as `silo dem` or the drive_sweep example
     /// write them; a `run.toml` with `role = "validate"` keeps a run out of the fit). Other
     /// folders (control or model runs, fits) are skipped, each with a line saying why; a
-    /// damaged DEM run is an error. Prints the fitted values with standard errors and the validation table; writes
-    /// calibrated_model.toml and validation.csv.
+    /// damaged DEM run is an error. Prints the fitted values with standard errors and the
+    /// validation table; writes calibrated_model.toml, validation.csv and, where null runs
+    /// measure the DEM's scatter, effects.csv (each validation effect against it).
     Fit {
         /// folder of run folders
         #[arg(long)]
