@@ -53,7 +53,10 @@ fn the_commented_scenario_reads_back_to_the_default_and_comments_every_key_with_
     );
     // plain `silo scenario` prints the same commented template; `--bare` the bare TOML
     assert_eq!(silo(&["scenario"]), text);
-    assert_eq!(silo(&["scenario", "--bare"]), Scenario::paper().to_toml_string());
+    assert_eq!(
+        silo(&["scenario", "--bare"]),
+        Scenario::paper().to_toml_string()
+    );
     // every key set has comment lines right above it, holding a bracketed unit ([-] included)
     let mut table = String::new();
     let mut comment: Vec<&str> = Vec::new();
