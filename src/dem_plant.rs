@@ -3,8 +3,9 @@
 //! truth.
 //!
 //! Each sample, the actuators move from the input of the previous sample to the new one along
-//! a ramp over the sample (the drives' schedules are rewritten ahead of the run: the DEM's walls
-//! move at a finite speed, and a ramp that the DEM cannot follow is an error, not a clamp). The
+//! a ramp over the sample (`Simulation::set_inputs_over`: the DEM's walls move at a finite
+//! speed, and a ramp that the DEM cannot follow is an error, not a clamp), and the run steps to
+//! the sample's end (`Simulation::run_until`). The
 //! load cell reads the mass of the grains in the silo (or the discharged mass), through the same
 //! simulated signal path (delay, noise, resolution) as the ODE plant.
 
@@ -15,7 +16,7 @@ use silo_control::{
     ActuatorSet, Channel, ControlError, Input, LoadCell, LoadCellLine, Measurement, Plant,
     PlantTruth, Sensor, Violations,
 };
-use silo_dem::{Phase, Simulation};
+use silo_dem::{InputBounds, Phase, RunStatus, Simulation};
 use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
 
 /// The vibration the amplitude actuator drives when the scenario names none: vertical, 50 Hz.
@@ -27,6 +28,7 @@ pub struct DemPlant {
     actuators: ActuatorSet,
     cell: LoadCellLine,
     input: Input,
+    /// the input applied over the last sample (the actuators' check of the next one)
     in_force: Input,
     initial_mass: f64,
     mass: f64,
@@ -88,6 +90,16 @@ impl DemPlant {
         while sim.driver.phase.before_discharge() {
             sim.step_once(&mut ())?;
         }
+        // the DEM takes whatever its walls can take (the actuators' own limits are the
+        // controller's, counted as violations)
+        let bound = |on: bool, hi: f64| on.then_some([0.0, hi]);
+        let narrower = f64::from_bits((2.0 * sim.scenario.silo.radius).to_bits() - 1);
+        sim.set_input_bounds(InputBounds {
+            surcharge: bound(active.contains(&Channel::Surcharge), f64::MAX),
+            amplitude: bound(active.contains(&Channel::Amplitude), f64::MAX),
+            orifice_diameter: bound(active.contains(&Channel::Gate), narrower),
+        })
+        .with_context(|| format!("the DEM plant from {}", checkpoint.display()))?;
         let mass = sim.mass_in_silo();
         let first = match sensor.load_cell {
             LoadCell::Silo => mass,
@@ -123,42 +135,7 @@ impl DemPlant {
 
     /// True once the run has ended (its discharge time, or no grain left).
     pub fn done(&self) -> bool {
-        self.sim.driver.phase == Phase::Done
-    }
-
-    /// Rewrites the drives so that each active actuator ramps from the input in force to the
-    /// new one over [t0, t1].
-    fn schedule(&mut self, t0: f64, t1: f64) {
-        let ramp = |a: f64, b: f64| Schedule::Points(vec![[t0, a], [t1, b]]);
-        let (from, to) = (self.in_force, self.input);
-        let d = &mut self.sim.scenario.drive;
-        for ch in self.actuators.active() {
-            match ch {
-                Channel::Gate => {
-                    d.gate = Some(Gate {
-                        diameter: ramp(from.orifice_diameter, to.orifice_diameter),
-                    })
-                }
-                Channel::Surcharge => {
-                    if let Some(Piston::Force { pressure, .. }) = &mut d.piston {
-                        *pressure = ramp(from.surcharge, to.surcharge);
-                    }
-                }
-                Channel::Amplitude => {
-                    if let Some(v) = &mut d.vibration {
-                        v.amplitude = ramp(from.amplitude, to.amplitude);
-                    }
-                }
-            }
-        }
-    }
-
-    /// Refuses a ramp the DEM's walls cannot follow (the scenario's DEM checks of the drives).
-    fn check_ramp(&self) -> Result<(), ControlError> {
-        self.sim
-            .scenario
-            .validate_dem()
-            .map_err(|e| ControlError::Plant(format!("the DEM cannot follow this input: {e}")))
+        matches!(self.sim.status(), RunStatus::Empty | RunStatus::TimeUp)
     }
 }
 
@@ -170,16 +147,24 @@ impl Plant for DemPlant {
     fn advance(&mut self, dt: f64) -> silo_control::Result<Measurement> {
         silo_control::plant::check_sample_period(dt)?;
         self.violations += self.actuators.check(&self.in_force, &self.input, dt);
-        let t0 = self.sim.time();
-        let t1 = t0 + dt;
-        self.schedule(t0, t1);
-        self.check_ramp()?;
+        // the active channels move to the new input; the others keep theirs
+        let mut target = self.sim.inputs();
+        for ch in self.actuators.active() {
+            match ch {
+                Channel::Gate => target.orifice_diameter = self.input.orifice_diameter,
+                Channel::Surcharge => target.surcharge = self.input.surcharge,
+                Channel::Amplitude => target.amplitude = self.input.amplitude,
+            }
+        }
+        self.sim
+            .set_inputs_over(target, dt)
+            .map_err(|e| ControlError::Plant(format!("the DEM cannot follow this input: {e}")))?;
         self.in_force = self.input;
         let before = self.mass;
-        let steps = (dt / self.sim.engine.dt()).round() as u64;
         // to the end of the interval, or of the discharge if that comes first
+        let t1 = self.sim.time() + dt;
         self.sim
-            .run(&mut (), Some(steps))
+            .run_until(t1)
             .map_err(|e| ControlError::Plant(e.to_string()))?;
         self.mass = self.sim.mass_in_silo();
         self.interval_flow = (before - self.mass) / dt;

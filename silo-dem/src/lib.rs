@@ -103,4 +103,4 @@ pub mod sim {
 
 pub use backend::{Caveat, Engine, Quality};
 pub use error::DemError;
-pub use run::{DemSample, Observer, Phase, RunStatus, Simulation};
+pub use run::{DemSample, InputBounds, Observer, Phase, RunStatus, Simulation};

@@ -402,3 +402,21 @@ fn the_scan_finds_the_uses_it_must() {
     assert!(uses["rapier"].contains_key("backend"));
     assert!(!uses["rapier"].contains_key("run"));
 }
+
+/// Only an engine's own room downcasts it (`as_soft_sphere`, `as_rapier`): the driver and the
+/// other rooms ask an engine through the `Engine` trait.
+#[test]
+fn only_an_engine_downcasts_itself() {
+    for file in sources(&src()) {
+        let module = module_of(&file);
+        let room = module.first().map_or("", String::as_str);
+        let code = code_only(&std::fs::read_to_string(&file).unwrap());
+        for (cast, owner) in [("as_soft_sphere", "soft_sphere"), ("as_rapier", "rapier")] {
+            assert!(
+                room == owner || !code.contains(cast),
+                "{} downcasts an engine ({cast}); ask it through the Engine trait",
+                file.display()
+            );
+        }
+    }
+}

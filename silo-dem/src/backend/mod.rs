@@ -23,6 +23,7 @@ use nalgebra::Vector3;
 use silo_model::EngineKind;
 
 use crate::error::DemError;
+use crate::physics::mesh::TriMesh;
 use crate::physics::walls::Wall;
 pub use list::NeighbourList;
 pub use state::{
@@ -113,6 +114,30 @@ pub trait Engine: Send + Sync {
     /// Gives wall `w` a new rest shape `wall` that lies `travel` \[m\] from the old one (the
     /// gate's plate with another aperture); an engine that cannot reshape that wall says so.
     fn reshape_wall(&mut self, w: WallId, wall: Wall, travel: f64) -> Result<(), DemError>;
+    /// Wall `w` has a new shape between steps that the engine must take in whole (not a
+    /// motion): its contact histories start again and the neighbour lists are rebuilt at the
+    /// next step. Nothing to do for an engine that keeps neither.
+    fn wall_changed(&mut self, _w: WallId) {}
+    /// Sets the Verlet skin \[m\] (the lists are rebuilt at the next step); nothing to do for
+    /// an engine without Verlet lists.
+    fn set_skin(&mut self, _skin: f64) {}
+    /// Starts the time averages of the loads on the mesh walls' triangles afresh; nothing to
+    /// do for an engine that does not measure them.
+    fn reset_mesh_loads(&mut self) {}
+    /// Mesh `m` (of the scenario's `dem.mesh`) at rest, with the mean force of the grains on
+    /// each of its triangles since [`Engine::reset_mesh_loads`] \[N\]; `None` where the engine
+    /// does not measure the loads per triangle.
+    fn mesh_wall_loads(&self, _m: usize) -> Option<(&TriMesh, Vec<Vector3<f64>>)> {
+        None
+    }
+    /// What a checkpoint keeps of this engine besides its state; an error saying why it cannot
+    /// be saved now (an engine half way through a step, one that cannot save checkpoints).
+    fn checkpoint_part(&self) -> Result<CheckpointPart, String> {
+        Err(format!(
+            "the {} engine cannot save checkpoints",
+            self.kind().name()
+        ))
+    }
     /// Grains in the simulation \[-\].
     fn alive_count(&self) -> usize {
         self.state().alive.iter().filter(|a| **a).count()
@@ -127,10 +152,23 @@ pub trait Engine: Send + Sync {
     }
     /// The engine as [`Any`], for the downcasts to a concrete engine
     /// ([`as_soft_sphere`](#method.as_soft_sphere), [`as_rapier`](#method.as_rapier)), which
-    /// each engine's module defines on `dyn Engine` so that this trait names none of them.
+    /// each engine's module defines on `dyn Engine` so that this trait names none of them. The
+    /// driver needs none (what it asks of an engine is a method of this trait): they are for
+    /// the tests and benchmarks of an engine's internals.
     fn as_any(&self) -> &dyn Any;
     /// The engine as [`Any`], mutably.
     fn as_any_mut(&mut self) -> &mut dyn Any;
+}
+
+/// What a checkpoint keeps of an engine besides its [`State`]: which engine wrote it, and its
+/// own part, encoded, that follows the state in the file (see [`crate::io::checkpoint`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CheckpointPart {
+    /// the soft-sphere engine's: the grains' histories with the mesh walls' triangles (empty
+    /// without mesh walls)
+    SoftSphere(Vec<u8>),
+    /// rapier's: its whole world
+    Rapier(Vec<u8>),
 }
 
 /// Worker threads of an engine as the driver uses them: to run a loop of steps on them (see

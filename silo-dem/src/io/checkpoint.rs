@@ -42,25 +42,24 @@ pub(crate) struct Body<D> {
     pub(crate) driver: D,
 }
 
-/// What follows the body: nothing, the soft-sphere engine's mesh histories
-/// ([`State::mesh_shear`]), or rapier's world `W`.
-pub(crate) enum Tail<'a, W> {
-    None,
-    Mesh(&'a [Vec<MeshShear>]),
-    World(W),
+/// Encodes what an engine appends after the body (the soft-sphere engine's mesh histories,
+/// [`State::mesh_shear`], or rapier's world), as the body is encoded.
+pub(crate) fn encode_tail<T: Serialize + ?Sized>(tail: &T) -> Result<Vec<u8>, String> {
+    bincode::serde::encode_to_vec(tail, config()).map_err(|e| e.to_string())
 }
 
 fn config() -> bincode::config::Configuration {
     bincode::config::standard()
 }
 
-/// Writes a checkpoint of `kind` with `body` and `tail` to `path` (through a temporary file
+/// Writes a checkpoint of `kind` with `body` and `tail` (the engine's part after the body,
+/// already encoded: [`encode_tail`]) to `path` (through a temporary file
 /// renamed into place, so that an interrupted write never destroys the previous checkpoint).
-pub(crate) fn write<D: Serialize, W: Serialize>(
+pub(crate) fn write<D: Serialize>(
     path: &Path,
     kind: Kind,
     body: &Body<D>,
-    tail: Tail<W>,
+    tail: &[u8],
 ) -> Result<(), DemError> {
     let io = |e: std::io::Error| DemError::Io {
         path: path.display().to_string(),
@@ -76,18 +75,13 @@ pub(crate) fn write<D: Serialize, W: Serialize>(
         Kind::SoftSphere => MAGIC,
         Kind::Rapier => MAGIC_RAPIER,
     };
-    let tail = match tail {
-        Tail::None => Vec::new(),
-        Tail::Mesh(mesh) => encoded(bincode::serde::encode_to_vec(mesh, config()))?,
-        Tail::World(world) => encoded(bincode::serde::encode_to_vec(world, config()))?,
-    };
     let bytes = encoded(bincode::serde::encode_to_vec(body, config()))?;
     let tmp = path.with_extension("tmp");
     {
         let mut f = std::fs::File::create(&tmp).map_err(io)?;
         f.write_all(magic).map_err(io)?;
         f.write_all(&bytes).map_err(io)?;
-        f.write_all(&tail).map_err(io)?;
+        f.write_all(tail).map_err(io)?;
         f.sync_all().map_err(io)?;
     }
     std::fs::rename(&tmp, path).map_err(io)

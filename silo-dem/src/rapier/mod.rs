@@ -98,8 +98,8 @@ use serde::{Deserialize, Serialize};
 use silo_model::{EngineKind, Scenario};
 
 use crate::backend::{
-    Caveat, ContactState, Engine, Quality, Removed, Setup, State, WALL_BOTTOM, WALL_PISTON,
-    WALL_SHUTTER, WallMotion,
+    Caveat, CheckpointPart, ContactState, Engine, Quality, Removed, Setup, State, WALL_BOTTOM,
+    WALL_PISTON, WALL_SHUTTER, WallMotion,
 };
 use crate::error::DemError;
 use crate::physics::walls::Wall;
@@ -751,6 +751,9 @@ impl Engine for RapierEngine {
     fn caveats(&self) -> &'static [Caveat] {
         Self::CAVEATS
     }
+    fn checkpoint_part(&self) -> Result<CheckpointPart, String> {
+        crate::io::checkpoint::encode_tail(&self.snapshot()).map(CheckpointPart::Rapier)
+    }
     fn as_any(&self) -> &dyn std::any::Any {
         self
     }
@@ -759,7 +762,8 @@ impl Engine for RapierEngine {
     }
 }
 
-/// The rapier engine behind a [`dyn Engine`](Engine), for its checkpoint.
+/// The rapier engine behind a [`dyn Engine`](Engine), for the tests of its internals (the
+/// driver asks it through [`Engine`] only).
 impl dyn Engine {
     /// The rapier engine, if this is one.
     pub fn as_rapier(&self) -> Option<&RapierEngine> {

@@ -6,9 +6,10 @@ use std::path::Path;
 
 use silo_model::Scenario;
 
+use crate::backend::CheckpointPart;
 use crate::error::DemError;
-use crate::io::checkpoint::{self, Body, Kind, Tail, bad};
-use crate::rapier::{Snapshot, SnapshotRef};
+use crate::io::checkpoint::{self, Body, Kind, bad};
+use crate::rapier::Snapshot;
 use crate::run::{Driver, Simulation};
 
 impl Simulation {
@@ -18,39 +19,16 @@ impl Simulation {
         let path = path.as_ref();
         // what follows the body: a soft-sphere run's mesh histories (if it has meshes), a
         // rapier run's world
-        let (kind, tail): (Kind, Tail<SnapshotRef>) =
-            if let Some(soft) = self.engine.as_soft_sphere() {
-                if soft.is_ahead() {
-                    return Err(bad(
-                        path,
-                        "the engine is half way through a step (step_ahead): take the \
-                         checkpoint after a plain step"
-                            .into(),
-                    ));
-                }
-                let mesh = if soft.setup.meshes.is_empty() {
-                    Tail::None
-                } else {
-                    Tail::Mesh(&soft.state.mesh_shear)
-                };
-                (Kind::SoftSphere, mesh)
-            } else if let Some(rapier) = self.engine.as_rapier() {
-                (Kind::Rapier, Tail::World(rapier.snapshot()))
-            } else {
-                return Err(bad(
-                    path,
-                    format!(
-                        "the {} engine cannot save checkpoints",
-                        self.engine.kind().name()
-                    ),
-                ));
-            };
+        let (kind, tail) = match self.engine.checkpoint_part().map_err(|e| bad(path, e))? {
+            CheckpointPart::SoftSphere(tail) => (Kind::SoftSphere, tail),
+            CheckpointPart::Rapier(tail) => (Kind::Rapier, tail),
+        };
         let body = Body {
             scenario: self.scenario.to_toml_string(),
             state: self.engine.state().clone(),
             driver: self.driver.clone(),
         };
-        checkpoint::write(path, kind, &body, tail)
+        checkpoint::write(path, kind, &body, &tail)
     }
 
     /// Resumes a run from a checkpoint, with `threads` workers (0: every core; results do not

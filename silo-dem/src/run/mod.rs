@@ -11,6 +11,7 @@
 mod checkpoint;
 mod drives;
 pub mod fill;
+mod inputs;
 mod sample;
 mod setup;
 
@@ -23,6 +24,7 @@ use crate::physics::walls::Wall;
 use crate::rapier::RapierEngine;
 use crate::soft_sphere::SoftSphere;
 pub use drives::PistonBody;
+pub use inputs::InputBounds;
 pub use sample::{Budget, DemSample, Reference};
 pub use setup::{MAX_START_OVERLAP, RAYLEIGH_FRACTION};
 use setup::{bottom_wall, initial_grains, setup_of};
@@ -144,6 +146,10 @@ pub struct Simulation {
     /// the grains removed so far and the step at which that count last grew (for
     /// [`RunStatus::Arrested`]; not part of a checkpoint)
     outflow: (u64, u64),
+    /// the bounds of the inputs set from outside (not part of a checkpoint)
+    input_bounds: Option<InputBounds>,
+    /// the inputs last set from outside
+    commanded: Option<silo_model::ode::jacobian::Input>,
 }
 
 /// Phase lengths and intervals in steps.
@@ -255,6 +261,8 @@ impl Simulation {
             driver,
             steps,
             outflow,
+            input_bounds: None,
+            commanded: None,
         })
     }
 
@@ -538,12 +546,8 @@ impl Simulation {
         let travel = 0.5 * (diameter - self.orifice_diameter());
         self.engine.reshape_wall(WALL_BOTTOM, wall, travel)?;
         self.scenario = scenario;
-        if let Some(soft) = self.engine.as_soft_sphere_mut() {
-            // the plate's contact histories start again, and the lists see the new rim
-            let on = soft.state.wall_on[WALL_BOTTOM];
-            soft.set_wall(WALL_BOTTOM, on);
-            soft.state.dirty = true;
-        }
+        // the plate's contact histories start again, and the lists see the new rim
+        self.engine.wall_changed(WALL_BOTTOM);
         Ok(())
     }
 
@@ -554,10 +558,7 @@ impl Simulation {
         scenario.dem.skin = skin;
         scenario.validate_dem()?;
         self.scenario = scenario;
-        if let Some(soft) = self.engine.as_soft_sphere_mut() {
-            soft.setup.skin = skin;
-            soft.state.dirty = true;
-        }
+        self.engine.set_skin(skin);
         Ok(())
     }
 
@@ -640,9 +641,7 @@ impl Simulation {
         self.record_settled();
         self.engine.set_wall(WALL_SHUTTER, false);
         // the loads on the mesh walls are averaged over the discharge
-        if let Some(soft) = self.engine.as_soft_sphere_mut() {
-            soft.reset_mesh_loads();
-        }
+        self.engine.reset_mesh_loads();
         self.driver.phase = Phase::Discharging;
         self.driver.phase_start = self.engine.state().step;
         self.driver.reference = self.reference_now();

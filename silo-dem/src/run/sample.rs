@@ -458,19 +458,16 @@ impl Simulation {
         dir: impl AsRef<std::path::Path>,
     ) -> Result<Vec<std::path::PathBuf>, DemError> {
         let mut out = Vec::new();
-        let Some(soft) = self.engine.as_soft_sphere() else {
-            return Ok(out);
-        };
         for (w, name, m) in self.mesh_walls() {
             let path = dir.as_ref().join(format!("wall_{name}.vtp"));
-            let Some(loads) = soft.mesh_loads(m) else {
+            let Some((mesh, force)) = self.engine.mesh_wall_loads(m) else {
                 continue;
             };
             crate::io::vtk::write_mesh(
                 &path,
-                &soft.setup.meshes[m].mesh,
-                &soft.state.wall_motion[w].offset,
-                &loads.mean_force(),
+                mesh,
+                &self.engine.state().wall_motion[w].offset,
+                &force,
             )?;
             out.push(path);
         }

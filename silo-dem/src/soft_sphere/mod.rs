@@ -49,10 +49,11 @@ use nalgebra::Vector3;
 use silo_model::EngineKind;
 
 use crate::backend::{
-    Accounts, ContactState, Engine, MAX_WALLS, NeighbourList, Removed, Setup, State, Threads,
-    WallMotion,
+    Accounts, CheckpointPart, ContactState, Engine, MAX_WALLS, NeighbourList, Removed, Setup,
+    State, Threads, WallMotion,
 };
 use crate::error::DemError;
+use crate::physics::mesh::TriMesh;
 use crate::physics::walls::Wall;
 use forces::Reaction;
 use kernel::{Batch, PairOut};
@@ -388,6 +389,38 @@ impl Engine for SoftSphere {
         SoftSphere::reshape_wall(self, w, wall, travel);
         Ok(())
     }
+    fn set_skin(&mut self, skin: f64) {
+        self.setup.skin = skin;
+        self.state.dirty = true;
+    }
+    fn reset_mesh_loads(&mut self) {
+        SoftSphere::reset_mesh_loads(self)
+    }
+    fn mesh_wall_loads(&self, m: usize) -> Option<(&TriMesh, Vec<Vector3<f64>>)> {
+        let loads = SoftSphere::mesh_loads(self, m)?;
+        Some((&self.setup.meshes[m].mesh, loads.mean_force()))
+    }
+    fn checkpoint_part(&self) -> Result<CheckpointPart, String> {
+        if self.is_ahead() {
+            return Err(
+                "the engine is half way through a step (step_ahead): take the \
+                        checkpoint after a plain step"
+                    .into(),
+            );
+        }
+        Ok(CheckpointPart::SoftSphere(
+            if self.setup.meshes.is_empty() {
+                Vec::new()
+            } else {
+                crate::io::checkpoint::encode_tail(&self.state.mesh_shear)?
+            },
+        ))
+    }
+    fn wall_changed(&mut self, w: usize) {
+        let on = self.state.wall_on[w];
+        SoftSphere::set_wall(self, w, on);
+        self.state.dirty = true;
+    }
     fn alive_count(&self) -> usize {
         SoftSphere::alive_count(self)
     }
@@ -405,8 +438,8 @@ impl Engine for SoftSphere {
     }
 }
 
-/// The soft-sphere engine behind a [`dyn Engine`](Engine), for what only it has (checkpoints
-/// of its mesh histories, the Verlet skin, the loads on the mesh walls).
+/// The soft-sphere engine behind a [`dyn Engine`](Engine), for the tests and benchmarks of its
+/// internals (the driver asks it through [`Engine`] only).
 impl dyn Engine {
     /// The soft-sphere engine, if this is one.
     pub fn as_soft_sphere(&self) -> Option<&SoftSphere> {

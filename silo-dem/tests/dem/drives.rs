@@ -7,9 +7,10 @@
 
 use crate::common::{self, Keep};
 
-use silo_dem::{DemSample, Phase, Simulation};
+use silo_dem::{DemSample, InputBounds, Phase, RunStatus, Simulation};
 use silo_model::Scenario;
 use silo_model::drive::{Direction, Gate, Piston, Schedule, Vibration};
+use silo_model::ode::jacobian::Input;
 
 fn run(s: Scenario) -> (Simulation, Keep) {
     let mut sim = Simulation::new(s, 1).unwrap();
@@ -355,4 +356,136 @@ fn a_loaded_packing_at_rest_stands_on_the_walls_with_its_weight_and_its_load() {
         "the side wall carries {side} N of {} N",
         weight + piston
     );
+}
+
+/// A small run with a gate held at the silo's orifice.
+fn gated() -> Scenario {
+    let mut s = common::small(400, 0.02, 0.04);
+    s.drive.gate = Some(Gate {
+        diameter: Schedule::Constant(s.silo.orifice_diameter),
+    });
+    s
+}
+
+#[test]
+fn inputs_set_during_the_run_are_the_schedule_rewritten_then_bit_for_bit() {
+    let bounds = InputBounds {
+        orifice_diameter: Some([0.004, 0.011]),
+        ..InputBounds::default()
+    };
+    let mut set = Simulation::new(gated(), 1).unwrap();
+    assert_eq!(set.run_until(0.01).unwrap(), RunStatus::Stopped);
+    set.set_input_bounds(bounds).unwrap();
+    let before = set.inputs();
+    assert_eq!(before.orifice_diameter, 0.010);
+    let t0 = set.time();
+    set.set_inputs_over(
+        Input {
+            orifice_diameter: 0.008,
+            ..before
+        },
+        0.01,
+    )
+    .unwrap();
+    assert_eq!(set.inputs().orifice_diameter, 0.008);
+    set.run_until(f64::INFINITY).unwrap();
+    // the same ramp written into the scenario's schedule at t0 (as a control plant did)
+    let mut written = Simulation::new(gated(), 1).unwrap();
+    written.run_until(0.01).unwrap();
+    assert_eq!(written.time(), t0);
+    written.scenario.drive.gate = Some(Gate {
+        diameter: Schedule::Points(vec![[t0, 0.010], [t0 + 0.01, 0.008]]),
+    });
+    written.run(&mut (), None).unwrap();
+    assert!(common::fingerprint(&set) == common::fingerprint(&written));
+    assert_eq!(set.orifice_diameter(), 0.008);
+}
+
+#[test]
+fn inputs_outside_their_bounds_or_without_a_drive_are_refused_by_name() {
+    let mut sim = Simulation::new(gated(), 1).unwrap();
+    let u = sim.inputs();
+    // no bounds yet
+    assert!(sim.set_inputs(u).is_err());
+    // bounds for a drive the scenario lacks
+    let e = sim
+        .set_input_bounds(InputBounds {
+            surcharge: Some([0.0, 100.0]),
+            ..InputBounds::default()
+        })
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("input.surcharge") && e.contains("no force-controlled piston"),
+        "{e}"
+    );
+    sim.set_input_bounds(InputBounds {
+        orifice_diameter: Some([0.004, 0.011]),
+        ..InputBounds::default()
+    })
+    .unwrap();
+    let refused = |sim: &mut Simulation, u: Input, field: &str, value: &str| {
+        let before = sim.inputs();
+        let e = sim.set_inputs(u).unwrap_err().to_string();
+        assert!(e.contains(field) && e.contains(value), "{e}");
+        assert_eq!(sim.inputs(), before);
+    };
+    let d = u.orifice_diameter;
+    refused(
+        &mut sim,
+        Input {
+            orifice_diameter: 0.012,
+            ..u
+        },
+        "input.orifice_diameter",
+        "0.012",
+    );
+    refused(
+        &mut sim,
+        Input {
+            orifice_diameter: f64::NAN,
+            ..u
+        },
+        "input.orifice_diameter",
+        "NaN",
+    );
+    refused(
+        &mut sim,
+        Input {
+            surcharge: 50.0,
+            ..u
+        },
+        "input.surcharge",
+        "50",
+    );
+    refused(
+        &mut sim,
+        Input {
+            amplitude: 1e-4,
+            ..u
+        },
+        "input.amplitude",
+        "0.0001",
+    );
+    // a step the rim cannot follow in one time step
+    refused(
+        &mut sim,
+        Input {
+            orifice_diameter: 0.005,
+            ..u
+        },
+        "input.orifice_diameter",
+        "cannot follow",
+    );
+    assert_eq!(sim.inputs().orifice_diameter, d);
+    // a small step is taken from the next step on
+    let small = d - 1e-6;
+    sim.set_inputs(Input {
+        orifice_diameter: small,
+        ..u
+    })
+    .unwrap();
+    assert_eq!(sim.inputs().orifice_diameter, small);
+    sim.run_until(0.001).unwrap();
+    assert_eq!(sim.orifice_diameter(), small);
 }
