@@ -79,16 +79,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         sim.settled_bulk_density().unwrap_or(f64::NAN)
     );
     println!("wall_time_s = {wall:.1}");
-    let soft = sim
-        .engine
-        .as_soft_sphere()
-        .ok_or("the mesh loads are measured by the soft-sphere engine only")?;
     for (_, name, m) in sim.mesh_walls() {
-        let mesh = &soft.setup.meshes[m].mesh;
-        let f = soft
-            .mesh_loads(m)
-            .ok_or(format!("no loads for mesh {m}"))?
-            .mean_force();
+        let (mesh, f) = sim
+            .engine
+            .mesh_wall_loads(m)
+            .ok_or(format!("no loads measured for mesh {m} by this engine"))?;
         let area: f64 = (0..mesh.len()).map(|t| mesh.area(t)).sum();
         let fz: f64 = f.iter().map(|x| x.z).sum();
         let fr: f64 = (0..mesh.len())
