@@ -41,7 +41,7 @@ pub enum Phase {
     Loading,
     /// shutter open
     Discharging,
-    /// discharge time reached, or the silo is empty
+    /// discharge time reached, or the silo is empty ([`Simulation::status`] tells which)
     Done,
 }
 
