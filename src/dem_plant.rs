@@ -148,16 +148,12 @@ impl Plant for DemPlant {
         silo_control::plant::check_sample_period(dt)?;
         self.violations += self.actuators.check(&self.in_force, &self.input, dt);
         // the active channels move to the new input; the others keep theirs
-        let mut target = self.sim.inputs();
+        let (mut target, wanted) = (self.sim.inputs().to_array(), self.input.to_array());
         for ch in self.actuators.active() {
-            match ch {
-                Channel::Gate => target.orifice_diameter = self.input.orifice_diameter,
-                Channel::Surcharge => target.surcharge = self.input.surcharge,
-                Channel::Amplitude => target.amplitude = self.input.amplitude,
-            }
+            target[ch.index()] = wanted[ch.index()];
         }
         self.sim
-            .set_inputs_over(target, dt)
+            .set_inputs_over(Input::from_array(target), dt)
             .map_err(|e| ControlError::Plant(format!("the DEM cannot follow this input: {e}")))?;
         self.in_force = self.input;
         let before = self.mass;

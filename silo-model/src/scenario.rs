@@ -699,14 +699,25 @@ impl Scenario {
 }
 
 impl Scenario {
+    /// The smallest grain's radius, d (1 - `dem.size_spread`) / 2 \[m\].
+    pub fn smallest_grain_radius(&self) -> f64 {
+        0.5 * self.grains.diameter * (1.0 - self.dem.size_spread)
+    }
+
+    /// The fastest a wall may move in the DEM at the time step `dt` \[s\]: 1% of the smallest
+    /// grain's radius per step \[m/s\] (a faster wall drives overlaps in one step that the
+    /// contact law cannot resolve).
+    pub fn wall_speed_limit(&self, dt: f64) -> f64 {
+        0.01 * self.smallest_grain_radius() / dt
+    }
+
     /// What the DEM asks of the drives: every moving wall moves by at most 1% of the smallest
     /// grain's radius per time step (a faster wall would drive overlaps in one step that the
     /// contact law cannot resolve), a vibration period spans at least 20 steps, and a gate needs
     /// the flat analytic bottom (no hopper, no bottom mesh).
     fn validate_dem_drives(&self) -> Result<()> {
         let dt = self.dem.time_step;
-        let r_min = 0.5 * self.grains.diameter * (1.0 - self.dem.size_spread);
-        let limit = 0.01 * r_min / dt;
+        let limit = self.wall_speed_limit(dt);
         let too_fast = |field: &str, speed: f64| {
             invalid(
                 field,
@@ -802,7 +813,7 @@ impl Scenario {
             ));
         }
         let dt = self.dem.time_step;
-        let r_min = 0.5 * self.grains.diameter * (1.0 - self.dem.size_spread);
+        let r_min = self.smallest_grain_radius();
         let v = self.dem.rapier.max_speed;
         if v * dt > 0.5 * r_min {
             return Err(invalid(

@@ -24,11 +24,7 @@ pub struct InputBounds {
 
 /// The error for `field` = `value`.
 fn invalid(field: &str, value: f64, reason: impl Into<String>) -> DemError {
-    DemError::Scenario(silo_model::ModelError::Invalid {
-        field: field.into(),
-        value,
-        reason: reason.into(),
-    })
+    DemError::Scenario(silo_model::validate::Invalid::new(field, value, reason).into())
 }
 
 const SURCHARGE: &str = "input.surcharge";
@@ -242,9 +238,7 @@ impl Simulation {
 
     /// The fastest a wall may move: 1% of the smallest grain's radius per time step \[m/s\].
     fn wall_speed_limit(&self) -> f64 {
-        let s = &self.scenario;
-        let r_min = 0.5 * s.grains.diameter * (1.0 - s.dem.size_spread);
-        0.01 * r_min / self.engine.dt()
+        self.scenario.wall_speed_limit(self.engine.dt())
     }
 
     /// The error of an input that would move a wall at `speed` \[m/s\].
